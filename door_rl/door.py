@@ -1,0 +1,215 @@
+"""The door's parameters (hinge side, handle height, damping, spring) and its latch.
+
+`xml/door.xml` models one door, hinged on the robot's left. Other doors of the family are that
+model with some fields changed: `door_model_fields` maps `DoorParams` to new values of MuJoCo
+model arrays (positions, axes, damping, stiffness), with plain array arithmetic so the same
+function serves a CPU `MjModel` and, per world, an MJX model. A right-hinged door is the
+mirror image of the left one in the door's own x–z plane (y -> -y): positions flip y,
+quaternions (w, x, y, z) become (w, -x, y, -z) and joint axes, being axial vectors, become
+(-x, y, -z), which keeps positive hinge angles opening toward the robot and positive handle
+angles turning the lever down.
+
+The latch is not a MuJoCo element: `latch_torque` is a pure function of the joint state that a
+simulator adds to the panel's hinge every physics step (CPU: `door_rl.sim`; MJX: the envs).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import mujoco
+import numpy as np
+
+HINGE_SIDES = ("left", "right")
+
+DOOR_BODIES = ("door_root", "door_panel", "handle")
+HANDLE_BODY = "handle"
+DOOR_HINGE = "door_hinge"
+HANDLE_HINGE = "handle_hinge"
+
+
+@dataclasses.dataclass(frozen=True)
+class DoorParams:
+    """One door of the family.
+
+    Attributes:
+      hinge_side: "left" or "right": where the hinge is seen from the robot facing the door.
+      handle_height_m: height of the handle's pivot above the floor, in [0.7, 1.3] m.
+      door_damping: damping of the panel hinge, in [0, 50] N·m·s/rad.
+      handle_stiffness: spring stiffness of the handle hinge, in [0.2, 10] N·m/rad.
+    """
+
+    hinge_side: str = "left"
+    handle_height_m: float = 1.0
+    door_damping: float = 3.0
+    handle_stiffness: float = 1.5
+
+    def __post_init__(self):
+        if self.hinge_side not in HINGE_SIDES:
+            raise ValueError(f"DoorParams.hinge_side must be one of {HINGE_SIDES}, got {self.hinge_side!r}")
+        _check_range("DoorParams.handle_height_m", self.handle_height_m, 0.7, 1.3)
+        _check_range("DoorParams.door_damping", self.door_damping, 0.0, 50.0)
+        _check_range("DoorParams.handle_stiffness", self.handle_stiffness, 0.2, 10.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class LatchParams:
+    """The latch: a stiff torsion spring holding the panel at 0 while it is engaged.
+
+    Engaged exactly when the panel is within `closed_tolerance_rad` of closed and the handle is
+    below `unlatch_angle_rad`; so turning the handle past the unlatch angle frees the panel, and
+    closing the panel with the handle at rest latches it again.
+
+    Attributes:
+      unlatch_angle_rad: handle angle that withdraws the bolt (30 deg).
+      closed_tolerance_rad: panel angle inside which the bolt can catch (3 deg).
+      stiffness: holding stiffness [N·m/rad]; 20 N·m deflects the panel by 0.06 deg.
+      damping: holding damping [N·m·s/rad].
+    """
+
+    unlatch_angle_rad: float = math.radians(30.0)
+    closed_tolerance_rad: float = math.radians(3.0)
+    stiffness: float = 20000.0
+    damping: float = 300.0
+
+    def __post_init__(self):
+        _check_range("LatchParams.unlatch_angle_rad", self.unlatch_angle_rad, 0.05, math.radians(60.0))
+        _check_range("LatchParams.closed_tolerance_rad", self.closed_tolerance_rad, 1e-4, math.radians(10.0))
+        _check_range("LatchParams.stiffness", self.stiffness, 0.0, 1e6)
+        _check_range("LatchParams.damping", self.damping, 0.0, 1e5)
+
+
+def _check_range(name: str, value, lo: float, hi: float) -> None:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} must be a number in [{lo:g}, {hi:g}], got {value!r}") from err
+    if not (lo <= v <= hi):
+        raise ValueError(f"{name} must be in [{lo:g}, {hi:g}], got {v:g}")
+
+
+def latch_engaged(door_angle, handle_angle, latch: LatchParams = LatchParams()):
+    """Whether the bolt holds the panel (bool, same shape as the angles)."""
+    return (door_angle < latch.closed_tolerance_rad) & (handle_angle < latch.unlatch_angle_rad)
+
+
+def latch_torque(door_angle, door_velocity, handle_angle, latch: LatchParams = LatchParams()):
+    """Torque on the panel hinge from the latch [N·m]; works on numpy and jax arrays alike."""
+    engaged = latch_engaged(door_angle, handle_angle, latch)
+    return engaged * (-latch.stiffness * door_angle - latch.damping * door_velocity)
+
+
+@dataclasses.dataclass(frozen=True)
+class DoorLayout:
+    """Ids and nominal (left-hinged, as loaded) values of the door's model fields.
+
+    Built once from a freshly loaded model; `door_model_fields` derives every other door from it.
+    """
+
+    body_ids: np.ndarray  # door bodies whose pose is in the door frame (not door_root itself)
+    geom_ids: np.ndarray
+    site_ids: np.ndarray
+    joint_ids: np.ndarray
+    handle_body_id: int
+    door_dof: int
+    handle_dof: int
+    handle_jnt: int
+    body_pos: np.ndarray
+    body_quat: np.ndarray
+    body_ipos: np.ndarray
+    body_iquat: np.ndarray
+    geom_pos: np.ndarray
+    geom_quat: np.ndarray
+    site_pos: np.ndarray
+    site_quat: np.ndarray
+    jnt_axis: np.ndarray
+
+    @classmethod
+    def from_model(cls, model: mujoco.MjModel) -> "DoorLayout":
+        names = {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n): n for n in DOOR_BODIES}
+        missing = [n for i, n in names.items() if i < 0]
+        if missing:
+            raise ValueError(f"model has no door bodies named {missing}; is it door_rl's scene?")
+        door_bodies = np.array(sorted(names))
+        root = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "door_root")
+        inner = np.array([b for b in door_bodies if b != root])
+        geom_ids = np.nonzero(np.isin(model.geom_bodyid, door_bodies))[0]
+        site_ids = np.nonzero(np.isin(model.site_bodyid, door_bodies))[0]
+        joint_ids = np.nonzero(np.isin(model.jnt_bodyid, door_bodies))[0]
+        door_jnt = model.joint(DOOR_HINGE).id
+        handle_jnt = model.joint(HANDLE_HINGE).id
+        return cls(
+            body_ids=inner,
+            geom_ids=geom_ids,
+            site_ids=site_ids,
+            joint_ids=joint_ids,
+            handle_body_id=model.body(HANDLE_BODY).id,
+            door_dof=int(model.jnt_dofadr[door_jnt]),
+            handle_dof=int(model.jnt_dofadr[handle_jnt]),
+            handle_jnt=int(handle_jnt),
+            body_pos=model.body_pos[inner].copy(),
+            body_quat=model.body_quat[inner].copy(),
+            body_ipos=model.body_ipos[inner].copy(),
+            body_iquat=model.body_iquat[inner].copy(),
+            geom_pos=model.geom_pos[geom_ids].copy(),
+            geom_quat=model.geom_quat[geom_ids].copy(),
+            site_pos=model.site_pos[site_ids].copy(),
+            site_quat=model.site_quat[site_ids].copy(),
+            jnt_axis=model.jnt_axis[joint_ids].copy(),
+        )
+
+
+_MIRROR_POS = np.array([1.0, -1.0, 1.0])
+_MIRROR_QUAT = np.array([1.0, -1.0, 1.0, -1.0])
+_MIRROR_AXIS = np.array([-1.0, 1.0, -1.0])
+
+
+def door_model_fields(layout: DoorLayout, mirror, handle_height_m, door_damping, handle_stiffness) -> dict:
+    """New values of the door's model fields, indexed like the `layout` id arrays.
+
+    `mirror` is 1 for a right-hinged door and 0 for a left one (a number, so it can be traced);
+    the other arguments are as in `DoorParams`. Returns a dict from MuJoCo field name to the
+    values for the rows `layout.<kind>_ids` (and `dof_damping` / `jnt_stiffness` scalars).
+    """
+    def flip(x, pattern):
+        # 1 where not mirrored, `pattern` where mirrored; arithmetic keeps this traceable.
+        return x * (1.0 + mirror * (pattern - 1.0))
+
+    is_handle = (layout.body_ids == layout.handle_body_id)[:, None]
+    body_pos = layout.body_pos + is_handle * (np.array([0.0, 0.0, 1.0]) * (handle_height_m - layout.body_pos[:, 2:3]))
+    return {
+        "body_pos": flip(body_pos, _MIRROR_POS),
+        "body_quat": flip(layout.body_quat, _MIRROR_QUAT),
+        "body_ipos": flip(layout.body_ipos, _MIRROR_POS),
+        "body_iquat": flip(layout.body_iquat, _MIRROR_QUAT),
+        "geom_pos": flip(layout.geom_pos, _MIRROR_POS),
+        "geom_quat": flip(layout.geom_quat, _MIRROR_QUAT),
+        "site_pos": flip(layout.site_pos, _MIRROR_POS),
+        "site_quat": flip(layout.site_quat, _MIRROR_QUAT),
+        "jnt_axis": flip(layout.jnt_axis, _MIRROR_AXIS),
+        "door_damping": door_damping,
+        "handle_stiffness": handle_stiffness,
+    }
+
+
+def apply_door_params(model: mujoco.MjModel, layout: DoorLayout, params: DoorParams) -> None:
+    """Writes `params` into a CPU `MjModel` in place (from the nominal values in `layout`)."""
+    f = door_model_fields(
+        layout,
+        mirror=1.0 if params.hinge_side == "right" else 0.0,
+        handle_height_m=params.handle_height_m,
+        door_damping=params.door_damping,
+        handle_stiffness=params.handle_stiffness,
+    )
+    model.body_pos[layout.body_ids] = f["body_pos"]
+    model.body_quat[layout.body_ids] = f["body_quat"]
+    model.body_ipos[layout.body_ids] = f["body_ipos"]
+    model.body_iquat[layout.body_ids] = f["body_iquat"]
+    model.geom_pos[layout.geom_ids] = f["geom_pos"]
+    model.geom_quat[layout.geom_ids] = f["geom_quat"]
+    model.site_pos[layout.site_ids] = f["site_pos"]
+    model.site_quat[layout.site_ids] = f["site_quat"]
+    model.jnt_axis[layout.joint_ids] = f["jnt_axis"]
+    model.dof_damping[layout.door_dof] = f["door_damping"]
+    model.jnt_stiffness[layout.handle_jnt] = f["handle_stiffness"]

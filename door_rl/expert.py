@@ -1,0 +1,358 @@
+"""The scripted door opening of the paper's §2.4, through IK.
+
+From the handle's pose at rest the expert plans: reach a pre-grasp pose in front of the handle,
+move in to the grasp point (3/4 of the lever's length from its pivot), close the gripper, turn
+the handle about its axis M from A to B, then swing the door about its hinge axis N from B to C.
+While the door swings the base follows it, holding its pose in the panel's frame, so the arm
+keeps one configuration and the pulled door never sweeps into the robot.
+
+The plan (`ExpertPlan`) and the per-step targets (`expert_targets`) are pure jax, so the same
+code drives the CPU scene here and batched MJX worlds later; `run_scripted_opening` runs one
+episode in plain MuJoCo.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from door_rl import kinematics
+from door_rl.door import DoorParams
+from door_rl.kinematics import ARM_DH, IKConfig
+from door_rl.sim import DoorScene, Placement
+
+
+@dataclasses.dataclass(frozen=True)
+class ExpertConfig:
+    """Timing and geometry of the scripted opening (durations in s, angles in rad).
+
+    Attributes:
+      control_dt: seconds between IK updates (a whole number of physics steps).
+      reach_s: joint-space move from the start pose to the pre-grasp pose.
+      approach_s: straight-line move from pre-grasp to grasp along the approach axis.
+      close_s: gripper closing.
+      turn_s: handle turn about M from A (rest) to B (`handle_turn_rad`).
+      swing_s: door swing about N from B to C (`door_swing_rad`).
+      hold_s: holding still at C before the episode ends.
+      pregrasp_backoff_m: distance of the pre-grasp pose behind the grasp point.
+      handle_turn_rad: handle angle B; must pass the latch's unlatch angle (30 deg).
+      door_swing_rad: door angle C (the tasks ask for 60 deg; the expert aims past it).
+      base_gain: proportional gain of the base's pose tracking [1/s].
+    """
+
+    control_dt: float = 0.02
+    reach_s: float = 2.0
+    approach_s: float = 1.2
+    close_s: float = 0.6
+    turn_s: float = 1.2
+    swing_s: float = 4.0
+    hold_s: float = 0.6
+    pregrasp_backoff_m: float = 0.10
+    handle_turn_rad: float = math.radians(45.0)
+    door_swing_rad: float = math.radians(72.0)
+    base_gain: float = 4.0
+
+    @property
+    def phase_ends_s(self) -> tuple[float, ...]:
+        ends, t = [], 0.0
+        for dur in (self.reach_s, self.approach_s, self.close_s, self.turn_s, self.swing_s, self.hold_s):
+            t += dur
+            ends.append(t)
+        return tuple(ends)
+
+    @property
+    def duration_s(self) -> float:
+        return self.phase_ends_s[-1]
+
+
+PHASES = ("reach", "approach", "close", "turn", "swing", "hold")
+
+
+class ExpertPlan(NamedTuple):
+    """Everything the expert needs, fixed at the start of an episode (world frame, SI units)."""
+
+    grasp_pos: jnp.ndarray  # [3] handle grasp point at rest
+    grasp_rot: jnp.ndarray  # [3, 3] gripper orientation at the grasp (columns x6, y6, z6)
+    handle_pivot: jnp.ndarray  # [3] a point on axis M
+    handle_axis: jnp.ndarray  # [3] unit axis M (positive rotation turns the handle down)
+    hinge_point: jnp.ndarray  # [3] a point on axis N
+    hinge_axis: jnp.ndarray  # [3] unit axis N (positive rotation opens the door)
+    base_pose: jnp.ndarray  # [3] base x, y, yaw at the start
+    q_start: jnp.ndarray  # [6] arm joints at the start
+    q_pregrasp: jnp.ndarray  # [6] IK solution of the pre-grasp pose from the start base pose
+    pregrasp_ok: jnp.ndarray  # [] bool: that IK succeeded
+
+
+class ExpertTargets(NamedTuple):
+    grasp_pos: jnp.ndarray  # [3] desired grasp point (world)
+    grasp_rot: jnp.ndarray  # [3, 3] desired gripper orientation (world)
+    base_pose: jnp.ndarray  # [3] desired base x, y, yaw
+    base_velocity: jnp.ndarray  # [3] its time derivative (feed-forward)
+    gripper_open: jnp.ndarray  # [] 1 open, 0 closed
+    joint_space: jnp.ndarray  # [] bool: in the reach phase, follow `q_joint` instead of IK
+    q_joint: jnp.ndarray  # [6] joint-space target of the reach phase
+
+
+def _axis_rotation(axis, angle):
+    """Rodrigues: rotation matrix about a unit axis, [3, 3]."""
+    x, y, z = axis[0], axis[1], axis[2]
+    K = jnp.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return jnp.eye(3) + jnp.sin(angle) * K + (1.0 - jnp.cos(angle)) * (K @ K)
+
+
+def _smooth(u):
+    """Smoothstep on [0, 1]: zero velocity at both ends."""
+    u = jnp.clip(u, 0.0, 1.0)
+    return u * u * (3.0 - 2.0 * u)
+
+
+def _smooth_rate(u, duration):
+    u = jnp.clip(u, 0.0, 1.0)
+    return 6.0 * u * (1.0 - u) / duration
+
+
+def grasp_orientation(door_normal):
+    """Gripper orientation for a horizontal lever: approach (z6) into the door, fingers (y6) vertical."""
+    z6 = -door_normal / jnp.linalg.norm(door_normal)
+    up = jnp.array([0.0, 0.0, 1.0])
+    y6 = up - jnp.dot(up, z6) * z6
+    y6 = y6 / jnp.linalg.norm(y6)
+    x6 = jnp.cross(y6, z6)
+    return jnp.stack([x6, y6, z6], axis=1)
+
+
+def expert_targets(plan: ExpertPlan, t, config: ExpertConfig = ExpertConfig()) -> ExpertTargets:
+    """Desired gripper pose, base pose and gripper state at time `t` [s] of the episode."""
+    c = config
+    e_reach, e_appr, e_close, e_turn, e_swing, _ = c.phase_ends_s
+
+    # Handle angle A -> B and door angle B -> C along the episode, smooth in time.
+    u_turn = (t - e_close) / c.turn_s
+    u_swing = (t - e_turn) / c.swing_s
+    handle_angle = c.handle_turn_rad * _smooth(u_turn)
+    door_angle = c.door_swing_rad * _smooth(u_swing)
+    door_rate = c.door_swing_rad * _smooth_rate(u_swing, c.swing_s) * ((u_swing > 0) & (u_swing < 1))
+
+    # Grasp pose: rest pose, turned about M, then swung about N (M swings with the door).
+    R_M = _axis_rotation(plan.handle_axis, handle_angle)
+    R_N = _axis_rotation(plan.hinge_axis, door_angle)
+    turned_pos = plan.handle_pivot + R_M @ (plan.grasp_pos - plan.handle_pivot)
+    grasp_pos = plan.hinge_point + R_N @ (turned_pos - plan.hinge_point)
+    grasp_rot = R_N @ R_M @ plan.grasp_rot
+
+    # Before the grasp: back off along the approach axis (z6), closing in during the approach.
+    backoff = c.pregrasp_backoff_m * (1.0 - _smooth((t - e_reach) / c.approach_s))
+    grasp_pos = grasp_pos - backoff * grasp_rot[:, 2]
+
+    # Base: rigidly attached to the panel's frame during the swing (rotation about vertical N).
+    sign = jnp.sign(plan.hinge_axis[2])
+    yaw_offset = sign * door_angle
+    Rz = _axis_rotation(jnp.array([0.0, 0.0, 1.0]), yaw_offset)[:2, :2]
+    rel = plan.base_pose[:2] - plan.hinge_point[:2]
+    base_xy = plan.hinge_point[:2] + Rz @ rel
+    base_pose = jnp.concatenate([base_xy, plan.base_pose[2:] + yaw_offset])
+    perp = jnp.array([-(base_xy - plan.hinge_point[:2])[1], (base_xy - plan.hinge_point[:2])[0]])
+    base_velocity = jnp.concatenate([sign * door_rate * perp, (sign * door_rate)[None]])
+
+    gripper_open = jnp.where(t < e_appr, 1.0, 1.0 - _smooth((t - e_appr) / c.close_s))
+    joint_space = t < e_reach
+    q_joint = plan.q_start + _smooth(t / c.reach_s) * (plan.q_pregrasp - plan.q_start)
+    return ExpertTargets(grasp_pos, grasp_rot, base_pose, base_velocity, gripper_open, joint_space, q_joint)
+
+
+def world_to_frame0(pos_w, rot_w, frame0_pos, frame0_rot):
+    """Expresses a world pose in the arm's D-H frame 0."""
+    return frame0_rot.T @ (pos_w - frame0_pos), frame0_rot.T @ rot_w
+
+
+def make_plan(scene_state: dict, q_start, config: ExpertConfig = ExpertConfig(), ik: IKConfig = IKConfig()) -> ExpertPlan:
+    """Builds the plan from the scene at rest.
+
+    `scene_state` holds world-frame quantities read from the simulator: `handle_grasp` [3],
+    `handle_pivot` [3], `handle_axis` [3], `hinge_point` [3], `hinge_axis` [3],
+    `door_normal` [3] (the panel's outward normal), `base_pose` [3], `frame0_pos` [3],
+    `frame0_rot` [3, 3] (the arm's frame 0 at the start).
+    """
+    s = {k: jnp.asarray(v, dtype=jnp.float32) for k, v in scene_state.items()}
+    grasp_rot = grasp_orientation(s["door_normal"])
+    pre_pos = s["handle_grasp"] - config.pregrasp_backoff_m * grasp_rot[:, 2]
+    p0, r0 = world_to_frame0(pre_pos, grasp_rot, s["frame0_pos"], s["frame0_rot"])
+    q_start = jnp.asarray(q_start, dtype=jnp.float32)
+    # Several seeds around the start pose; keep the best (IK is local).
+    result = _multi_start_ik(p0, r0, q_start, ik)
+    return ExpertPlan(
+        grasp_pos=s["handle_grasp"],
+        grasp_rot=grasp_rot,
+        handle_pivot=s["handle_pivot"],
+        handle_axis=s["handle_axis"] / jnp.linalg.norm(s["handle_axis"]),
+        hinge_point=s["hinge_point"],
+        hinge_axis=s["hinge_axis"] / jnp.linalg.norm(s["hinge_axis"]),
+        base_pose=s["base_pose"],
+        q_start=q_start,
+        q_pregrasp=result.q,
+        pregrasp_ok=result.success,
+    )
+
+
+def _multi_start_ik(p0, r0, q_start, ik: IKConfig):
+    seeds = jnp.stack(
+        [
+            q_start,
+            q_start.at[3].add(math.pi / 2).at[5].add(-math.pi / 2),
+            q_start.at[3].add(-math.pi / 2).at[5].add(math.pi / 2),
+            q_start.at[4].multiply(-1.0),
+        ]
+    )
+    results = kinematics.batched_solve_ik(
+        jnp.broadcast_to(p0, (seeds.shape[0], 3)), jnp.broadcast_to(r0, (seeds.shape[0], 3, 3)), seeds, ARM_DH, ik
+    )
+    # Prefer successes, then the smallest joint motion from the start.
+    cost = jnp.where(results.success, 0.0, 1e3) + results.position_error_m + jnp.sum((results.q - q_start) ** 2, axis=-1) * 1e-3
+    best = jnp.argmin(cost)
+    return jax.tree_util.tree_map(lambda x: x[best], results)
+
+
+class ArmCommand(NamedTuple):
+    q_arm: jnp.ndarray  # [6] position-servo targets [rad]
+    gripper_open: jnp.ndarray  # [] 1 open, 0 closed
+    base_velocity: jnp.ndarray  # [3] base velocity command (x, y [m/s], yaw [rad/s])
+    ik_ok: jnp.ndarray  # [] bool
+
+
+def expert_command(
+    plan: ExpertPlan,
+    t,
+    q_arm,
+    base_pose,
+    frame0_pos,
+    frame0_rot,
+    config: ExpertConfig = ExpertConfig(),
+    ik: IKConfig = IKConfig(iterations=12),
+) -> ArmCommand:
+    """One control step of the expert: targets at `t`, then IK from the robot's current state.
+
+    IK runs in the arm's frame 0 as it actually is (the base may lag its target), warm-started
+    from the current joint angles, so a dozen iterations per step are enough.
+    """
+    tg = expert_targets(plan, t, config)
+    p0, r0 = world_to_frame0(tg.grasp_pos, tg.grasp_rot, frame0_pos, frame0_rot)
+    res = kinematics.solve_ik(p0, r0, q_arm, ARM_DH, ik)
+    q_cmd = jnp.where(tg.joint_space, tg.q_joint, res.q)
+    ok = tg.joint_space | (res.position_error_m < 5e-3)
+    yaw_err = jnp.arctan2(jnp.sin(tg.base_pose[2] - base_pose[2]), jnp.cos(tg.base_pose[2] - base_pose[2]))
+    err = jnp.concatenate([tg.base_pose[:2] - base_pose[:2], yaw_err[None]])
+    base_cmd = tg.base_velocity + config.base_gain * err
+    return ArmCommand(q_cmd, tg.gripper_open, base_cmd, ok)
+
+
+@dataclasses.dataclass
+class EpisodeSummary:
+    """What one scripted episode did (angles in degrees)."""
+
+    door_params: DoorParams
+    placement: Placement
+    success: bool
+    final_door_angle_deg: float
+    max_door_angle_deg: float
+    max_handle_angle_deg: float
+    sim_time_s: float
+    wall_time_s: float
+    grasp_contact_steps: int
+    collision_contact_steps: int
+    ik_failures: int
+    pregrasp_ok: bool
+    frames: list | None = None
+
+    def as_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.pop("frames")
+        return d
+
+
+def scene_state(scene: DoorScene) -> dict:
+    """The world-frame quantities `make_plan` needs, read from a CPU scene."""
+    m, d, ids = scene.model, scene.data, scene.ids
+    return {
+        "handle_grasp": d.site_xpos[ids.handle_grasp_site].copy(),
+        "handle_pivot": d.xanchor[ids.handle_jnt].copy(),
+        "handle_axis": d.xaxis[ids.handle_jnt].copy(),
+        "hinge_point": d.xanchor[ids.door_jnt].copy(),
+        "hinge_axis": d.xaxis[ids.door_jnt].copy(),
+        "door_normal": d.xmat[ids.door_panel_body].reshape(3, 3)[:, 0].copy(),
+        "base_pose": d.qpos[ids.base_qpos].copy(),
+        "frame0_pos": d.site_xpos[ids.frame0_site].copy(),
+        "frame0_rot": d.site_xmat[ids.frame0_site].reshape(3, 3).copy(),
+    }
+
+
+_jit_plan = jax.jit(make_plan, static_argnames=("config", "ik"))
+_jit_command = jax.jit(expert_command, static_argnames=("config", "ik"))
+
+
+def run_scripted_opening(
+    scene: DoorScene,
+    door_params: DoorParams = DoorParams(),
+    placement: Placement = Placement(),
+    config: ExpertConfig = ExpertConfig(),
+    target_angle_rad: float = math.radians(60.0),
+    render_fn=None,
+    render_every: int = 5,
+) -> EpisodeSummary:
+    """Runs one scripted episode in plain MuJoCo and summarizes it.
+
+    `render_fn(scene) -> frame`, if given, is called every `render_every` control steps.
+    """
+    t0 = time.perf_counter()
+    scene.reset(door_params, placement)
+    m, d, ids = scene.model, scene.data, scene.ids
+    plan = _jit_plan(scene_state(scene), d.qpos[ids.arm_qpos].copy(), config=config)
+    substeps = max(1, int(round(config.control_dt / m.opt.timestep)))
+    n_control = int(math.ceil(config.duration_s / (substeps * m.opt.timestep)))
+    travel = m.actuator_ctrlrange[ids.gripper_act, 1]
+    max_door = max_handle = 0.0
+    grasp_steps = collision_steps = ik_failures = 0
+    frames = [] if render_fn is not None else None
+    for k in range(n_control):
+        t = k * substeps * m.opt.timestep
+        cmd = _jit_command(
+            plan,
+            jnp.float32(t),
+            d.qpos[ids.arm_qpos].astype(np.float32),
+            d.qpos[ids.base_qpos].astype(np.float32),
+            d.site_xpos[ids.frame0_site].astype(np.float32),
+            d.site_xmat[ids.frame0_site].reshape(3, 3).astype(np.float32),
+            config=config,
+        )
+        d.ctrl[ids.arm_act] = np.asarray(cmd.q_arm)
+        d.ctrl[ids.gripper_act] = float(cmd.gripper_open) * travel
+        d.ctrl[ids.base_act] = np.asarray(cmd.base_velocity)
+        ik_failures += int(not bool(cmd.ik_ok))
+        scene.step(substeps)
+        max_door = max(max_door, scene.door_angle)
+        max_handle = max(max_handle, scene.handle_angle)
+        grasp_steps += int(scene.pair_contacts(ids.grasp_pairs) > 0)
+        collision_steps += int(scene.pair_contacts(ids.collision_pairs) > 0)
+        if frames is not None and k % render_every == 0:
+            frames.append(render_fn(scene))
+    final = scene.door_angle
+    return EpisodeSummary(
+        door_params=door_params,
+        placement=placement,
+        success=bool(final >= target_angle_rad),
+        final_door_angle_deg=math.degrees(final),
+        max_door_angle_deg=math.degrees(max_door),
+        max_handle_angle_deg=math.degrees(max_handle),
+        sim_time_s=n_control * substeps * float(m.opt.timestep),
+        wall_time_s=time.perf_counter() - t0,
+        grasp_contact_steps=grasp_steps,
+        collision_contact_steps=collision_steps,
+        ik_failures=ik_failures,
+        pregrasp_ok=bool(plan.pregrasp_ok),
+        frames=frames,
+    )
