@@ -184,7 +184,6 @@ def make_plan(scene_state: dict, q_start, config: ExpertConfig = ExpertConfig(),
     pre_pos = s["handle_grasp"] - config.pregrasp_backoff_m * grasp_rot[:, 2]
     p0, r0 = world_to_frame0(pre_pos, grasp_rot, s["frame0_pos"], s["frame0_rot"])
     q_start = jnp.asarray(q_start, dtype=jnp.float32)
-    # Several seeds around the start pose; keep the best (IK is local).
     result = _multi_start_ik(p0, r0, q_start, ik)
     return ExpertPlan(
         grasp_pos=s["handle_grasp"],
@@ -201,19 +200,16 @@ def make_plan(scene_state: dict, q_start, config: ExpertConfig = ExpertConfig(),
 
 
 def _multi_start_ik(p0, r0, q_start, ik: IKConfig):
-    seeds = jnp.stack(
-        [
-            q_start,
-            q_start.at[3].add(math.pi / 2).at[5].add(-math.pi / 2),
-            q_start.at[3].add(-math.pi / 2).at[5].add(math.pi / 2),
-            q_start.at[4].multiply(-1.0),
-        ]
-    )
+    # IK is local: solve from the start pose, then polish both wrist solutions of the result
+    # and keep the one with wrist roll and rotate nearest the middle of their ranges, so the
+    # handle turn (about the approach axis) has room in either direction.
+    first = kinematics.solve_ik(p0, r0, q_start, ARM_DH, ik)
+    seeds = jnp.stack([first.q, kinematics.wrist_flip(first.q)])
     results = kinematics.batched_solve_ik(
-        jnp.broadcast_to(p0, (seeds.shape[0], 3)), jnp.broadcast_to(r0, (seeds.shape[0], 3, 3)), seeds, ARM_DH, ik
+        jnp.broadcast_to(p0, (2, 3)), jnp.broadcast_to(r0, (2, 3, 3)), seeds, ARM_DH, ik
     )
-    # Prefer successes, then the smallest joint motion from the start.
-    cost = jnp.where(results.success, 0.0, 1e3) + results.position_error_m + jnp.sum((results.q - q_start) ** 2, axis=-1) * 1e-3
+    wrist_spin = results.q[:, 3] ** 2 + results.q[:, 5] ** 2
+    cost = jnp.where(results.success, 0.0, 1e3) + results.position_error_m + 0.1 * wrist_spin
     best = jnp.argmin(cost)
     return jax.tree_util.tree_map(lambda x: x[best], results)
 

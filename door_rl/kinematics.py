@@ -293,7 +293,10 @@ def solve_ik(target_pos, target_rot, q_init, dh: DHTable = ARM_DH, config: IKCon
             J = jnp.concatenate([J[:3], w * J[3:]], axis=0)
         else:
             err, J = e_pos, J[:3]
-        JJt = J @ J.T + lam2 * jnp.eye(J.shape[0], dtype=q.dtype)
+        # Levenberg-Marquardt-style damping: full damping far from the target (robust near
+        # singularities), fading as the error shrinks so the last steps converge quickly.
+        lam2_k = lam2 * jnp.minimum(1.0, jnp.dot(err, err) / config.damping**2) + 1e-10
+        JJt = J @ J.T + lam2_k * jnp.eye(J.shape[0], dtype=q.dtype)
         dq = J.T @ jnp.linalg.solve(JJt, err)
         biggest = jnp.max(jnp.abs(dq))
         dq = dq * jnp.minimum(1.0, config.max_step_rad / jnp.maximum(biggest, 1e-12))
@@ -317,3 +320,54 @@ def batched_solve_ik(target_pos, target_rot, q_init, dh: DHTable = ARM_DH, confi
     if target_rot is None:
         return jax.vmap(lambda p, q0: solve_ik(p, None, q0, dh, config))(target_pos, q_init)
     return jax.vmap(lambda p, r, q0: solve_ik(p, r, q0, dh, config))(target_pos, target_rot, q_init)
+
+
+def solve_ik_restarts(
+    target_pos, target_rot, q_init, key, num_restarts: int = 32, dh: DHTable = ARM_DH, config: IKConfig = IKConfig()
+) -> IKResult:
+    """`solve_ik` from `q_init` and from `num_restarts - 1` uniform random configurations; the best wins.
+
+    DLS is a local method: from a poor start it can stall against a joint limit or in a local
+    minimum. Restarting from random configurations inside the limits (all solved in parallel)
+    finds a solution whenever one exists; `success` is False only if every start failed.
+    """
+    if num_restarts < 1:
+        raise ValueError(f"num_restarts must be >= 1, got {num_restarts}")
+    q_init = jnp.asarray(q_init, dtype=jnp.result_type(float))
+    randoms = jax.random.uniform(
+        key, (num_restarts - 1, NUM_JOINTS), dtype=q_init.dtype, minval=dh.q_min, maxval=dh.q_max
+    )
+    # Half of the random starts get the waist angle that points the arm at the wrist centre (or
+    # directly away from it): the waist is the one joint whose solution the target nearly fixes.
+    target_pos = jnp.asarray(target_pos, q_init.dtype)
+    wrist = target_pos if target_rot is None else target_pos - dh.d_m[-1] * jnp.asarray(target_rot, q_init.dtype)[:, 2]
+    waist = jnp.arctan2(wrist[1], wrist[0]) + jnp.pi * (jnp.arange(num_restarts - 1) % 4 == 3)
+    waist = jnp.clip(jnp.arctan2(jnp.sin(waist), jnp.cos(waist)), dh.q_min[0], dh.q_max[0])
+    aimed = jnp.arange(num_restarts - 1) % 2 == 1
+    randoms = randoms.at[:, 0].set(jnp.where(aimed, waist, randoms[:, 0]))
+    seeds = jnp.concatenate([q_init[None], randoms], axis=0)
+    n = seeds.shape[0]
+    pos = jnp.broadcast_to(jnp.asarray(target_pos, q_init.dtype), (n, 3))
+    rot = None if target_rot is None else jnp.broadcast_to(jnp.asarray(target_rot, q_init.dtype), (n, 3, 3))
+    results = batched_solve_ik(pos, rot, seeds, dh, config)
+    best = _best(results, config)
+    # A spherical wrist reaches each pose twice, (q4, q5, q6) and (q4 + pi, -q5, q6 + pi); when
+    # the first stalls against a wrist limit, the other often converges.
+    flipped = wrist_flip(best.q)
+    second = solve_ik(target_pos, target_rot, flipped, dh, config)
+    both = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), best, second)
+    return _best(both, config)
+
+
+def wrist_flip(q):
+    """The other wrist solution of the same pose: (q4 + pi, -q5, q6 + pi), angles wrapped."""
+    q = jnp.asarray(q)
+    flipped = q.at[..., 3].add(jnp.pi).at[..., 4].multiply(-1.0).at[..., 5].add(jnp.pi)
+    return flipped.at[..., 3:].set(jnp.arctan2(jnp.sin(flipped[..., 3:]), jnp.cos(flipped[..., 3:])))
+
+
+def _best(results: IKResult, config: IKConfig) -> IKResult:
+    """The best of a batch of IK results: successes first, then the smallest weighted error."""
+    score = results.position_error_m + config.rotation_weight_m * results.rotation_error_rad
+    score = jnp.where(results.success, score - 1e6, score)
+    return jax.tree_util.tree_map(lambda x: x[jnp.argmin(score)], results)

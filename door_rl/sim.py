@@ -147,8 +147,7 @@ class DoorScene:
         self.ids = SceneIds.from_model(self.model)
         self.latch = latch
         self.data = mujoco.MjData(self.model)
-        self.door_params = door.DoorParams()
-        self.placement = Placement()
+        self.reset()
 
     @property
     def timestep(self) -> float:
@@ -215,3 +214,35 @@ class DoorScene:
             if c.dist < 0 and tuple(sorted((int(c.geom[0]), int(c.geom[1])))) in pair_geoms:
                 n += 1
         return n
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeRanges:
+    """Ranges of the randomized door and placement for CPU episodes (uniform draws).
+
+    Attributes:
+      handle_height_m: handle pivot height above the floor [m].
+      platform_distance_m: waist axis to door plane [m].
+      lateral_offset_m: grasp point beside the waist [m].
+      yaw_error_rad: base heading error [rad].
+      right_hinge_probability: chance of a right-hinged door.
+    """
+
+    handle_height_m: tuple[float, float] = (0.8, 1.2)
+    platform_distance_m: tuple[float, float] = (0.4, 0.8)
+    lateral_offset_m: tuple[float, float] = (-0.15, 0.15)
+    yaw_error_rad: tuple[float, float] = (-0.15, 0.15)
+    right_hinge_probability: float = 0.5
+
+    def sample(self, rng: np.random.Generator) -> tuple[door.DoorParams, Placement]:
+        u = lambda r: float(rng.uniform(r[0], r[1]))
+        door_params = door.DoorParams(
+            hinge_side="right" if rng.uniform() < self.right_hinge_probability else "left",
+            handle_height_m=u(self.handle_height_m),
+        )
+        placement = Placement(
+            platform_distance_m=u(self.platform_distance_m),
+            lateral_offset_m=u(self.lateral_offset_m),
+            yaw_error_rad=u(self.yaw_error_rad),
+        )
+        return door_params, placement

@@ -1,0 +1,37 @@
+"""Executes every notebook under notebooks/ in small mode; a failing cell fails the test."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import nbformat
+import pytest
+from nbclient import NotebookClient
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+NOTEBOOKS_DIR = REPO_ROOT / "notebooks"
+NOTEBOOKS = sorted(NOTEBOOKS_DIR.glob("*.ipynb"))
+
+
+def test_notebooks_exist():
+    # An empty parameter list would make pytest skip the test below silently.
+    assert NOTEBOOKS, f"no notebooks found in {NOTEBOOKS_DIR}"
+
+
+@pytest.mark.parametrize("notebook", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
+def test_notebook_runs(notebook: Path, monkeypatch: pytest.MonkeyPatch):
+    # The kernel inherits this process's environment: small mode, and door_rl importable
+    # from the checkout even when pytest was not started with PYTHONPATH set.
+    monkeypatch.setenv("DOOR_RL_SMALL", "1")
+    pythonpath = os.environ.get("PYTHONPATH")
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(REPO_ROOT), pythonpath])))
+
+    nb = nbformat.read(notebook, as_version=4)
+    client = NotebookClient(
+        nb,
+        timeout=600,
+        kernel_name="python3",
+        resources={"metadata": {"path": str(NOTEBOOKS_DIR)}},
+    )
+    client.execute()  # raises nbclient.exceptions.CellExecutionError on a failing cell
