@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import nbformat
@@ -21,11 +20,8 @@ def test_notebooks_exist():
 
 @pytest.mark.parametrize("notebook", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
 def test_notebook_runs(notebook: Path, monkeypatch: pytest.MonkeyPatch):
-    # The kernel inherits this process's environment: small mode, and door_rl importable
-    # from the checkout even when pytest was not started with PYTHONPATH set.
+    # The kernel inherits this process's environment (and so its door_rl): small mode.
     monkeypatch.setenv("DOOR_RL_SMALL", "1")
-    pythonpath = os.environ.get("PYTHONPATH")
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(REPO_ROOT), pythonpath])))
 
     nb = nbformat.read(notebook, as_version=4)
     client = NotebookClient(

@@ -16,8 +16,8 @@ listed below (every geom has contype = conaffinity = 0), since MJX pays for each
   </worldbody>
   <contact>
     <!-- grasp: fingers and palm on the lever -->
-    <pair name="grasp_left" geom1="finger_left_pad" geom2="handle_lever" condim="3" friction="1.5 1.5 0.005 0.0001 0.0001"/>
-    <pair name="grasp_right" geom1="finger_right_pad" geom2="handle_lever" condim="3" friction="1.5 1.5 0.005 0.0001 0.0001"/>
+    <pair name="grasp_left" geom1="finger_left_pad" geom2="handle_lever" condim="3" friction="1.5 1.5 0.005 0.0001 0.0001" solref="0.01 1" solimp="0.95 0.99 0.001 0.5 2"/>
+    <pair name="grasp_right" geom1="finger_right_pad" geom2="handle_lever" condim="3" friction="1.5 1.5 0.005 0.0001 0.0001" solref="0.01 1" solimp="0.95 0.99 0.001 0.5 2"/>
     <pair name="palm_handle" geom1="gripper_palm" geom2="handle_lever" condim="3"/>
     <!-- gripper and arm against the panel (the collision penalty reads these) -->
     <pair name="palm_panel" geom1="gripper_palm" geom2="door_panel_geom" condim="3"/>
