@@ -27,6 +27,16 @@ DOOR_BODIES = ("door_root", "door_panel", "handle")
 HANDLE_BODY = "handle"
 DOOR_HINGE = "door_hinge"
 HANDLE_HINGE = "handle_hinge"
+PANEL_BODY = "door_panel"
+NOMINAL_WIDTH_M = 0.85  # the panel of xml/door.xml
+
+# How a change of width dW moves things along the door's y (multiples of dW): the latch-side
+# jamb, wall and bolt and the handle move with the latch edge, the panel and header grow about
+# their centres.
+_WIDTH_SHIFT_GEOMS = {"door_frame_latch_post": 1.0, "wall_latch_side": 1.0, "door_latch_bolt": 1.0,
+                      "door_panel_geom": 0.5, "door_frame_header": 0.5}
+_WIDTH_GROW_GEOMS = {"door_panel_geom": 0.5, "door_frame_header": 0.5}
+_WIDTH_SHIFT_BODIES = {"handle": 1.0}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,12 +46,14 @@ class DoorParams:
     Attributes:
       hinge_side: "left" or "right": where the hinge is seen from the robot facing the door.
       handle_height_m: height of the handle's pivot above the floor, in [0.7, 1.3] m.
+      door_width_m: width of the panel, in [0.7, 1.0] m (the handle stays 7 cm from its edge).
       door_damping: damping of the panel hinge, in [0, 50] N·m·s/rad.
       handle_stiffness: spring stiffness of the handle hinge, in [0.2, 10] N·m/rad.
     """
 
     hinge_side: str = "left"
     handle_height_m: float = 1.0
+    door_width_m: float = NOMINAL_WIDTH_M
     door_damping: float = 3.0
     handle_stiffness: float = 1.5
 
@@ -49,6 +61,7 @@ class DoorParams:
         if self.hinge_side not in HINGE_SIDES:
             raise ValueError(f"DoorParams.hinge_side must be one of {HINGE_SIDES}, got {self.hinge_side!r}")
         _check_range("DoorParams.handle_height_m", self.handle_height_m, 0.7, 1.3)
+        _check_range("DoorParams.door_width_m", self.door_width_m, 0.7, 1.0)
         _check_range("DoorParams.door_damping", self.door_damping, 0.0, 50.0)
         _check_range("DoorParams.handle_stiffness", self.handle_stiffness, 0.2, 10.0)
 
@@ -112,6 +125,8 @@ class DoorLayout:
     site_ids: np.ndarray
     joint_ids: np.ndarray
     handle_body_id: int
+    panel_body_id: int
+    panel_mass: float
     door_dof: int
     handle_dof: int
     handle_jnt: int
@@ -124,6 +139,11 @@ class DoorLayout:
     site_pos: np.ndarray
     site_quat: np.ndarray
     jnt_axis: np.ndarray
+    geom_size: np.ndarray
+    geom_shift_dw: np.ndarray  # [n_geoms] y shift per metre of extra width
+    geom_grow_dw: np.ndarray  # [n_geoms] y half-size growth per metre of extra width
+    body_shift_dw: np.ndarray  # [n_bodies]
+    panel_row: int  # row of the panel body in body_ids
 
     @classmethod
     def from_model(cls, model: mujoco.MjModel) -> "DoorLayout":
@@ -139,12 +159,17 @@ class DoorLayout:
         joint_ids = np.nonzero(np.isin(model.jnt_bodyid, door_bodies))[0]
         door_jnt = model.joint(DOOR_HINGE).id
         handle_jnt = model.joint(HANDLE_HINGE).id
+        geom_names = [model.geom(int(g)).name for g in geom_ids]
+        body_names = [model.body(int(b)).name for b in inner]
+        panel = model.body(PANEL_BODY).id
         return cls(
             body_ids=inner,
             geom_ids=geom_ids,
             site_ids=site_ids,
             joint_ids=joint_ids,
             handle_body_id=model.body(HANDLE_BODY).id,
+            panel_body_id=panel,
+            panel_mass=float(model.body_mass[panel]),
             door_dof=int(model.jnt_dofadr[door_jnt]),
             handle_dof=int(model.jnt_dofadr[handle_jnt]),
             handle_jnt=int(handle_jnt),
@@ -157,6 +182,11 @@ class DoorLayout:
             site_pos=model.site_pos[site_ids].copy(),
             site_quat=model.site_quat[site_ids].copy(),
             jnt_axis=model.jnt_axis[joint_ids].copy(),
+            geom_size=model.geom_size[geom_ids].copy(),
+            geom_shift_dw=np.array([_WIDTH_SHIFT_GEOMS.get(n, 0.0) for n in geom_names]),
+            geom_grow_dw=np.array([_WIDTH_GROW_GEOMS.get(n, 0.0) for n in geom_names]),
+            body_shift_dw=np.array([_WIDTH_SHIFT_BODIES.get(n, 0.0) for n in body_names]),
+            panel_row=int(np.nonzero(inner == panel)[0][0]),
         )
 
 
@@ -165,29 +195,46 @@ _MIRROR_QUAT = np.array([1.0, -1.0, 1.0, -1.0])
 _MIRROR_AXIS = np.array([-1.0, 1.0, -1.0])
 
 
-def door_model_fields(layout: DoorLayout, mirror, handle_height_m, door_damping, handle_stiffness) -> dict:
+def door_model_fields(layout: DoorLayout, mirror, handle_height_m, door_width_m, door_damping, handle_stiffness) -> dict:
     """New values of the door's model fields, indexed like the `layout` id arrays.
 
     `mirror` is 1 for a right-hinged door and 0 for a left one (a number, so it can be traced);
     the other arguments are as in `DoorParams`. Returns a dict from MuJoCo field name to the
-    values for the rows `layout.<kind>_ids` (and `dof_damping` / `jnt_stiffness` scalars).
+    values for the rows `layout.<kind>_ids`, plus the panel's inertia and the two scalars.
+    Only broadcasting arithmetic is used, so numpy and (traced) jax inputs both work.
     """
     def flip(x, pattern):
         # 1 where not mirrored, `pattern` where mirrored; arithmetic keeps this traceable.
         return x * (1.0 + mirror * (pattern - 1.0))
 
+    y = np.array([0.0, 1.0, 0.0])
+    z = np.array([0.0, 0.0, 1.0])
+    dw = door_width_m - NOMINAL_WIDTH_M
     is_handle = (layout.body_ids == layout.handle_body_id)[:, None]
-    body_pos = layout.body_pos + is_handle * (np.array([0.0, 0.0, 1.0]) * (handle_height_m - layout.body_pos[:, 2:3]))
+    body_pos = layout.body_pos + is_handle * z * (handle_height_m - layout.body_pos[:, 2:3])
+    body_pos = body_pos + layout.body_shift_dw[:, None] * y * dw
+    is_panel = (np.arange(len(layout.body_ids)) == layout.panel_row)[:, None]
+    body_ipos = layout.body_ipos + is_panel * y * (0.5 * dw)
+    geom_pos = layout.geom_pos + layout.geom_shift_dw[:, None] * y * dw
+    geom_size = layout.geom_size + layout.geom_grow_dw[:, None] * y * dw
+    # The panel is a uniform box: its principal moments follow from its half-sizes.
+    hx, hy, hz = 0.02, 0.5 * door_width_m, 1.0
+    m = layout.panel_mass
+    panel_inertia = (m / 3.0) * np.array([1.0, 0.0, 0.0]) * (hy * hy + hz * hz) + (m / 3.0) * np.array(
+        [0.0, 1.0, 0.0]
+    ) * (hx * hx + hz * hz) + (m / 3.0) * z * (hx * hx + hy * hy)
     return {
         "body_pos": flip(body_pos, _MIRROR_POS),
         "body_quat": flip(layout.body_quat, _MIRROR_QUAT),
-        "body_ipos": flip(layout.body_ipos, _MIRROR_POS),
+        "body_ipos": flip(body_ipos, _MIRROR_POS),
         "body_iquat": flip(layout.body_iquat, _MIRROR_QUAT),
-        "geom_pos": flip(layout.geom_pos, _MIRROR_POS),
+        "geom_pos": flip(geom_pos, _MIRROR_POS),
         "geom_quat": flip(layout.geom_quat, _MIRROR_QUAT),
+        "geom_size": geom_size,
         "site_pos": flip(layout.site_pos, _MIRROR_POS),
         "site_quat": flip(layout.site_quat, _MIRROR_QUAT),
         "jnt_axis": flip(layout.jnt_axis, _MIRROR_AXIS),
+        "panel_inertia": panel_inertia,
         "door_damping": door_damping,
         "handle_stiffness": handle_stiffness,
     }
@@ -199,6 +246,7 @@ def apply_door_params(model: mujoco.MjModel, layout: DoorLayout, params: DoorPar
         layout,
         mirror=1.0 if params.hinge_side == "right" else 0.0,
         handle_height_m=params.handle_height_m,
+        door_width_m=params.door_width_m,
         door_damping=params.door_damping,
         handle_stiffness=params.handle_stiffness,
     )
@@ -208,6 +256,14 @@ def apply_door_params(model: mujoco.MjModel, layout: DoorLayout, params: DoorPar
     model.body_iquat[layout.body_ids] = f["body_iquat"]
     model.geom_pos[layout.geom_ids] = f["geom_pos"]
     model.geom_quat[layout.geom_ids] = f["geom_quat"]
+    model.geom_size[layout.geom_ids] = f["geom_size"]
+    # Bounding radii of the boxes (used by collision culling) follow their sizes.
+    model.geom_rbound[layout.geom_ids] = np.linalg.norm(f["geom_size"], axis=-1) * (
+        model.geom_type[layout.geom_ids] == mujoco.mjtGeom.mjGEOM_BOX
+    ) + model.geom_rbound[layout.geom_ids] * (model.geom_type[layout.geom_ids] != mujoco.mjtGeom.mjGEOM_BOX)
+    boxes = layout.geom_ids[model.geom_type[layout.geom_ids] == mujoco.mjtGeom.mjGEOM_BOX]
+    model.geom_aabb[boxes, 3:] = model.geom_size[boxes]
+    model.body_inertia[layout.panel_body_id] = f["panel_inertia"]
     model.site_pos[layout.site_ids] = f["site_pos"]
     model.site_quat[layout.site_ids] = f["site_quat"]
     model.jnt_axis[layout.joint_ids] = f["jnt_axis"]
