@@ -120,22 +120,23 @@ class Placement:
         door._check_range("Placement.yaw_error_rad", self.yaw_error_rad, -0.5, 0.5)
 
 
-def door_root_pose(waist_xy, grasp_local_y, placement: Placement):
+def door_root_pose(waist_xy, grasp_local_y, distance_m, lateral_m, yaw_error_rad, xp=np):
     """World position [3] and quaternion [4] of the door frame for a robot at its zero base pose.
 
     The door frame's +x (its outward normal) points back at the robot, rotated by the yaw error;
-    the waist lies `platform_distance_m` in front of the door plane and the grasp point
-    `lateral_offset_m` to its left.
+    the waist lies `distance_m` in front of the door plane and the grasp point `lateral_m` to
+    its left. `xp` is numpy or jax.numpy (the MJX envs place the door per world with it).
     """
-    yaw = math.pi + placement.yaw_error_rad
-    c, s = math.cos(yaw), math.sin(yaw)
+    yaw = xp.pi + yaw_error_rad
+    c, s = xp.cos(yaw), xp.sin(yaw)
     # Waist in door coordinates: out along +x by the distance, beside the grasp point along y.
     # The door's +y is the robot's -y rotated by the yaw error, hence the sign on the offset.
-    waist_in_door = np.array([placement.platform_distance_m, grasp_local_y + placement.lateral_offset_m])
-    rot = np.array([[c, -s], [s, c]])
-    root_xy = np.asarray(waist_xy) - rot @ waist_in_door
-    quat = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
-    return np.array([root_xy[0], root_xy[1], 0.0]), quat
+    wx, wy = distance_m, grasp_local_y + lateral_m
+    root_x = waist_xy[0] - (c * wx - s * wy)
+    root_y = waist_xy[1] - (s * wx + c * wy)
+    pos = xp.stack([root_x, root_y, xp.zeros_like(root_x)])
+    quat = xp.stack([xp.cos(yaw / 2), xp.zeros_like(yaw), xp.zeros_like(yaw), xp.sin(yaw / 2)])
+    return pos, quat
 
 
 class DoorScene:
@@ -171,7 +172,9 @@ class DoorScene:
         d.qpos[ids.finger_qpos] = m.jnt_range[m.actuator_trnid[ids.gripper_act, 0], 1]
         d.ctrl[ids.gripper_act] = d.qpos[ids.finger_qpos[0]]
         waist_xy = m.body("arm_mount").pos[:2]  # base at its zero pose: base frame = world
-        pos, quat = door_root_pose(waist_xy, self.grasp_local_y(), placement)
+        pos, quat = door_root_pose(
+            waist_xy, self.grasp_local_y(), placement.platform_distance_m, placement.lateral_offset_m, placement.yaw_error_rad
+        )
         d.mocap_pos[ids.door_mocap] = pos
         d.mocap_quat[ids.door_mocap] = quat
         mujoco.mj_forward(m, d)

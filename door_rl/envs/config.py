@@ -1,0 +1,150 @@
+"""Configuration of the door environments.
+
+Two kinds of settings:
+- `EnvConfig` (a frozen dataclass): structure that shapes the compiled program (physics
+  implementation, control rate, episode length, which reward mode). Changing it recompiles.
+- `Randomization` and `RewardScales` (pytrees of arrays): quantities that can be changed between
+  calls of a jitted function without recompiling (pass them as arguments; the auto-reset wrapper
+  keeps the ranges in `state.info`, so a curriculum can edit them in place).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+from flax import struct
+
+IMPLS = ("jax", "warp")
+
+
+def _check(name: str, value, lo: float, hi: float) -> None:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} must be a number in [{lo:g}, {hi:g}], got {value!r}") from err
+    if not (lo <= v <= hi):
+        raise ValueError(f"{name} must be in [{lo:g}, {hi:g}], got {v:g}")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Static settings of a door environment.
+
+    Attributes:
+      impl: MJX implementation, "warp" (MuJoCo Warp; much faster, and compiles quickly on CPU
+        too) or "jax" (pure XLA).
+      control_dt_s: seconds per environment step; a whole number of 4 ms physics steps.
+      episode_length: environment steps per episode before truncation.
+      sparse_reward: if True the reward is R_t (success bonus) minus R_c (collision penalty)
+        only, the setting goal relabelling is meant for.
+      success_distance_m: DoorReach succeeds when the grasp point is this close to the target
+        with the fingers closed on the handle.
+      door_target_rad: DoorOpen succeeds when the door is open this far.
+      joint_step_rad: the largest change of each arm joint's target per step (action ±1).
+      base_speed: DoorOpen's base velocity at action ±1: x, y [m/s] (base frame), yaw [rad/s].
+      terminate_on_success: end the episode when the task succeeds.
+      naconmax, njmax: contact and constraint buffer sizes per world for impl="warp".
+    """
+
+    impl: str = "warp"
+    control_dt_s: float = 0.02
+    episode_length: int = 200
+    sparse_reward: bool = False
+    success_distance_m: float = 0.02
+    door_target_rad: float = math.radians(60.0)
+    joint_step_rad: tuple[float, ...] = (0.04, 0.04, 0.04, 0.08, 0.08, 0.08)
+    base_speed: tuple[float, float, float] = (0.5, 0.5, 1.0)
+    terminate_on_success: bool = True
+    naconmax: int = 24
+    njmax: int = 96
+
+    def __post_init__(self):
+        if self.impl not in IMPLS:
+            raise ValueError(f"EnvConfig.impl must be one of {IMPLS}, got {self.impl!r}")
+        _check("EnvConfig.control_dt_s", self.control_dt_s, 0.004, 0.2)
+        if abs(self.control_dt_s / 0.004 - round(self.control_dt_s / 0.004)) > 1e-6:
+            raise ValueError(
+                f"EnvConfig.control_dt_s must be a whole number of 0.004 s physics steps, got {self.control_dt_s:g}"
+            )
+        if not (isinstance(self.episode_length, int) and 1 <= self.episode_length <= 100_000):
+            raise ValueError(f"EnvConfig.episode_length must be an integer in [1, 100000], got {self.episode_length!r}")
+        _check("EnvConfig.success_distance_m", self.success_distance_m, 1e-4, 0.2)
+        _check("EnvConfig.door_target_rad", self.door_target_rad, 0.05, math.radians(95.0))
+        if len(self.joint_step_rad) != 6:
+            raise ValueError(f"EnvConfig.joint_step_rad must have 6 values, got {len(self.joint_step_rad)}")
+        for i, v in enumerate(self.joint_step_rad):
+            _check(f"EnvConfig.joint_step_rad[{i}]", v, 1e-4, 0.5)
+        if len(self.base_speed) != 3:
+            raise ValueError(f"EnvConfig.base_speed must have 3 values, got {len(self.base_speed)}")
+        for i, v in enumerate(self.base_speed):
+            _check(f"EnvConfig.base_speed[{i}]", v, 0.0, 2.0)
+
+    @property
+    def n_substeps(self) -> int:
+        return int(round(self.control_dt_s / 0.004))
+
+
+@struct.dataclass
+class Randomization:
+    """Per-episode ranges (uniform draws, [lo, hi]); a pytree, changeable without recompiling.
+
+    Lengths in m, angles in rad, damping in N·m·s/rad, stiffness in N·m/rad.
+    """
+
+    right_hinge_probability: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.5))
+    handle_height_m: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([0.85, 1.15]))
+    door_width_m: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([0.75, 0.95]))
+    platform_distance_m: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([0.4, 0.8]))
+    lateral_offset_m: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([-0.15, 0.15]))
+    yaw_error_rad: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([-0.15, 0.15]))
+    door_damping: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([1.0, 6.0]))
+    handle_stiffness: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([1.0, 2.5]))
+    grasp_friction: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([1.0, 1.8]))
+
+
+# Limits each range must stay inside (what the models and the placement geometry support).
+RANDOMIZATION_LIMITS = {
+    "handle_height_m": (0.7, 1.3),
+    "door_width_m": (0.7, 1.0),
+    "platform_distance_m": (0.3, 1.0),
+    "lateral_offset_m": (-0.4, 0.4),
+    "yaw_error_rad": (-0.5, 0.5),
+    "door_damping": (0.0, 50.0),
+    "handle_stiffness": (0.2, 10.0),
+    "grasp_friction": (0.1, 3.0),
+}
+
+
+def check_randomization(r: Randomization) -> None:
+    """Raises ValueError naming the field if a range is malformed or outside what is supported."""
+    import numpy as np
+
+    p = float(np.asarray(r.right_hinge_probability))
+    _check("Randomization.right_hinge_probability", p, 0.0, 1.0)
+    for name, (lo_lim, hi_lim) in RANDOMIZATION_LIMITS.items():
+        value = np.asarray(getattr(r, name), dtype=np.float64)
+        if value.shape != (2,):
+            raise ValueError(f"Randomization.{name} must be a [lo, hi] pair, got shape {value.shape}")
+        lo, hi = value
+        if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi):
+            raise ValueError(f"Randomization.{name} must satisfy lo <= hi (finite), got [{lo:g}, {hi:g}]")
+        if lo < lo_lim or hi > hi_lim:
+            raise ValueError(
+                f"Randomization.{name} must lie within [{lo_lim:g}, {hi_lim:g}], got [{lo:g}, {hi:g}]"
+            )
+
+
+@struct.dataclass
+class RewardScales:
+    """Weights of the named reward terms (a pytree, changeable without recompiling).
+
+    reward = distance·R_d + action·R_a + motion·R_m + task·R_t - collision·R_c; see docs/rewards.md.
+    """
+
+    distance: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(-1.0))  # ω of eq. (7) [1/m]
+    action: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.1))
+    motion: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.05))
+    task: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(10.0))
+    collision: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(1.0))

@@ -1,0 +1,370 @@
+"""The MJX door environments (Brax `Env` / `State` API), shared by DoorReach and DoorOpen.
+
+One world's episode: a door drawn from `Randomization` is built by overwriting a few MuJoCo
+model fields (kept in `state.info["door"]`, so every world has its own door and the model is
+rebuilt per world inside `step`), placed in front of the robot through the door's mocap pose,
+and stepped `n_substeps` physics steps per action with the latch torque recomputed every physics
+step. `reset` and `step` are pure functions of their inputs; vmap them over worlds.
+
+The raw environment ends an episode only on termination (success or a non-finite physics
+state); episode length, truncation and auto-reset are `wrappers.EpisodeAutoReset`'s job, and
+Brax's own wrappers (`brax.envs.wrappers.training`) can be used instead.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs.base import Env, State
+from mujoco import mjx
+
+from door_rl import assets, door
+from door_rl.envs import observation, rewards
+from door_rl.envs.config import EnvConfig, Randomization, RewardScales, check_randomization
+from door_rl.kinematics import ARM_DH, JOINT_NAMES
+from door_rl.sim import BASE_JOINTS, Q_HOME, door_root_pose
+
+# Points on the arm (body origins, or a point between two) checked against the panel for the
+# collision penalty, with the radius of the link around them [m].
+_ARM_PROBE_BODIES = ("link3", "link5", "gripper")
+_ARM_PROBE_RADIUS_M = 0.05
+_GRIPPER_PALM_OFFSET_M = np.array([0.0, 0.0, -0.06])
+
+
+def build_model(mobile_base: bool) -> mujoco.MjModel:
+    """The scene, with the base's planar joints removed (welded in place) unless `mobile_base`.
+
+    A welded base makes the kinematic tree three joints shallower, which MJX's cost depends on.
+    """
+    spec = mujoco.MjSpec.from_file(str(assets.xml_path(assets.SCENE_XML)))
+    if not mobile_base:
+        for name in BASE_JOINTS:
+            spec.delete(spec.joint(name))
+            spec.delete(spec.actuator(name))
+    return spec.compile()
+
+
+class DoorEnv(Env):
+    """Common machinery of the door tasks; subclasses define the observation, reward and success."""
+
+    mobile_base: bool = False
+    layout_fields: tuple = observation.REACH_FIELDS
+
+    def __init__(
+        self,
+        config: EnvConfig = EnvConfig(),
+        randomization: Randomization | None = None,
+        reward_scales: RewardScales | None = None,
+    ):
+        self.config = config
+        self.randomization = randomization if randomization is not None else Randomization()
+        check_randomization(self.randomization)
+        self.reward_scales = reward_scales if reward_scales is not None else RewardScales()
+        self.mj_model = build_model(self.mobile_base)
+        self.door_layout = door.DoorLayout.from_model(self.mj_model)
+        self.obs_layout = observation.ObservationLayout(self.layout_fields)
+        self.latch = door.LatchParams()
+        m = self.mj_model
+        if config.impl == "warp":
+            self.mjx_model = mjx.put_model(m, impl="warp")
+        else:
+            self.mjx_model = mjx.put_model(m, impl="jax")
+        self._ids(m)
+
+    # ----------------------------------------------------------------- construction helpers
+    def _ids(self, m: mujoco.MjModel) -> None:
+        """Addresses looked up once by name, as numpy ints (never inside jit)."""
+        jid = lambda n: m.joint(n).id
+        self.arm_qpos = np.array([m.jnt_qposadr[jid(n)] for n in JOINT_NAMES])
+        self.arm_dof = np.array([m.jnt_dofadr[jid(n)] for n in JOINT_NAMES])
+        self.arm_act = np.array([m.actuator(n).id for n in JOINT_NAMES])
+        self.gripper_act = m.actuator("gripper").id
+        self.finger_qpos = np.array([m.jnt_qposadr[jid(n)] for n in ("finger_left", "finger_right")])
+        self.door_qpos = int(m.jnt_qposadr[jid(door.DOOR_HINGE)])
+        self.door_dof = int(m.jnt_dofadr[jid(door.DOOR_HINGE)])
+        self.handle_qpos = int(m.jnt_qposadr[jid(door.HANDLE_HINGE)])
+        self.handle_dof = int(m.jnt_dofadr[jid(door.HANDLE_HINGE)])
+        self.grasp_site = m.site("grasp_site").id
+        self.frame0_site = m.site("arm_frame0").id
+        self.handle_grasp_site = m.site("handle_grasp").id
+        self.handle_pivot_site = m.site("handle_pivot").id
+        self.lever_geom = m.geom("handle_lever").id
+        self.panel_geom = m.geom("door_panel_geom").id
+        self.door_mocap = int(m.body_mocapid[m.body("door_root").id])
+        self.grasp_pairs = np.array([m.pair(n).id for n in ("grasp_left", "grasp_right")])
+        self.probe_bodies = np.array([m.body(n).id for n in _ARM_PROBE_BODIES])
+        self.gripper_body = m.body("gripper").id
+        self.q_lo = jnp.asarray(ARM_DH.q_min_rad)
+        self.q_hi = jnp.asarray(ARM_DH.q_max_rad)
+        self.finger_travel_m = float(m.actuator_ctrlrange[self.gripper_act, 1])
+        self.lever_radius_m = float(m.geom_size[self.lever_geom, 0])
+        self.lever_half_length_m = float(m.geom_size[self.lever_geom, 1])
+        self.waist_xy = np.asarray(m.body("arm_mount").pos[:2])
+        self.frame0_pos = jnp.asarray(m.body("arm_mount").pos)  # base welded at the origin
+        if self.mobile_base:
+            self.base_qpos = np.array([m.jnt_qposadr[jid(n)] for n in BASE_JOINTS])
+            self.base_dof = np.array([m.jnt_dofadr[jid(n)] for n in BASE_JOINTS])
+            self.base_act = np.array([m.actuator(n).id for n in BASE_JOINTS])
+
+    # ----------------------------------------------------------------- Brax Env interface
+    @property
+    def action_size(self) -> int:
+        return 10 if self.mobile_base else 7
+
+    @property
+    def observation_size(self) -> int:
+        return self.obs_layout.size
+
+    @property
+    def backend(self) -> str:
+        return f"mjx-{self.config.impl}"
+
+    @property
+    def dt(self) -> float:
+        return self.config.control_dt_s
+
+    def reset(self, rng: jax.Array) -> State:
+        return self.reset_with(rng, self.randomization)
+
+    def reset_with(self, rng: jax.Array, randomization: Randomization) -> State:
+        """`reset` with the randomization ranges as an argument (traceable: no recompile to change them)."""
+        rng, k_door, k_arm = jax.random.split(rng, 3)
+        params = sample_door(k_door, randomization)
+        fields = self._door_fields(params)
+        model = self._world_model(fields)
+        mj = self.mj_model
+        q_arm = jnp.asarray(Q_HOME) + jax.random.uniform(k_arm, (6,), minval=-0.05, maxval=0.05)
+        data = mjx.make_data(mj, impl=self.config.impl, naconmax=self.config.naconmax, njmax=self.config.njmax) \
+            if self.config.impl == "warp" else mjx.make_data(self.mjx_model)
+        qpos = jnp.asarray(mj.qpos0).at[self.arm_qpos].set(q_arm)
+        qpos = qpos.at[self.finger_qpos].set(self.finger_travel_m)
+        ctrl = jnp.zeros(mj.nu).at[self.arm_act].set(q_arm).at[self.gripper_act].set(self.finger_travel_m)
+        grasp_local_y = fields["body_pos"][self._handle_row, 1] + fields["site_pos"][self._grasp_site_row, 1]
+        root_pos, root_quat = door_root_pose(
+            self.waist_xy, grasp_local_y, params["platform_distance_m"], params["lateral_offset_m"], params["yaw_error_rad"], xp=jnp
+        )
+        data = data.replace(
+            qpos=qpos,
+            ctrl=ctrl,
+            mocap_pos=data.mocap_pos.at[self.door_mocap].set(root_pos),
+            mocap_quat=data.mocap_quat.at[self.door_mocap].set(root_quat),
+        )
+        data = mjx.forward(model, data)
+        info = {
+            "rng": rng,
+            "door": fields,
+            "door_params": params,
+            "q_target": q_arm,
+            "prev_action": jnp.zeros(self.action_size),
+        }
+        info.update(self._goal_info(data, info))
+        obs = self._observe(data, info)
+        terms = self._reward_terms(data, info, jnp.zeros(self.action_size), q_arm)
+        metrics = self._metrics(terms, jnp.zeros(()), jnp.zeros(()))
+        return State(data, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        if action.shape != (self.action_size,):
+            raise ValueError(
+                f"action must have shape ({self.action_size},) per world (values in [-1, 1]), got {action.shape}"
+            )
+        # Documented clip: non-finite entries count as 0 (no motion), the rest is clipped to [-1, 1].
+        bad_action = jnp.any(~jnp.isfinite(action))
+        action = jnp.clip(jnp.where(jnp.isfinite(action), action, 0.0), -1.0, 1.0)
+        info = dict(state.info)
+        model = self._world_model(info["door"])
+        data = state.pipeline_state
+        q_target = jnp.clip(info["q_target"] + action[:6] * jnp.asarray(self.config.joint_step_rad), self.q_lo, self.q_hi)
+        ctrl = data.ctrl.at[self.arm_act].set(q_target)
+        ctrl = ctrl.at[self.gripper_act].set(0.5 * (action[6] + 1.0) * self.finger_travel_m)
+        if self.mobile_base:
+            yaw = data.qpos[self.base_qpos[2]]
+            v = action[7:10] * jnp.asarray(self.config.base_speed)
+            c, s = jnp.cos(yaw), jnp.sin(yaw)
+            ctrl = ctrl.at[self.base_act].set(jnp.stack([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]]))
+        data = data.replace(ctrl=ctrl)
+
+        def physics_step(_, d):
+            tau = door.latch_torque(d.qpos[self.door_qpos], d.qvel[self.door_dof], d.qpos[self.handle_qpos], self.latch)
+            d = d.replace(qfrc_applied=d.qfrc_applied.at[self.door_dof].set(tau))
+            return mjx.step(model, d)
+
+        data = jax.lax.fori_loop(0, self.config.n_substeps, physics_step, data)
+
+        # A non-finite physics state ends this world's episode and never reaches the observation.
+        finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+        info["q_target"] = q_target
+        info.update(self._goal_info(data, info))
+        terms = self._reward_terms(data, info, action, state.info["q_target"])
+        info["prev_action"] = action
+        reward, success = self._reward(terms, info)
+        obs = self._observe(data, info)
+        obs = jnp.where(finite, jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0), jnp.zeros_like(obs))
+        reward = jnp.where(finite, reward, 0.0)
+        done = jnp.where(finite, success * self.config.terminate_on_success, 1.0).astype(jnp.float32)
+        metrics = self._metrics(terms, 1.0 - finite, bad_action.astype(jnp.float32))
+        return state.replace(pipeline_state=data, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
+
+    # ----------------------------------------------------------------- per-world door model
+    @functools.cached_property
+    def _handle_row(self) -> int:
+        return int(np.nonzero(self.door_layout.body_ids == self.door_layout.handle_body_id)[0][0])
+
+    @functools.cached_property
+    def _grasp_site_row(self) -> int:
+        return int(np.nonzero(self.door_layout.site_ids == self.handle_grasp_site)[0][0])
+
+    def _door_fields(self, params) -> dict:
+        f = door.door_model_fields(
+            self.door_layout,
+            mirror=params["mirror"],
+            handle_height_m=params["handle_height_m"],
+            door_width_m=params["door_width_m"],
+            door_damping=params["door_damping"],
+            handle_stiffness=params["handle_stiffness"],
+        )
+        f = {k: jnp.asarray(v, dtype=jnp.float32) for k, v in f.items()}
+        f["grasp_friction"] = jnp.asarray(params["grasp_friction"], jnp.float32)
+        return f
+
+    def _world_model(self, f: dict):
+        """This world's model: the shared one with the door's fields overwritten."""
+        L, mx = self.door_layout, self.mjx_model
+        mu = f["grasp_friction"]
+        friction = jnp.stack([mu, mu, 0.005, 1e-4, 1e-4])
+        return mx.replace(
+            body_pos=mx.body_pos.at[L.body_ids].set(f["body_pos"]),
+            body_quat=mx.body_quat.at[L.body_ids].set(f["body_quat"]),
+            body_ipos=mx.body_ipos.at[L.body_ids].set(f["body_ipos"]),
+            body_iquat=mx.body_iquat.at[L.body_ids].set(f["body_iquat"]),
+            body_inertia=mx.body_inertia.at[L.panel_body_id].set(f["panel_inertia"]),
+            geom_pos=mx.geom_pos.at[L.geom_ids].set(f["geom_pos"]),
+            geom_quat=mx.geom_quat.at[L.geom_ids].set(f["geom_quat"]),
+            geom_size=mx.geom_size.at[L.geom_ids].set(f["geom_size"]),
+            site_pos=mx.site_pos.at[L.site_ids].set(f["site_pos"]),
+            site_quat=mx.site_quat.at[L.site_ids].set(f["site_quat"]),
+            jnt_axis=mx.jnt_axis.at[L.joint_ids].set(f["jnt_axis"]),
+            dof_damping=mx.dof_damping.at[L.door_dof].set(f["door_damping"]),
+            jnt_stiffness=mx.jnt_stiffness.at[L.handle_jnt].set(f["handle_stiffness"]),
+            pair_friction=mx.pair_friction.at[self.grasp_pairs].set(friction),
+        )
+
+    # ----------------------------------------------------------------- task pieces
+    def _goal_info(self, data, info) -> dict:
+        """Achieved and desired goals (world frame) and the grasp / collision flags."""
+        achieved = data.site_xpos[self.grasp_site]
+        desired = data.site_xpos[self.handle_grasp_site]
+        return {
+            "achieved_goal": achieved,
+            "desired_goal": desired,
+            "fingers_closed": self._fingers_closed_on_handle(data),
+            "collision": self._arm_touches_panel(data, info),
+        }
+
+    def _fingers_closed_on_handle(self, data):
+        """Gripper commanded shut, fingers stopped by the lever, grasp point on the lever's axis."""
+        opening = data.qpos[self.finger_qpos[0]]
+        commanded_closed = data.ctrl[self.gripper_act] < 0.5 * self.finger_travel_m
+        stopped_by_bar = (opening > 0.5 * self.lever_radius_m) & (opening < self.lever_radius_m + 0.004)
+        # Distance from the grasp point to the lever's axis segment.
+        c = data.geom_xpos[self.lever_geom]
+        axis = data.geom_xmat[self.lever_geom].reshape(3, 3)[:, 2]
+        p = data.site_xpos[self.grasp_site] - c
+        t = jnp.clip(jnp.dot(p, axis), -self.lever_half_length_m, self.lever_half_length_m)
+        on_axis = jnp.linalg.norm(p - t * axis) < self.lever_radius_m + 0.006
+        return commanded_closed & stopped_by_bar & on_axis
+
+    def _arm_probe_points(self, data):
+        pts = data.xpos[self.probe_bodies]
+        palm = data.xpos[self.gripper_body] + data.xmat[self.gripper_body].reshape(3, 3) @ _GRIPPER_PALM_OFFSET_M
+        forearm_mid = 0.5 * (pts[0] + pts[1])
+        return jnp.concatenate([pts, palm[None], forearm_mid[None]], axis=0)
+
+    def _arm_touches_panel(self, data, info):
+        """Whether a probe point on the arm is within its link radius of the panel box."""
+        c = data.geom_xpos[self.panel_geom]
+        R = data.geom_xmat[self.panel_geom].reshape(3, 3)
+        half = info["door"]["geom_size"][self._panel_geom_row]
+        local = (self._arm_probe_points(data) - c) @ R
+        inside = jnp.all(jnp.abs(local) < half + _ARM_PROBE_RADIUS_M, axis=-1)
+        return jnp.any(inside)
+
+    @functools.cached_property
+    def _panel_geom_row(self) -> int:
+        return int(np.nonzero(self.door_layout.geom_ids == self.panel_geom)[0][0])
+
+    def _observe(self, data, info):
+        raise NotImplementedError
+
+    def _reward_terms(self, data, info, action, prev_q_target) -> dict:
+        raise NotImplementedError
+
+    def _reward(self, terms: dict, info) -> tuple:
+        raise NotImplementedError
+
+    def _metrics(self, terms: dict, nan_episode, nan_action) -> dict:
+        m = {f"reward/{k}": v.astype(jnp.float32) for k, v in terms.items()}
+        m["nan_physics"] = jnp.asarray(nan_episode, jnp.float32)
+        m["nan_action"] = jnp.asarray(nan_action, jnp.float32)
+        return m
+
+    # shared observation parts
+    def _common_obs(self, data, info) -> dict:
+        q = data.qpos[self.arm_qpos]
+        q_norm = 2.0 * (q - self.q_lo) / (self.q_hi - self.q_lo) - 1.0
+        frame0_pos = data.site_xpos[self.frame0_site]
+        frame0_rot = data.site_xmat[self.frame0_site].reshape(3, 3)
+        ee_pos = frame0_rot.T @ (info["achieved_goal"] - frame0_pos)
+        ee_rot = frame0_rot.T @ data.site_xmat[self.grasp_site].reshape(3, 3)
+        to_target = frame0_rot.T @ (info["desired_goal"] - info["achieved_goal"])
+        # Base pose in the door frame (x, y of the waist, heading relative to the door's normal).
+        root_pos = data.mocap_pos[self.door_mocap]
+        root_yaw = 2.0 * jnp.arctan2(data.mocap_quat[self.door_mocap, 3], data.mocap_quat[self.door_mocap, 0])
+        cy, sy = jnp.cos(root_yaw), jnp.sin(root_yaw)
+        rel = frame0_pos[:2] - root_pos[:2]
+        base_in_door = jnp.stack([cy * rel[0] + sy * rel[1], -sy * rel[0] + cy * rel[1]])
+        base_yaw = jnp.arctan2(frame0_rot[1, 0], frame0_rot[0, 0]) - root_yaw
+        # Grasp-point velocity from the site's Jacobian-free estimate: body velocity of link 6.
+        ee_vel = frame0_rot.T @ _site_linear_velocity(data, self.grasp_site, self.mj_model)
+        return {
+            "base_pose_in_door": jnp.concatenate([base_in_door, jnp.stack([jnp.sin(base_yaw), jnp.cos(base_yaw)])]),
+            "hinge_sign": jnp.where(info["door_params"]["mirror"] > 0.5, -1.0, 1.0)[None],
+            "gripper_to_target": to_target,
+            "joint_pos_normalized": q_norm,
+            "joint_vel": data.qvel[self.arm_dof],
+            "gripper_opening": (data.qpos[self.finger_qpos[0]] / self.finger_travel_m)[None],
+            "ee_pos": ee_pos,
+            "ee_rot6": ee_rot[:, :2].T.reshape(-1),
+            "ee_linvel": ee_vel,
+        }
+
+
+def _site_linear_velocity(data, site_id, mj_model):
+    """World-frame linear velocity of a site, from its body's spatial velocity (cvel)."""
+    body = int(mj_model.site_bodyid[site_id])
+    # cvel is [rot, lin] about the subtree centre of mass of the body's tree root.
+    cvel = data.cvel[body]
+    root = int(mj_model.body_rootid[body])
+    offset = data.site_xpos[site_id] - data.subtree_com[root]
+    return cvel[3:] + jnp.cross(cvel[:3], offset)
+
+
+def sample_door(key: jax.Array, r: Randomization) -> dict:
+    """One door and placement drawn from the ranges (a dict of scalars)."""
+    keys = jax.random.split(key, 9)
+    u = lambda k, rng: jax.random.uniform(k, (), minval=rng[0], maxval=rng[1])
+    return {
+        "mirror": (jax.random.uniform(keys[0]) < r.right_hinge_probability).astype(jnp.float32),
+        "handle_height_m": u(keys[1], r.handle_height_m),
+        "door_width_m": u(keys[2], r.door_width_m),
+        "platform_distance_m": u(keys[3], r.platform_distance_m),
+        "lateral_offset_m": u(keys[4], r.lateral_offset_m),
+        "yaw_error_rad": u(keys[5], r.yaw_error_rad),
+        "door_damping": u(keys[6], r.door_damping),
+        "handle_stiffness": u(keys[7], r.handle_stiffness),
+        "grasp_friction": u(keys[8], r.grasp_friction),
+    }

@@ -1,0 +1,49 @@
+"""The reward terms of the paper's eq. (9), Reward = R_d + R_a + R_m + R_t - R_c, as pure functions.
+
+Each raw term is returned un-scaled (and logged); `RewardScales` weighs them. Our reading of the
+paper is written down in docs/rewards.md.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+# Eq. (8), R_a = S + E0 + E1 + E2 + W: one term per joint group, in the order of Table 2's
+# groups: S the waist (base rotation), E0 the boom, E1 the jib, E2 wrist roll and bend,
+# W the wrist rotation. Each penalizes a joint for leaving the middle of its range.
+ACTION_GROUPS = {"S": (0,), "E0": (1,), "E1": (2,), "E2": (3, 4), "W": (5,)}
+LIMIT_MARGIN = 0.9  # fraction of the half-range inside which the joint-limit penalty is zero
+
+
+def distance_term(achieved_goal, desired_goal):
+    """‖gripper - target‖ of eq. (7) [m] (scaled by ω < 0)."""
+    return jnp.linalg.norm(achieved_goal - desired_goal, axis=-1)
+
+
+def joint_limit_penalties(q_normalized):
+    """Per-group penalties of eq. (8): 0 inside LIMIT_MARGIN of each range, rising to -1 at a limit.
+
+    q_normalized: [..., 6] joint angles mapped to [-1, 1]. Returns a dict group -> [...] (<= 0).
+    """
+    excess = jnp.clip((jnp.abs(q_normalized) - LIMIT_MARGIN) / (1.0 - LIMIT_MARGIN), 0.0, 1.0)
+    per_joint = -(excess**2)
+    return {g: jnp.sum(per_joint[..., list(idx)], axis=-1) for g, idx in ACTION_GROUPS.items()}
+
+
+def action_term(q_normalized):
+    """R_a = S + E0 + E1 + E2 + W (<= 0)."""
+    return sum(joint_limit_penalties(q_normalized).values())
+
+
+def motion_term(q_target, prev_q_target):
+    """R_m: minus the joint rotation commanded this step, Σ|Δq| [rad] (<= 0; penalizes jitter)."""
+    return -jnp.sum(jnp.abs(q_target - prev_q_target), axis=-1)
+
+
+def combine(terms: dict, scales, sparse: bool):
+    """Weighted sum of the raw terms; in sparse mode only the task bonus and the collision penalty."""
+    r_t = scales.task * terms["task"]
+    r_c = scales.collision * terms["collision"]
+    if sparse:
+        return r_t - r_c
+    return scales.distance * terms["distance"] + scales.action * terms["action"] + scales.motion * terms["motion"] + r_t - r_c
