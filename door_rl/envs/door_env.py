@@ -74,6 +74,12 @@ class DoorEnv(Env):
         else:
             self.mjx_model = mjx.put_model(m, impl="jax")
         self._ids(m)
+        # A template physics state, made once outside any trace: MuJoCo Warp's data constructor
+        # caches device buffers, which must not be created under jit / vmap.
+        if config.impl == "warp":
+            self._data0 = mjx.make_data(m, impl="warp", naconmax=config.naconmax, njmax=config.njmax)
+        else:
+            self._data0 = mjx.make_data(self.mjx_model)
 
     # ----------------------------------------------------------------- construction helpers
     def _ids(self, m: mujoco.MjModel) -> None:
@@ -84,6 +90,7 @@ class DoorEnv(Env):
         self.arm_act = np.array([m.actuator(n).id for n in JOINT_NAMES])
         self.gripper_act = m.actuator("gripper").id
         self.finger_qpos = np.array([m.jnt_qposadr[jid(n)] for n in ("finger_left", "finger_right")])
+        self.door_hinge_jnt = jid(door.DOOR_HINGE)
         self.door_qpos = int(m.jnt_qposadr[jid(door.DOOR_HINGE)])
         self.door_dof = int(m.jnt_dofadr[jid(door.DOOR_HINGE)])
         self.handle_qpos = int(m.jnt_qposadr[jid(door.HANDLE_HINGE)])
@@ -94,7 +101,8 @@ class DoorEnv(Env):
         self.handle_pivot_site = m.site("handle_pivot").id
         self.lever_geom = m.geom("handle_lever").id
         self.panel_geom = m.geom("door_panel_geom").id
-        self.door_mocap = int(m.body_mocapid[m.body("door_root").id])
+        self.door_root_body = m.body("door_root").id
+        self.door_mocap = int(m.body_mocapid[self.door_root_body])
         self.grasp_pairs = np.array([m.pair(n).id for n in ("grasp_left", "grasp_right")])
         self.probe_bodies = np.array([m.body(n).id for n in _ARM_PROBE_BODIES])
         self.gripper_body = m.body("gripper").id
@@ -135,11 +143,9 @@ class DoorEnv(Env):
         rng, k_door, k_arm = jax.random.split(rng, 3)
         params = sample_door(k_door, randomization)
         fields = self._door_fields(params)
-        model = self._world_model(fields)
         mj = self.mj_model
         q_arm = jnp.asarray(Q_HOME) + jax.random.uniform(k_arm, (6,), minval=-0.05, maxval=0.05)
-        data = mjx.make_data(mj, impl=self.config.impl, naconmax=self.config.naconmax, njmax=self.config.njmax) \
-            if self.config.impl == "warp" else mjx.make_data(self.mjx_model)
+        data = self._data0
         qpos = jnp.asarray(mj.qpos0).at[self.arm_qpos].set(q_arm)
         qpos = qpos.at[self.finger_qpos].set(self.finger_travel_m)
         ctrl = jnp.zeros(mj.nu).at[self.arm_act].set(q_arm).at[self.gripper_act].set(self.finger_travel_m)
@@ -147,6 +153,10 @@ class DoorEnv(Env):
         root_pos, root_quat = door_root_pose(
             self.waist_xy, grasp_local_y, params["platform_distance_m"], params["lateral_offset_m"], params["yaw_error_rad"], xp=jnp
         )
+        # The door root is a mocap body (its pose lives in data), and its pose is also written to
+        # the model: MJX's jax implementation places a mocap body's children from the model.
+        fields["root_pos"], fields["root_quat"] = root_pos, root_quat
+        model = self._world_model(fields)
         data = data.replace(
             qpos=qpos,
             ctrl=ctrl,
@@ -236,9 +246,10 @@ class DoorEnv(Env):
         L, mx = self.door_layout, self.mjx_model
         mu = f["grasp_friction"]
         friction = jnp.stack([mu, mu, 0.005, 1e-4, 1e-4])
+        root = self.door_root_body
         return mx.replace(
-            body_pos=mx.body_pos.at[L.body_ids].set(f["body_pos"]),
-            body_quat=mx.body_quat.at[L.body_ids].set(f["body_quat"]),
+            body_pos=mx.body_pos.at[L.body_ids].set(f["body_pos"]).at[root].set(f["root_pos"]),
+            body_quat=mx.body_quat.at[L.body_ids].set(f["body_quat"]).at[root].set(f["root_quat"]),
             body_ipos=mx.body_ipos.at[L.body_ids].set(f["body_ipos"]),
             body_iquat=mx.body_iquat.at[L.body_ids].set(f["body_iquat"]),
             body_inertia=mx.body_inertia.at[L.panel_body_id].set(f["panel_inertia"]),

@@ -7,6 +7,7 @@ paper is written down in docs/rewards.md.
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 # Eq. (8), R_a = S + E0 + E1 + E2 + W: one term per joint group, in the order of Table 2's
 # groups: S the waist (base rotation), E0 the boom, E1 the jib, E2 wrist roll and bend,
@@ -27,7 +28,7 @@ def joint_limit_penalties(q_normalized):
     """
     excess = jnp.clip((jnp.abs(q_normalized) - LIMIT_MARGIN) / (1.0 - LIMIT_MARGIN), 0.0, 1.0)
     per_joint = -(excess**2)
-    return {g: jnp.sum(per_joint[..., list(idx)], axis=-1) for g, idx in ACTION_GROUPS.items()}
+    return {g: jnp.sum(per_joint[..., np.array(idx)], axis=-1) for g, idx in ACTION_GROUPS.items()}
 
 
 def action_term(q_normalized):

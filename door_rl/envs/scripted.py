@@ -1,0 +1,52 @@
+"""The scripted door opening (door_rl.expert) driving the MJX environments, batched over worlds.
+
+`plan(env, data)` reads the handle's and the door's pose from one world's physics state and
+builds the expert's plan; `action(env, plan, t, state)` turns the expert's command at time `t`
+into the environment's normalized action (joint-target increments, gripper, base velocity),
+so the expert runs through exactly the interface a policy uses.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from door_rl import expert
+
+
+def plan(env, data, config: expert.ExpertConfig = expert.ExpertConfig()) -> expert.ExpertPlan:
+    """The expert's plan for one world at rest (data right after reset)."""
+    base_pose = data.qpos[env.base_qpos] if env.mobile_base else jnp.zeros(3)
+    panel = env.door_layout.panel_body_id
+    state = {
+        "handle_grasp": data.site_xpos[env.handle_grasp_site],
+        "handle_pivot": data.xanchor[env.door_layout.handle_jnt],
+        "handle_axis": data.xaxis[env.door_layout.handle_jnt],
+        "hinge_point": data.xanchor[env.door_hinge_jnt],
+        "hinge_axis": data.xaxis[env.door_hinge_jnt],
+        "door_normal": data.xmat[panel].reshape(3, 3)[:, 0],
+        "base_pose": base_pose,
+        "frame0_pos": data.site_xpos[env.frame0_site],
+        "frame0_rot": data.site_xmat[env.frame0_site].reshape(3, 3),
+    }
+    return expert.make_plan(state, data.qpos[env.arm_qpos], config)
+
+
+def action(env, p: expert.ExpertPlan, t, state, config: expert.ExpertConfig = expert.ExpertConfig()):
+    """The normalized action [action_size] that makes the env follow the expert at time `t` [s]."""
+    data = state.pipeline_state
+    base_pose = data.qpos[env.base_qpos] if env.mobile_base else jnp.zeros(3)
+    cmd = expert.expert_command(
+        p, t, data.qpos[env.arm_qpos], base_pose,
+        data.site_xpos[env.frame0_site], data.site_xmat[env.frame0_site].reshape(3, 3), config,
+    )
+    step = jnp.asarray(env.config.joint_step_rad)
+    arm = jnp.clip((cmd.q_arm - state.info["q_target"]) / step, -1.0, 1.0)
+    gripper = 2.0 * cmd.gripper_open - 1.0
+    parts = [arm, gripper[None]]
+    if env.mobile_base:
+        yaw = base_pose[2]
+        c, s = jnp.cos(yaw), jnp.sin(yaw)
+        v = cmd.base_velocity
+        v_body = jnp.stack([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]])
+        parts.append(jnp.clip(v_body / jnp.asarray(env.config.base_speed), -1.0, 1.0))
+    return jnp.concatenate(parts)

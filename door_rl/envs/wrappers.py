@@ -1,0 +1,102 @@
+"""Episode handling for training: time limit, truncation kept apart from termination, auto-reset.
+
+`EpisodeAutoReset` resets every finished world to a *fresh randomized* state (a new door and
+placement drawn with the world's own key), not to one cached first state: each world keeps
+seeing new doors. The reset is computed every step for every world and selected with `where`
+(the usual price of auto-reset under vmap, about one extra `mjx.forward` per step).
+
+`info["truncation"]` is 1 when the episode hit the time limit without terminating, so a learner
+can bootstrap there; `state.done` is 1 for either. The ranges of the randomization live in
+`info["randomization"]` and can be edited between jitted calls (a curriculum) without
+recompiling.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from brax.envs.base import State, Wrapper
+from mujoco import mjx
+
+# The fields of mjx.Data that make up the physics state (everything else is derived by forward).
+_PHYSICS_STATE = ("qpos", "qvel", "act", "ctrl", "mocap_pos", "mocap_quat", "qacc_warmstart", "qfrc_applied",
+                  "xfrc_applied", "time")
+
+
+class EpisodeAutoReset(Wrapper):
+    """Time limit and fresh auto-reset for one world (vmap it, or use `VmapEpisodeAutoReset`)."""
+
+    def __init__(self, env, episode_length: int | None = None):
+        super().__init__(env)
+        self.episode_length = int(episode_length if episode_length is not None else env.config.episode_length)
+        if self.episode_length < 1:
+            raise ValueError(f"episode_length must be >= 1, got {self.episode_length}")
+
+    def reset(self, rng: jax.Array) -> State:
+        return self._fresh(rng, self.env.randomization)
+
+    def _fresh(self, rng, randomization) -> State:
+        rng, k = jax.random.split(rng)
+        state = self.env.reset_with(k, randomization)
+        info = dict(state.info)
+        info.update(
+            reset_rng=rng,
+            randomization=randomization,
+            steps=jnp.zeros((), jnp.int32),
+            truncation=jnp.zeros(()),
+            episode_return=jnp.zeros(()),
+        )
+        metrics = dict(state.metrics)
+        metrics.update(episode_return=jnp.zeros(()), episode_length=jnp.zeros(()), episode_done=jnp.zeros(()),
+                       episode_success=jnp.zeros(()))
+        return state.replace(info=info, metrics=metrics)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        keep = {k: state.info[k] for k in ("reset_rng", "randomization", "steps", "episode_return", "truncation")}
+        inner = state.replace(info={k: v for k, v in state.info.items() if k not in keep},
+                              metrics={k: v for k, v in state.metrics.items() if not k.startswith("episode_")})
+        nxt = self.env.step(inner, action)
+        steps = keep["steps"] + 1
+        terminated = nxt.done
+        truncated = (steps >= self.episode_length) & (terminated < 0.5)
+        done = jnp.maximum(terminated, truncated.astype(jnp.float32))
+        ep_return = keep["episode_return"] + nxt.reward
+        success = nxt.metrics.get("reward/success", nxt.metrics.get("reward/task", jnp.zeros(())))
+
+        fresh = self._fresh(keep["reset_rng"], keep["randomization"])
+        info = dict(nxt.info)
+        info.update(reset_rng=keep["reset_rng"], randomization=keep["randomization"], steps=steps,
+                    truncation=truncated.astype(jnp.float32), episode_return=ep_return)
+        metrics = dict(nxt.metrics)
+        metrics.update(episode_return=ep_return, episode_length=steps.astype(jnp.float32), episode_done=done,
+                       episode_success=(success > 0.5).astype(jnp.float32) * done)
+        stepped = nxt.replace(done=done, info=info, metrics=metrics)
+
+        # Finished worlds continue from the fresh state; the finished step's reward, done,
+        # truncation and metrics stay what they were (the learner needs them).
+        def pick(new, old):
+            return jnp.where(done > 0.5, new, old)
+
+        carried = {k: v for k, v in fresh.info.items()}
+        carried.update(randomization=keep["randomization"])
+        new_info = jax.tree_util.tree_map(pick, carried, {**info})
+        new_info.update(truncation=info["truncation"], steps=jnp.where(done > 0.5, 0, steps),
+                        episode_return=jnp.where(done > 0.5, 0.0, ep_return))
+        # Only the physics state proper is selected, then the derived quantities are recomputed:
+        # MuJoCo Warp's data carries internal buffers that must not be blended leaf by leaf.
+        new_d, old_d = fresh.pipeline_state, nxt.pipeline_state
+        data = old_d.replace(**{f: pick(getattr(new_d, f), getattr(old_d, f)) for f in _PHYSICS_STATE})
+        data = mjx.forward(self.env._world_model(new_info["door"]), data)
+        return stepped.replace(pipeline_state=data, obs=pick(fresh.obs, nxt.obs), info=new_info)
+
+
+def make_batched(env, num_envs: int, episode_length: int | None = None):
+    """(reset(key) -> State of `num_envs` worlds, step(State, actions [num_envs, act]) -> State), vmapped."""
+    if num_envs < 1:
+        raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+    wrapped = EpisodeAutoReset(env, episode_length)
+
+    def reset(key):
+        return jax.vmap(wrapped.reset)(jax.random.split(key, num_envs))
+
+    return reset, jax.vmap(wrapped.step), wrapped

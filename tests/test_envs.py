@@ -1,0 +1,213 @@
+"""The MJX door environments on the CPU (impl="warp", a few worlds; compiled once per session)."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from door_rl import envs
+from door_rl.envs import rewards
+from door_rl.envs.config import EnvConfig, Randomization, RewardScales, check_randomization
+from door_rl.envs.door_env import sample_door
+from door_rl.envs.wrappers import make_batched
+
+NUM_WORLDS = 4
+
+
+class Compiled:
+    """One env and its jitted, vmapped functions, shared by the tests of a task."""
+
+    def __init__(self, name):
+        self.env = envs.make(name, impl="warp", episode_length=3)
+        self.reset = jax.jit(jax.vmap(self.env.reset))
+        self.step = jax.jit(jax.vmap(self.env.step))
+        self.keys = jax.random.split(jax.random.PRNGKey(0), NUM_WORLDS)
+
+
+@pytest.fixture(scope="session", params=["DoorReach", "DoorOpen"])
+def task(request):
+    return Compiled(request.param)
+
+
+@pytest.fixture(scope="session")
+def reach():
+    return Compiled("DoorReach")
+
+
+def random_actions(key, env):
+    return jax.random.uniform(key, (NUM_WORLDS, env.action_size), minval=-1.0, maxval=1.0)
+
+
+def test_jit_smoke_shapes_finite_deterministic(task):
+    env = task.env
+    s = task.reset(task.keys)
+    assert s.obs.shape == (NUM_WORLDS, env.observation_size)
+    for i in range(3):
+        s = task.step(s, random_actions(jax.random.PRNGKey(i), env))
+    assert s.obs.shape == (NUM_WORLDS, env.observation_size)
+    assert np.all(np.isfinite(np.asarray(s.obs))) and np.all(np.isfinite(np.asarray(s.reward)))
+    assert env.action_size == (10 if env.mobile_base else 7)
+    # Same key, same trajectory.
+    s2 = task.reset(task.keys)
+    for i in range(3):
+        s2 = task.step(s2, random_actions(jax.random.PRNGKey(i), env))
+    np.testing.assert_array_equal(np.asarray(s.obs), np.asarray(s2.obs))
+
+
+def test_observation_layout_is_named_with_units(task):
+    layout = task.env.obs_layout
+    described = layout.describe()
+    assert sum(d["size"] for d in described) == task.env.observation_size
+    assert all(d["unit"] and d["description"] for d in described)
+    names = [d["name"] for d in described]
+    for required in ("base_pose_in_door", "gripper_to_target", "joint_pos_normalized", "joint_vel", "gripper_opening"):
+        assert required in names
+    if task.env.mobile_base:
+        assert "door_angle" in names and "handle_angle" in names
+
+
+def test_reward_terms_hand_computed(reach):
+    env = reach.env
+    achieved = jnp.array([0.5, 0.1, 0.9])
+    desired = jnp.array([0.5, 0.1 + 0.03, 0.9 + 0.04])  # 5 cm away
+    q_norm = jnp.array([0.95, 0.0, -0.2, 1.0, 0.0, -0.93])
+    q_target = jnp.array([0.1, 0.2, 0.3, 0.0, 0.0, 0.0])
+    prev = jnp.array([0.0, 0.25, 0.3, 0.0, 0.1, 0.0])
+    info = {"fingers_closed": jnp.array(True), "collision": jnp.array(True), "q_normalized": q_norm,
+            "q_target": q_target, "prev_q_target": prev}
+    terms = env.goal_reward_terms(achieved, desired, info)
+    assert float(terms["distance"]) == pytest.approx(0.05, abs=1e-7)
+    # Joint-limit penalties: waist (0.95-0.9)/0.1 = 0.5 -> -0.25; wrist roll at the limit -> -1;
+    # wrist rotate (0.93-0.9)/0.1 = 0.3 -> -0.09.
+    groups = rewards.joint_limit_penalties(q_norm)
+    assert float(groups["S"]) == pytest.approx(-0.25, abs=1e-6)
+    assert float(groups["E2"]) == pytest.approx(-1.0, abs=1e-6)
+    assert float(groups["W"]) == pytest.approx(-0.09, abs=1e-6)
+    assert float(terms["action"]) == pytest.approx(-1.34, abs=1e-6)
+    assert float(terms["motion"]) == pytest.approx(-(0.1 + 0.05 + 0.1), abs=1e-6)
+    assert float(terms["task"]) == 0.0  # 5 cm is outside the 2 cm success radius
+    assert float(terms["collision"]) == 1.0
+    s = RewardScales()
+    expected = -1.0 * 0.05 + 0.1 * -1.34 + 0.05 * -0.25 + 10.0 * 0.0 - 1.0 * 1.0
+    assert float(env.compute_reward(achieved, desired, info)) == pytest.approx(expected, abs=1e-6)
+    # At the target with the fingers closed: the task bonus.
+    near = env.goal_reward_terms(achieved, achieved + jnp.array([0.0, 0.0, 0.01]), info)
+    assert float(near["task"]) == 1.0
+
+
+def test_sparse_mode_keeps_only_task_and_collision():
+    env = envs.make("DoorReach", impl="warp", sparse_reward=True)
+    info = {"fingers_closed": jnp.array(True), "collision": jnp.array(False), "q_normalized": jnp.zeros(6),
+            "q_target": jnp.ones(6), "prev_q_target": jnp.zeros(6)}
+    far = env.compute_reward(jnp.zeros(3), jnp.ones(3), info)
+    near = env.compute_reward(jnp.zeros(3), jnp.array([0.0, 0.0, 0.01]), info)
+    assert float(far) == 0.0
+    assert float(near) == pytest.approx(10.0)
+
+
+def test_goal_interface_matches_env_with_goal_set_directly(reach):
+    env = reach.env
+    s = reach.reset(reach.keys)
+    s = reach.step(s, random_actions(jax.random.PRNGKey(7), env))
+    # Substitute goals: points near where the grippers actually got (what a relabeller uses).
+    substitute = s.info["achieved_goal"] + jnp.array([0.01, -0.005, 0.0])
+    relabelled_obs = jax.vmap(env.goal_observation)(s.obs, substitute)
+    direct_info = dict(s.info, desired_goal=substitute)
+    direct_obs = jax.jit(jax.vmap(env._observe))(s.pipeline_state, direct_info)
+    np.testing.assert_allclose(np.asarray(relabelled_obs), np.asarray(direct_obs), atol=1e-6)
+    # Reward: the pure function equals the env's own terms computed with that goal.
+    sl = env.obs_layout.slices["joint_pos_normalized"]
+    reward_info = {"fingers_closed": s.info["fingers_closed"], "collision": s.info["collision"],
+                   "q_normalized": s.obs[:, sl], "q_target": s.info["q_target"], "prev_q_target": s.info["q_target"]}
+    pure = jax.vmap(env.compute_reward)(s.info["achieved_goal"], substitute, reward_info)
+    terms = jax.jit(jax.vmap(lambda d, i: env._reward_terms(d, i, jnp.zeros(7), i["q_target"])))(s.pipeline_state, direct_info)
+    direct = rewards.combine(terms, env.reward_scales, env.config.sparse_reward)
+    np.testing.assert_allclose(np.asarray(pure), np.asarray(direct), atol=1e-5)
+
+
+def test_randomization_differs_by_key_and_respects_ranges(reach):
+    r = Randomization()
+    params = jax.vmap(lambda k: sample_door(k, r))(jax.random.split(jax.random.PRNGKey(3), 2000))
+    for name in ("handle_height_m", "door_width_m", "platform_distance_m", "lateral_offset_m", "yaw_error_rad",
+                 "door_damping", "handle_stiffness", "grasp_friction"):
+        lo, hi = np.asarray(getattr(r, name))
+        v = np.asarray(params[name])
+        assert v.min() >= lo and v.max() <= hi, name
+        assert v.max() - v.min() > 0.8 * (hi - lo), name  # the range is actually covered
+    assert 0.4 < float(np.mean(np.asarray(params["mirror"]))) < 0.6
+    s = reach.reset(reach.keys)
+    mocap = np.asarray(s.pipeline_state.mocap_pos[:, 0])
+    assert not np.allclose(mocap[0], mocap[1])
+    handle = np.asarray(s.info["desired_goal"])
+    assert np.all(handle[:, 2] >= 0.85 - 1e-6) and np.all(handle[:, 2] <= 1.15 + 1e-6)
+
+
+def test_nan_in_one_world_ends_it_and_spares_the_others(reach):
+    env = reach.env
+    s = reach.reset(reach.keys)
+    a = jnp.zeros((NUM_WORLDS, env.action_size))
+    clean = reach.step(s, a)
+    bad_qvel = s.pipeline_state.qvel.at[2].set(jnp.nan)
+    poisoned = reach.step(s.replace(pipeline_state=s.pipeline_state.replace(qvel=bad_qvel)), a)
+    assert float(poisoned.done[2]) == 1.0 and float(poisoned.metrics["nan_physics"][2]) == 1.0
+    assert np.all(np.isfinite(np.asarray(poisoned.obs[2]))) and np.isfinite(float(poisoned.reward[2]))
+    others = np.array([0, 1, 3])
+    np.testing.assert_array_equal(np.asarray(poisoned.obs[others]), np.asarray(clean.obs[others]))
+    assert np.all(np.asarray(poisoned.done[others]) == 0.0)
+
+
+def test_nan_actions_are_clipped_to_zero_and_counted(reach):
+    env = reach.env
+    s = reach.reset(reach.keys)
+    zeros = jnp.zeros((NUM_WORLDS, env.action_size))
+    nan_a = zeros.at[0, 3].set(jnp.nan)
+    a = reach.step(s, nan_a)
+    b = reach.step(s, zeros)
+    np.testing.assert_array_equal(np.asarray(a.obs), np.asarray(b.obs))
+    assert float(a.metrics["nan_action"][0]) == 1.0 and float(a.metrics["nan_action"][1]) == 0.0
+
+
+def test_wrong_action_shape_is_a_clear_error(reach):
+    s = reach.reset(reach.keys)
+    with pytest.raises(ValueError, match=r"action must have shape \(7,\)"):
+        jax.vmap(reach.env.step)(s, jnp.zeros((NUM_WORLDS, 6)))
+
+
+def test_unknown_task_and_bad_config_values():
+    with pytest.raises(ValueError, match="unknown environment 'DoorKnock'"):
+        envs.make("DoorKnock")
+    with pytest.raises(ValueError, match="control_dt_s"):
+        EnvConfig(control_dt_s=0.005)
+    with pytest.raises(ValueError, match="impl"):
+        EnvConfig(impl="cuda")
+    with pytest.raises(ValueError, match="episode_length"):
+        EnvConfig(episode_length=0)
+    with pytest.raises(ValueError, match="unknown EnvConfig field"):
+        envs.make("DoorReach", episode_lenght=10)
+    with pytest.raises(ValueError, match=r"Randomization.platform_distance_m must lie within"):
+        check_randomization(Randomization(platform_distance_m=jnp.array([0.1, 0.8])))
+    with pytest.raises(ValueError, match=r"Randomization.handle_height_m must satisfy lo <= hi"):
+        check_randomization(Randomization(handle_height_m=jnp.array([1.1, 0.9])))
+
+
+def test_auto_reset_gives_each_world_a_fresh_door(reach):
+    env = reach.env
+    reset, step, _ = make_batched(env, NUM_WORLDS, episode_length=2)
+    reset, step = jax.jit(reset), jax.jit(step)
+    s0 = reset(jax.random.PRNGKey(11))
+    a = jnp.zeros((NUM_WORLDS, env.action_size))
+    s1 = step(s0, a)
+    assert np.all(np.asarray(s1.done) == 0.0) and np.all(np.asarray(s1.info["truncation"]) == 0.0)
+    s2 = step(s1, a)
+    # Time limit: done and truncated (not terminated), and every world starts a new episode...
+    assert np.all(np.asarray(s2.done) == 1.0) and np.all(np.asarray(s2.info["truncation"]) == 1.0)
+    assert np.all(np.asarray(s2.info["steps"]) == 0)
+    # ...with a new door and placement, different in each world.
+    m0 = np.asarray(s0.pipeline_state.mocap_pos[:, 0])
+    m2 = np.asarray(s2.pipeline_state.mocap_pos[:, 0])
+    assert not np.any(np.all(np.isclose(m0, m2), axis=-1))
+    assert len({tuple(np.round(m, 6)) for m in m2}) == NUM_WORLDS
+    # The reset observation matches the new state, not the finished one.
+    assert np.all(np.asarray(s2.metrics["episode_length"]) == 2.0)
