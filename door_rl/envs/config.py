@@ -45,7 +45,11 @@ class EnvConfig:
       joint_step_rad: the largest change of each arm joint's target per step (action ±1).
       base_speed: DoorOpen's base velocity at action ±1: x, y [m/s] (base frame), yaw [rad/s].
       terminate_on_success: end the episode when the task succeeds.
-      naconmax, njmax: contact and constraint buffer sizes per world for impl="warp".
+      contacts_per_world: contact slots reserved per world for impl="warp".
+      max_worlds: the largest batch the env will be vmapped over with impl="warp": MuJoCo
+        Warp's contact buffer is shared by the whole batch and sized contacts_per_world x
+        max_worlds (contacts beyond it are dropped with a printed warning).
+      njmax: constraint rows per world for impl="warp".
     """
 
     impl: str = "warp"
@@ -57,7 +61,8 @@ class EnvConfig:
     joint_step_rad: tuple[float, ...] = (0.04, 0.04, 0.04, 0.08, 0.08, 0.08)
     base_speed: tuple[float, float, float] = (0.5, 0.5, 1.0)
     terminate_on_success: bool = True
-    naconmax: int = 24
+    contacts_per_world: int = 24
+    max_worlds: int = 1024
     njmax: int = 96
 
     def __post_init__(self):
@@ -76,10 +81,18 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.joint_step_rad must have 6 values, got {len(self.joint_step_rad)}")
         for i, v in enumerate(self.joint_step_rad):
             _check(f"EnvConfig.joint_step_rad[{i}]", v, 1e-4, 0.5)
+        for field in ("contacts_per_world", "max_worlds", "njmax"):
+            value = getattr(self, field)
+            if not (isinstance(value, int) and 1 <= value <= 10_000_000):
+                raise ValueError(f"EnvConfig.{field} must be a positive integer, got {value!r}")
         if len(self.base_speed) != 3:
             raise ValueError(f"EnvConfig.base_speed must have 3 values, got {len(self.base_speed)}")
         for i, v in enumerate(self.base_speed):
             _check(f"EnvConfig.base_speed[{i}]", v, 0.0, 2.0)
+
+    @property
+    def naconmax(self) -> int:
+        return self.contacts_per_world * self.max_worlds
 
     @property
     def n_substeps(self) -> int:
