@@ -1,0 +1,111 @@
+"""Environment throughput: physics and control steps per second versus batch size.
+
+For each task, MJX implementation and batch size: build the env, jit a `lax.scan` rollout of
+`--steps` control steps of the auto-reset batched env under random actions, time the first
+call (compile + run) and the mean of `--repeats` further calls, and read the device's peak
+memory. Prints a table and writes JSON.
+
+    python benchmarks/env_throughput.py --batch-sizes 256 1024 4096 --out env_throughput.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+
+from door_rl import envs
+from door_rl.envs.wrappers import make_batched
+
+
+def measure(task: str, impl: str, num_envs: int, steps: int, repeats: int) -> dict:
+    env = envs.make(task, impl=impl, max_worlds=num_envs)
+    reset, step, _ = make_batched(env, num_envs)
+
+    def rollout(state, key):
+        def body(carry, k):
+            s = carry
+            a = jax.random.uniform(k, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
+            s = step(s, a)
+            return s, s.reward.mean()
+
+        s, r = jax.lax.scan(body, state, jax.random.split(key, steps))
+        return s, r.mean()
+
+    reset = jax.jit(reset)
+    rollout = jax.jit(rollout)
+    state = reset(jax.random.PRNGKey(0))
+    jax.block_until_ready(state.obs)
+    t0 = time.perf_counter()
+    state, r = rollout(state, jax.random.PRNGKey(1))
+    jax.block_until_ready(r)
+    first_s = time.perf_counter() - t0
+    times = []
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        state, r = rollout(state, jax.random.PRNGKey(2 + i))
+        jax.block_until_ready(r)
+        times.append(time.perf_counter() - t0)
+    run_s = sum(times) / len(times)
+    env_sps = num_envs * steps / run_s
+    mem = None
+    stats = jax.devices()[0].memory_stats() if hasattr(jax.devices()[0], "memory_stats") else None
+    if stats:
+        mem = stats.get("peak_bytes_in_use")
+    return {
+        "task": task,
+        "impl": impl,
+        "num_envs": num_envs,
+        "control_steps": steps,
+        "substeps": env.config.n_substeps,
+        "compile_plus_first_s": first_s,
+        "compile_s_estimate": max(0.0, first_s - run_s),
+        "rollout_s": run_s,
+        "env_steps_per_s": env_sps,
+        "physics_steps_per_s": env_sps * env.config.n_substeps,
+        "peak_device_bytes": mem,
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--tasks", nargs="+", default=["DoorReach", "DoorOpen"])
+    p.add_argument("--impls", nargs="+", default=["warp", "jax"])
+    p.add_argument("--batch-sizes", nargs="+", type=int, default=[256, 1024, 4096, 16384, 32768])
+    p.add_argument("--steps", type=int, default=20, help="control steps per timed rollout")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--out", default="env_throughput.json")
+    args = p.parse_args()
+    device = jax.devices()[0]
+    meta = {"device": str(device.device_kind), "platform": device.platform, "jax": jax.__version__,
+            "python": platform.python_version(), "date": time.strftime("%Y-%m-%d")}
+    rows = []
+    print(f"device: {meta['device']} ({meta['platform']}), jax {meta['jax']}")
+    print(f"{'task':>9} {'impl':>4} {'worlds':>7} {'compile_s':>9} {'env_steps/s':>12} {'phys_steps/s':>13} {'peak_MiB':>9}")
+    for task in args.tasks:
+        for impl in args.impls:
+            for n in args.batch_sizes:
+                try:
+                    row = measure(task, impl, n, args.steps, args.repeats)
+                except Exception as err:  # report and continue (e.g. out of memory at the largest batch)
+                    row = {"task": task, "impl": impl, "num_envs": n, "error": f"{type(err).__name__}: {err}"[:300]}
+                    print(f"{task:>9} {impl:>4} {n:>7} failed: {row['error']}")
+                    rows.append(row)
+                    continue
+                rows.append(row)
+                with open(args.out, "w") as f:  # after every row: a killed run keeps what it measured
+                    json.dump({"meta": meta, "rows": rows}, f, indent=2)
+                mem = f"{row['peak_device_bytes'] / 2**20:9.0f}" if row["peak_device_bytes"] else f"{'-':>9}"
+                print(f"{task:>9} {impl:>4} {n:>7} {row['compile_s_estimate']:>9.1f} {row['env_steps_per_s']:>12.0f} "
+                      f"{row['physics_steps_per_s']:>13.0f} {mem}", flush=True)
+    with open(args.out, "w") as f:
+        json.dump({"meta": meta, "rows": rows}, f, indent=2)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
