@@ -216,7 +216,8 @@ class DoorEnv(Env):
         obs = jnp.where(finite, jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0), jnp.zeros_like(obs))
         reward = jnp.where(finite, reward, 0.0)
         done = jnp.where(finite, success * self.config.terminate_on_success, 1.0).astype(jnp.float32)
-        metrics = self._metrics(terms, 1.0 - finite, bad_action.astype(jnp.float32))
+        # Keys that wrappers added to the metrics (Brax's EvalWrapper does) are carried through.
+        metrics = {**state.metrics, **self._metrics(terms, 1.0 - finite, bad_action.astype(jnp.float32))}
         return state.replace(pipeline_state=data, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
 
     # ----------------------------------------------------------------- per-world door model
