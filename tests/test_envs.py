@@ -211,3 +211,14 @@ def test_auto_reset_gives_each_world_a_fresh_door(reach):
     assert len({tuple(np.round(m, 6)) for m in m2}) == NUM_WORLDS
     # The reset observation matches the new state, not the finished one.
     assert np.all(np.asarray(s2.metrics["episode_length"]) == 2.0)
+
+
+def test_jax_and_warp_implementations_agree_on_reset(reach):
+    # impl="jax" compiles a physics step slowly on the CPU (minutes for this scene), so only the
+    # reset (one forward pass) is compared: both must build and place the same doors.
+    env_jax = envs.make("DoorReach", impl="jax", episode_length=3)
+    keys = reach.keys[:2]
+    s_jax = jax.jit(jax.vmap(env_jax.reset))(keys)
+    s_warp = jax.jit(jax.vmap(reach.env.reset))(keys)
+    np.testing.assert_allclose(np.asarray(s_jax.obs), np.asarray(s_warp.obs), atol=1e-4)
+    np.testing.assert_allclose(np.asarray(s_jax.info["desired_goal"]), np.asarray(s_warp.info["desired_goal"]), atol=1e-5)
