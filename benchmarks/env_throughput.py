@@ -16,7 +16,6 @@ import platform
 import time
 
 import jax
-import jax.numpy as jnp
 
 from door_rl import envs
 from door_rl.envs.wrappers import make_batched

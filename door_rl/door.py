@@ -21,6 +21,8 @@ import math
 import mujoco
 import numpy as np
 
+from door_rl.validation import check_range
+
 HINGE_SIDES = ("left", "right")
 
 DOOR_BODIES = ("door_root", "door_panel", "handle")
@@ -60,10 +62,10 @@ class DoorParams:
     def __post_init__(self):
         if self.hinge_side not in HINGE_SIDES:
             raise ValueError(f"DoorParams.hinge_side must be one of {HINGE_SIDES}, got {self.hinge_side!r}")
-        _check_range("DoorParams.handle_height_m", self.handle_height_m, 0.7, 1.3)
-        _check_range("DoorParams.door_width_m", self.door_width_m, 0.7, 1.0)
-        _check_range("DoorParams.door_damping", self.door_damping, 0.0, 50.0)
-        _check_range("DoorParams.handle_stiffness", self.handle_stiffness, 0.2, 10.0)
+        check_range("DoorParams.handle_height_m", self.handle_height_m, 0.7, 1.3)
+        check_range("DoorParams.door_width_m", self.door_width_m, 0.7, 1.0)
+        check_range("DoorParams.door_damping", self.door_damping, 0.0, 50.0)
+        check_range("DoorParams.handle_stiffness", self.handle_stiffness, 0.2, 10.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,19 +89,10 @@ class LatchParams:
     damping: float = 300.0
 
     def __post_init__(self):
-        _check_range("LatchParams.unlatch_angle_rad", self.unlatch_angle_rad, 0.05, math.radians(60.0))
-        _check_range("LatchParams.closed_tolerance_rad", self.closed_tolerance_rad, 1e-4, math.radians(10.0))
-        _check_range("LatchParams.stiffness", self.stiffness, 0.0, 1e6)
-        _check_range("LatchParams.damping", self.damping, 0.0, 1e5)
-
-
-def _check_range(name: str, value, lo: float, hi: float) -> None:
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"{name} must be a number in [{lo:g}, {hi:g}], got {value!r}") from err
-    if not (lo <= v <= hi):
-        raise ValueError(f"{name} must be in [{lo:g}, {hi:g}], got {v:g}")
+        check_range("LatchParams.unlatch_angle_rad", self.unlatch_angle_rad, 0.05, math.radians(60.0))
+        check_range("LatchParams.closed_tolerance_rad", self.closed_tolerance_rad, 1e-4, math.radians(10.0))
+        check_range("LatchParams.stiffness", self.stiffness, 0.0, 1e6)
+        check_range("LatchParams.damping", self.damping, 0.0, 1e5)
 
 
 def latch_engaged(door_angle, handle_angle, latch: LatchParams = LatchParams()):

@@ -273,7 +273,7 @@ class EpisodeSummary:
 
 def scene_state(scene: DoorScene) -> dict:
     """The world-frame quantities `make_plan` needs, read from a CPU scene."""
-    m, d, ids = scene.model, scene.data, scene.ids
+    d, ids = scene.data, scene.ids
     return {
         "handle_grasp": d.site_xpos[ids.handle_grasp_site].copy(),
         "handle_pivot": d.xanchor[ids.handle_jnt].copy(),

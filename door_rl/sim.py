@@ -14,7 +14,8 @@ import mujoco
 import numpy as np
 
 from door_rl import assets, door
-from door_rl.kinematics import ARM_DH, JOINT_NAMES
+from door_rl.kinematics import JOINT_NAMES
+from door_rl.validation import check_range
 
 BASE_JOINTS = ("base_x", "base_y", "base_yaw")
 FINGER_JOINTS = ("finger_left", "finger_right")
@@ -115,9 +116,9 @@ class Placement:
     yaw_error_rad: float = 0.0
 
     def __post_init__(self):
-        door._check_range("Placement.platform_distance_m", self.platform_distance_m, 0.3, 1.0)
-        door._check_range("Placement.lateral_offset_m", self.lateral_offset_m, -0.4, 0.4)
-        door._check_range("Placement.yaw_error_rad", self.yaw_error_rad, -0.5, 0.5)
+        check_range("Placement.platform_distance_m", self.platform_distance_m, 0.3, 1.0)
+        check_range("Placement.lateral_offset_m", self.lateral_offset_m, -0.4, 0.4)
+        check_range("Placement.yaw_error_rad", self.yaw_error_rad, -0.5, 0.5)
 
 
 def door_root_pose(waist_xy, grasp_local_y, distance_m, lateral_m, yaw_error_rad, xp=np):

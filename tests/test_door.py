@@ -138,7 +138,7 @@ def test_bad_placement_names_the_field():
 
 def test_physics_is_stable_under_random_servo_targets(scene):
     scene.reset(DoorParams(), Placement())
-    m, d, ids = scene.model, scene.data, scene.ids
+    m, d = scene.model, scene.data
     rng = np.random.default_rng(0)
     lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
     for _ in range(30):

@@ -1,6 +1,5 @@
 """The MJX door environments on the CPU (impl="warp", a few worlds; compiled once per session)."""
 
-import math
 
 import jax
 import jax.numpy as jnp
@@ -89,7 +88,8 @@ def test_reward_terms_hand_computed(reach):
     assert float(terms["motion"]) == pytest.approx(-(0.1 + 0.05 + 0.1), abs=1e-6)
     assert float(terms["task"]) == 0.0  # 5 cm is outside the 2 cm success radius
     assert float(terms["collision"]) == 1.0
-    s = RewardScales()
+    # Default scales: distance -1 /m, action 0.1, motion 0.05, task 10, collision 1.
+    assert RewardScales().distance == -1.0 and RewardScales().task == 10.0
     expected = -1.0 * 0.05 + 0.1 * -1.34 + 0.05 * -0.25 + 10.0 * 0.0 - 1.0 * 1.0
     assert float(env.compute_reward(achieved, desired, info)) == pytest.approx(expected, abs=1e-6)
     # At the target with the fingers closed: the task bonus.

@@ -16,16 +16,9 @@ import math
 import jax.numpy as jnp
 from flax import struct
 
+from door_rl.validation import check_range
+
 IMPLS = ("jax", "warp")
-
-
-def _check(name: str, value, lo: float, hi: float) -> None:
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"{name} must be a number in [{lo:g}, {hi:g}], got {value!r}") from err
-    if not (lo <= v <= hi):
-        raise ValueError(f"{name} must be in [{lo:g}, {hi:g}], got {v:g}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,19 +61,19 @@ class EnvConfig:
     def __post_init__(self):
         if self.impl not in IMPLS:
             raise ValueError(f"EnvConfig.impl must be one of {IMPLS}, got {self.impl!r}")
-        _check("EnvConfig.control_dt_s", self.control_dt_s, 0.004, 0.2)
+        check_range("EnvConfig.control_dt_s", self.control_dt_s, 0.004, 0.2)
         if abs(self.control_dt_s / 0.004 - round(self.control_dt_s / 0.004)) > 1e-6:
             raise ValueError(
                 f"EnvConfig.control_dt_s must be a whole number of 0.004 s physics steps, got {self.control_dt_s:g}"
             )
         if not (isinstance(self.episode_length, int) and 1 <= self.episode_length <= 100_000):
             raise ValueError(f"EnvConfig.episode_length must be an integer in [1, 100000], got {self.episode_length!r}")
-        _check("EnvConfig.success_distance_m", self.success_distance_m, 1e-4, 0.2)
-        _check("EnvConfig.door_target_rad", self.door_target_rad, 0.05, math.radians(95.0))
+        check_range("EnvConfig.success_distance_m", self.success_distance_m, 1e-4, 0.2)
+        check_range("EnvConfig.door_target_rad", self.door_target_rad, 0.05, math.radians(95.0))
         if len(self.joint_step_rad) != 6:
             raise ValueError(f"EnvConfig.joint_step_rad must have 6 values, got {len(self.joint_step_rad)}")
         for i, v in enumerate(self.joint_step_rad):
-            _check(f"EnvConfig.joint_step_rad[{i}]", v, 1e-4, 0.5)
+            check_range(f"EnvConfig.joint_step_rad[{i}]", v, 1e-4, 0.5)
         for field in ("contacts_per_world", "max_worlds", "njmax"):
             value = getattr(self, field)
             if not (isinstance(value, int) and 1 <= value <= 10_000_000):
@@ -88,7 +81,7 @@ class EnvConfig:
         if len(self.base_speed) != 3:
             raise ValueError(f"EnvConfig.base_speed must have 3 values, got {len(self.base_speed)}")
         for i, v in enumerate(self.base_speed):
-            _check(f"EnvConfig.base_speed[{i}]", v, 0.0, 2.0)
+            check_range(f"EnvConfig.base_speed[{i}]", v, 0.0, 2.0)
 
     @property
     def naconmax(self) -> int:
@@ -135,7 +128,7 @@ def check_randomization(r: Randomization) -> None:
     import numpy as np
 
     p = float(np.asarray(r.right_hinge_probability))
-    _check("Randomization.right_hinge_probability", p, 0.0, 1.0)
+    check_range("Randomization.right_hinge_probability", p, 0.0, 1.0)
     for name, (lo_lim, hi_lim) in RANDOMIZATION_LIMITS.items():
         value = np.asarray(getattr(r, name), dtype=np.float64)
         if value.shape != (2,):

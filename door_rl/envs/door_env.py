@@ -23,7 +23,7 @@ from brax.envs.base import Env, State
 from mujoco import mjx
 
 from door_rl import assets, door
-from door_rl.envs import observation, rewards
+from door_rl.envs import observation
 from door_rl.envs.config import EnvConfig, Randomization, RewardScales, check_randomization
 from door_rl.kinematics import ARM_DH, JOINT_NAMES
 from door_rl.sim import BASE_JOINTS, Q_HOME, door_root_pose
