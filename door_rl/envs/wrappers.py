@@ -3,7 +3,8 @@
 `EpisodeAutoReset` resets every finished world to a *fresh randomized* state (a new door and
 placement drawn with the world's own key), not to one cached first state: each world keeps
 seeing new doors. The reset is computed every step for every world and selected with `where`
-(the usual price of auto-reset under vmap, about one extra `mjx.forward` per step).
+(the usual price of auto-reset under vmap: here two extra `mjx.forward` per step, one in the
+fresh reset and one after the selection, since MuJoCo Warp's derived buffers cannot be blended).
 
 `info["truncation"]` is 1 when the episode hit the time limit without terminating, so a learner
 can bootstrap there; `state.done` is 1 for either. The ranges of the randomization live in
