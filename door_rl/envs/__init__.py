@@ -1,4 +1,5 @@
-"""The MJX door environments, registered by name: `make("DoorReach")`, `make("DoorOpen")`."""
+"""The environments, registered by name: `make("DoorReach")`, `make("DoorOpen")` (MJX), and
+`make("PointReach")`, a physics-free goal-reaching point for testing learners quickly."""
 
 from __future__ import annotations
 
@@ -6,13 +7,16 @@ import dataclasses
 
 from door_rl.envs.config import EnvConfig, Randomization, RewardScales
 
-_DEFAULT_EPISODE_LENGTH = {"DoorReach": 200, "DoorOpen": 500}
+_DEFAULT_EPISODE_LENGTH = {"DoorReach": 200, "DoorOpen": 500, "PointReach": 50}
+# Defaults that differ from EnvConfig's per task (PointReach has no fingers to close: a looser target).
+_DEFAULT_OVERRIDES = {"PointReach": {"success_distance_m": 0.05}}
 
 
 def _registry():
+    from door_rl.envs.point_reach import PointReach
     from door_rl.envs.tasks import DoorOpen, DoorReach
 
-    return {"DoorReach": DoorReach, "DoorOpen": DoorOpen}
+    return {"DoorReach": DoorReach, "DoorOpen": DoorOpen, "PointReach": PointReach}
 
 
 def names() -> tuple[str, ...]:
@@ -27,7 +31,7 @@ def default_config(name: str, **overrides) -> EnvConfig:
     unknown = sorted(set(overrides) - fields)
     if unknown:
         raise ValueError(f"unknown EnvConfig field(s) {unknown}; known: {sorted(fields)}")
-    base = {"episode_length": _DEFAULT_EPISODE_LENGTH[name]}
+    base = {"episode_length": _DEFAULT_EPISODE_LENGTH[name], **_DEFAULT_OVERRIDES.get(name, {})}
     base.update(overrides)
     return EnvConfig(**base)
 

@@ -28,6 +28,10 @@ from door_rl.envs.config import EnvConfig, Randomization, RewardScales, check_ra
 from door_rl.kinematics import ARM_DH, JOINT_NAMES
 from door_rl.sim import BASE_JOINTS, Q_HOME, door_root_pose
 
+# The fields of mjx.Data that make up the physics state (everything else is derived by forward).
+PHYSICS_STATE_FIELDS = ("qpos", "qvel", "act", "ctrl", "mocap_pos", "mocap_quat", "qacc_warmstart", "qfrc_applied",
+                        "xfrc_applied", "time")
+
 # Points on the arm (body origins, or a point between two) checked against the panel for the
 # collision penalty, with the radius of the link around them [m].
 _ARM_PROBE_BODIES = ("link3", "link5", "gripper")
@@ -219,6 +223,29 @@ class DoorEnv(Env):
         # Keys that wrappers added to the metrics (Brax's EvalWrapper does) are carried through.
         metrics = {**state.metrics, **self._metrics(terms, 1.0 - finite, bad_action.astype(jnp.float32))}
         return state.replace(pipeline_state=data, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
+
+    def select_physics(self, use_first, first, second, info):
+        """Physics state `first` where `use_first` else `second` (one world), derived fields recomputed.
+
+        Only the physics state proper is selected: MuJoCo Warp's data carries internal buffers
+        that must not be blended leaf by leaf. `info["door"]` must describe the selected door.
+        """
+        data = second.replace(**{f: jnp.where(use_first, getattr(first, f), getattr(second, f))
+                                 for f in PHYSICS_STATE_FIELDS})
+        return mjx.forward(self._world_model(info["door"]), data)
+
+    def physics_checkpoint(self, data) -> dict:
+        """The arrays of a physics state that a checkpoint must keep (the rest is derived)."""
+        return {f: getattr(data, f) for f in PHYSICS_STATE_FIELDS}
+
+    def physics_restore(self, template, saved: dict, info):
+        """Inverse of `physics_checkpoint` for one world: `template` is any state of the same env."""
+        return mjx.forward(self._world_model(info["door"]), template.replace(**saved))
+
+    def eval_signals(self, state: State) -> dict:
+        """Per-world quantities an evaluation reports: gripper-to-target distance [m], joint velocities [rad/s]."""
+        return {"distance_m": jnp.linalg.norm(state.info["achieved_goal"] - state.info["desired_goal"]),
+                "joint_vel": state.pipeline_state.qvel[self.arm_dof]}
 
     # ----------------------------------------------------------------- per-world door model
     @functools.cached_property

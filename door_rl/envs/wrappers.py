@@ -6,7 +6,8 @@ seeing new doors. The reset is computed every step for every world and selected 
 (the usual price of auto-reset under vmap: here two extra `mjx.forward` per step, one in the
 fresh reset and one after the selection, since MuJoCo Warp's derived buffers cannot be blended).
 
-`info["truncation"]` is 1 when the episode hit the time limit without terminating, so a learner
+`info["final_obs"]` is the observation a step reached before any reset (the true next state of
+a finished episode). `info["truncation"]` is 1 when the episode hit the time limit without terminating, so a learner
 can bootstrap there; `state.done` is 1 for either. The ranges of the randomization live in
 `info["randomization"]` and can be edited between jitted calls (a curriculum) without
 recompiling.
@@ -17,12 +18,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from brax.envs.base import State, Wrapper
-from mujoco import mjx
-
-# The fields of mjx.Data that make up the physics state (everything else is derived by forward).
-_PHYSICS_STATE = ("qpos", "qvel", "act", "ctrl", "mocap_pos", "mocap_quat", "qacc_warmstart", "qfrc_applied",
-                  "xfrc_applied", "time")
-
 
 class EpisodeAutoReset(Wrapper):
     """Time limit and fresh auto-reset for one world (vmap it, or use `VmapEpisodeAutoReset`)."""
@@ -46,6 +41,7 @@ class EpisodeAutoReset(Wrapper):
             steps=jnp.zeros((), jnp.int32),
             truncation=jnp.zeros(()),
             episode_return=jnp.zeros(()),
+            final_obs=state.obs,
         )
         metrics = dict(state.metrics)
         metrics.update(episode_return=jnp.zeros(()), episode_length=jnp.zeros(()), episode_done=jnp.zeros(()),
@@ -53,7 +49,8 @@ class EpisodeAutoReset(Wrapper):
         return state.replace(info=info, metrics=metrics)
 
     def step(self, state: State, action: jax.Array) -> State:
-        keep = {k: state.info[k] for k in ("reset_rng", "randomization", "steps", "episode_return", "truncation")}
+        keep = {k: state.info[k] for k in ("reset_rng", "randomization", "steps", "episode_return", "truncation",
+                                           "final_obs")}
         inner = state.replace(info={k: v for k, v in state.info.items() if k not in keep},
                               metrics={k: v for k, v in state.metrics.items() if not k.startswith("episode_")})
         nxt = self.env.step(inner, action)
@@ -67,7 +64,7 @@ class EpisodeAutoReset(Wrapper):
         fresh = self._fresh(keep["reset_rng"], keep["randomization"])
         info = dict(nxt.info)
         info.update(reset_rng=keep["reset_rng"], randomization=keep["randomization"], steps=steps,
-                    truncation=truncated.astype(jnp.float32), episode_return=ep_return)
+                    truncation=truncated.astype(jnp.float32), episode_return=ep_return, final_obs=nxt.obs)
         metrics = dict(nxt.metrics)
         metrics.update(episode_return=ep_return, episode_length=steps.astype(jnp.float32), episode_done=done,
                        episode_success=(success > 0.5).astype(jnp.float32) * done)
@@ -83,11 +80,10 @@ class EpisodeAutoReset(Wrapper):
         new_info = jax.tree_util.tree_map(pick, carried, {**info})
         new_info.update(truncation=info["truncation"], steps=jnp.where(done > 0.5, 0, steps),
                         episode_return=jnp.where(done > 0.5, 0.0, ep_return))
-        # Only the physics state proper is selected, then the derived quantities are recomputed:
-        # MuJoCo Warp's data carries internal buffers that must not be blended leaf by leaf.
-        new_d, old_d = fresh.pipeline_state, nxt.pipeline_state
-        data = old_d.replace(**{f: pick(getattr(new_d, f), getattr(old_d, f)) for f in _PHYSICS_STATE})
-        data = mjx.forward(self.env._world_model(new_info["door"]), data)
+        # The observation the step reached, before any reset: a learner bootstraps a truncated
+        # episode from it, and a relabeller needs the true next observation.
+        new_info["final_obs"] = nxt.obs
+        data = self.env.select_physics(done > 0.5, fresh.pipeline_state, nxt.pipeline_state, new_info)
         return stepped.replace(pipeline_state=data, obs=pick(fresh.obs, nxt.obs), info=new_info)
 
 

@@ -1,0 +1,64 @@
+"""Collecting transitions from the batched, auto-resetting environment with one `lax.scan`."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+# Per-world episode statistics taken from the auto-reset wrapper's metrics at each step.
+EPISODE_KEYS = ("episode_done", "episode_return", "episode_length", "episode_success")
+
+
+@struct.dataclass
+class Transition:
+    """One step of every world; arrays are [T, B, ...] after a rollout.
+
+    `next_obs` is the observation the step reached before any reset (so a finished episode's
+    true last state), `truncation` and `termination` say how (if) the episode ended there.
+    """
+
+    obs: jnp.ndarray
+    action: jnp.ndarray  # the sampled (unclipped) action
+    log_prob: jnp.ndarray
+    reward: jnp.ndarray
+    termination: jnp.ndarray
+    truncation: jnp.ndarray
+    next_obs: jnp.ndarray
+    episode: dict  # EPISODE_KEYS -> [T, B], plus "nan_physics"
+
+
+def collect(env_step: Callable, act: Callable, env_state, key: jax.Array, unroll_length: int):
+    """Runs `unroll_length` steps of all worlds.
+
+    env_step(state, actions [B, act]) -> state (batched, auto-resetting: `EpisodeAutoReset`);
+    act(key, obs [B, obs]) -> (actions [B, act], log_probs [B]).
+    Returns (final env state, Transition [T, B, ...]).
+    """
+
+    def one_step(state, k):
+        action, log_prob = act(k, state.obs)
+        nxt = env_step(state, action)
+        truncation = nxt.info["truncation"]
+        termination = nxt.done * (1.0 - truncation)
+        episode = {k_: nxt.metrics[k_] for k_ in EPISODE_KEYS}
+        episode["nan_physics"] = nxt.metrics["nan_physics"]
+        tr = Transition(obs=state.obs, action=action, log_prob=log_prob, reward=nxt.reward, termination=termination,
+                        truncation=truncation, next_obs=nxt.info["final_obs"], episode=episode)
+        return nxt, tr
+
+    return jax.lax.scan(one_step, env_state, jax.random.split(key, unroll_length))
+
+
+def episode_summary(episode: dict) -> dict:
+    """Sums over a rollout [T, B] that the outer loop turns into means over finished episodes."""
+    done = episode["episode_done"]
+    return {
+        "episodes": jnp.sum(done),
+        "return_sum": jnp.sum(episode["episode_return"] * done),
+        "length_sum": jnp.sum(episode["episode_length"] * done),
+        "success_sum": jnp.sum(episode["episode_success"]),
+        "nan_physics": jnp.sum(episode["nan_physics"]),
+    }
