@@ -3,9 +3,12 @@
 Subcommands:
   scripted   run the scripted door opening (the paper's §2.4 trajectory) in plain MuJoCo on
              randomized doors; print and save a summary, and a GIF where the machine can render.
+  train      train a policy (PPO) in the MJX environments, several seeds in one compile, with
+             CSV / TensorBoard logs and checkpoints; `--resume` continues a run.
+  eval       evaluate a run's deterministic policy on fresh randomized episodes.
 
-Heavy imports (jax, mujoco) happen inside the subcommands, so `door-rl --help` is instant and
-the OpenGL backend can be chosen before MuJoCo loads.
+The simulator (mujoco, MJX, brax) is imported inside the subcommands, so `door-rl --help` is
+quick and the OpenGL backend is chosen before MuJoCo loads.
 """
 
 from __future__ import annotations
@@ -111,6 +114,119 @@ def cmd_scripted(args: argparse.Namespace) -> int:
     return 0 if n_ok == len(summaries) else 1
 
 
+def _field_help(cls) -> dict[str, str]:
+    """Per-field help from a dataclass's "Attributes:" docstring section (one source for docs and --help)."""
+    import re
+
+    doc = (cls.__doc__ or "").split("Attributes:", 1)
+    helps: dict[str, str] = {}
+    if len(doc) < 2:
+        return helps
+    current = None
+    for line in doc[1].splitlines():
+        m = re.match(r"^\s{4,8}([a-z_][a-z0-9_, ]*):\s*(.*)$", line)
+        if m:
+            current = [n.strip() for n in m.group(1).split(",")]
+            for n in current:
+                helps[n] = m.group(2).strip()
+        elif current and line.strip():
+            for n in current:
+                helps[n] += " " + line.strip()
+    return helps
+
+
+def _add_dataclass_args(parser, cls, skip=(), renames=None) -> None:
+    """One --option per field of a frozen config dataclass, typed from its default."""
+    import dataclasses
+
+    renames = renames or {}
+    helps = _field_help(cls)
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        flag = "--" + renames.get(f.name, f.name).replace("_", "-")
+        default = f.default
+        text = helps.get(f.name, "") + f" (default {default})"
+        if isinstance(default, bool):
+            parser.add_argument(flag, dest=f.name, type=_parse_bool, default=None, metavar="BOOL", help=text)
+        elif isinstance(default, tuple):
+            parser.add_argument(flag, dest=f.name, type=_parse_int_tuple, default=None, metavar="N,N,...", help=text)
+        else:
+            parser.add_argument(flag, dest=f.name, type=type(default), default=None, help=text)
+
+
+def _parse_bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+def _parse_int_tuple(text: str) -> tuple:
+    try:
+        return tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from err
+
+
+def _parse_env_set(items) -> dict:
+    """--env-set name=value pairs (values parsed as JSON where they can be: numbers, true, lists)."""
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ValueError(f"--env-set expects name=value, got {item!r}")
+        name, value = item.split("=", 1)
+        try:
+            out[name.strip()] = json.loads(value)
+        except ValueError:
+            out[name.strip()] = value
+    return out
+
+
+def _picked(args, cls) -> dict:
+    import dataclasses
+
+    return {f.name: getattr(args, f.name) for f in dataclasses.fields(cls)
+            if getattr(args, f.name, None) is not None}
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from door_rl import train
+    from door_rl.algos.config import PPOConfig
+
+    if args.algo != "ppo":
+        raise ValueError(f"--algo must be 'ppo' (the only learner so far), got {args.algo!r}")
+    if args.resume:
+        summary = train.resume(args.resume, stop_after_chunks=args.stop_after_chunks)
+        return 0 if summary is not None else 1
+    if not args.out:
+        raise ValueError("--out is required (the run directory), or --resume RUN_DIR")
+    base = {}
+    if args.config:
+        record = json.loads(Path(args.config).read_text())
+        base = record.get("ppo", record)
+    fields = {**base, **_picked(args, PPOConfig)}
+    env_overrides = {**dict(base.get("env_overrides", {})), **_parse_env_set(args.env_set)}
+    fields["env_overrides"] = env_overrides
+    config = PPOConfig.from_dict(fields)
+    run_config = train.RunConfig(**_picked(args, train.RunConfig))
+    train.run(config, run_config, args.out, stop_after_chunks=args.stop_after_chunks)
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from door_rl import train
+
+    record = train.evaluate_run(args.run, episodes=args.episodes, seed=args.seed)
+    out = Path(args.run) / f"eval_{args.episodes}x_seed{args.seed}.json"
+    out.write_text(json.dumps(record, indent=2))
+    m = record["mean_over_seeds"]
+    print(f"success {m['eval/success_rate']:.3f}, final distance {m['eval/final_distance_mean_m'] * 100:.2f} "
+          f"± {m['eval/final_distance_std_m'] * 100:.2f} cm (mean over seeds); written to {out}")
+    return 0
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -131,14 +247,42 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs/scripted", help="output folder (summary.json, episode GIF)")
     p.add_argument("--no-render", dest="render", action="store_false", help="skip the GIF")
     p.set_defaults(func=cmd_scripted)
+
+    from door_rl.algos.config import PPOConfig, RunConfig  # no simulator imports: --help stays quick
+
+    p = sub.add_parser("train", help="train a policy with PPO (several seeds in one compile)")
+    p.add_argument("--algo", default="ppo", help="learner (ppo)")
+    p.add_argument("--out", help="run directory to create (config, logs, checkpoints)")
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue this run from its last good checkpoint")
+    p.add_argument("--config", help="a JSON file of PPOConfig fields (or a run's config.json) to start from")
+    p.add_argument("--env-set", action="append", metavar="NAME=VALUE",
+                   help="override an EnvConfig field, e.g. --env-set episode_length=100 (repeatable)")
+    p.add_argument("--stop-after-chunks", type=_positive_int, default=None,
+                   help="stop with a checkpoint after this many chunks (continue later with --resume)")
+    _add_dataclass_args(p, PPOConfig, skip=("env_overrides",), renames={"env_name": "env", "total_env_steps": "total_steps"})
+    _add_dataclass_args(p, RunConfig)
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("eval", help="evaluate a run's deterministic policy on fresh episodes")
+    p.add_argument("run", help="run directory")
+    p.add_argument("--episodes", type=_positive_int, default=1000, help="episodes per seed (default 1000)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes (default 0)")
+    p.set_defaults(func=cmd_eval)
     return parser
 
 
+def _checkpoint_error():
+    from door_rl.checkpoint import CheckpointError
+
+    return CheckpointError
+
+
 def main(argv: list[str] | None = None) -> int:
+    _choose_gl_backend()  # before anything imports MuJoCo
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except ValueError as err:
+    except (ValueError, _checkpoint_error()) as err:
         # Bad input (a parameter out of range, a broken MJCF file): one clear line, no traceback.
         print(f"door-rl: error: {err}", file=sys.stderr)
         return 2

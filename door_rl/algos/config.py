@@ -1,0 +1,179 @@
+"""Configuration of learners (`PPOConfig`) and of the runs that drive them (`RunConfig`).
+
+Frozen dataclasses, validated on construction with messages naming the field and its range;
+one source for the code, the `door-rl train` options (their help is the Attributes below) and
+the `config.json` saved with every run. This module imports no simulator, so the command line
+can build its options quickly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from door_rl import envs
+from door_rl.algos import networks
+from door_rl.validation import check_range
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """Everything that defines a PPO run (saved with it; changing a field recompiles).
+
+    Attributes:
+      env_name: a registered environment ("DoorReach", "DoorOpen", "PointReach").
+      env_overrides: EnvConfig fields to change, as (name, value) pairs, e.g. (("episode_length", 100),).
+      num_envs: parallel worlds per seed.
+      unroll_length: steps per world collected before each update.
+      num_minibatches: minibatches the num_envs x unroll_length batch is split into.
+      update_epochs: passes over the batch per update.
+      total_env_steps: environment steps per seed; rounded down to whole iterations.
+      learning_rate: Adam's step size.
+      lr_schedule: "constant" or "linear" (decays to 0 over the run).
+      max_grad_norm: global gradient-norm clip.
+      gamma: discount per step.
+      gae_lambda: GAE's lambda.
+      clip_eps: the surrogate's ratio clip epsilon (eq. 6).
+      value_coef: weight of the value loss.
+      entropy_coef: weight of the entropy bonus.
+      normalize_observations: keep running mean/std of observations and feed the networks z-scores.
+      normalize_advantages: z-score advantages per minibatch.
+      reward_scaling: rewards are multiplied by this before GAE.
+      policy_hidden, value_hidden: hidden-layer widths.
+      activation: "tanh", "relu", "silu" or "elu".
+      init_log_std: initial log standard deviation of the Gaussian policy.
+    """
+
+    env_name: str = "DoorReach"
+    env_overrides: tuple = ()
+    num_envs: int = 2048
+    unroll_length: int = 32
+    num_minibatches: int = 16
+    update_epochs: int = 4
+    total_env_steps: int = 20_000_000
+    learning_rate: float = 3e-4
+    lr_schedule: str = "constant"
+    max_grad_norm: float = 0.5
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_eps: float = 0.2
+    value_coef: float = 0.5
+    entropy_coef: float = 0.0
+    normalize_observations: bool = True
+    normalize_advantages: bool = True
+    reward_scaling: float = 1.0
+    policy_hidden: tuple = (256, 256)
+    value_hidden: tuple = (256, 256)
+    activation: str = "tanh"
+    init_log_std: float = -0.5
+
+    def __post_init__(self):
+        if self.env_name not in envs.names():
+            raise ValueError(f"PPOConfig.env_name must be one of {envs.names()}, got {self.env_name!r}")
+        object.__setattr__(self, "env_overrides", _as_pairs(self.env_overrides))
+        object.__setattr__(self, "policy_hidden", tuple(int(w) for w in self.policy_hidden))
+        object.__setattr__(self, "value_hidden", tuple(int(w) for w in self.value_hidden))
+        for name, lo, hi in (("num_envs", 1, 1 << 20), ("unroll_length", 1, 10_000), ("num_minibatches", 1, 1 << 16),
+                             ("update_epochs", 1, 1000), ("total_env_steps", 1, 1 << 50)):
+            _check_int(f"PPOConfig.{name}", getattr(self, name), lo, hi)
+        batch = self.num_envs * self.unroll_length
+        if batch % self.num_minibatches:
+            raise ValueError(f"PPOConfig.num_minibatches ({self.num_minibatches}) must divide num_envs x unroll_length "
+                             f"({self.num_envs} x {self.unroll_length} = {batch})")
+        if self.total_env_steps < batch:
+            raise ValueError(f"PPOConfig.total_env_steps must be at least num_envs x unroll_length = {batch}, "
+                             f"got {self.total_env_steps}")
+        check_range("PPOConfig.learning_rate", self.learning_rate, 1e-8, 1.0)
+        if self.lr_schedule not in ("constant", "linear"):
+            raise ValueError(f"PPOConfig.lr_schedule must be 'constant' or 'linear', got {self.lr_schedule!r}")
+        check_range("PPOConfig.max_grad_norm", self.max_grad_norm, 1e-6, 1e6)
+        check_range("PPOConfig.gamma", self.gamma, 0.0, 1.0)
+        check_range("PPOConfig.gae_lambda", self.gae_lambda, 0.0, 1.0)
+        check_range("PPOConfig.clip_eps", self.clip_eps, 1e-4, 1.0)
+        check_range("PPOConfig.value_coef", self.value_coef, 0.0, 1e3)
+        check_range("PPOConfig.entropy_coef", self.entropy_coef, 0.0, 10.0)
+        check_range("PPOConfig.reward_scaling", self.reward_scaling, 1e-6, 1e6)
+        check_range("PPOConfig.init_log_std", self.init_log_std, -10.0, 2.0)
+        if self.activation not in networks.ACTIVATIONS:
+            raise ValueError(f"PPOConfig.activation must be one of {sorted(networks.ACTIVATIONS)}, got {self.activation!r}")
+        for field in ("policy_hidden", "value_hidden"):
+            widths = getattr(self, field)
+            if not widths or any(w < 1 or w > 65536 for w in widths):
+                raise ValueError(f"PPOConfig.{field} must be 1 to n widths in [1, 65536], got {widths}")
+        envs.default_config(self.env_name, **dict(self.env_overrides))  # names and ranges of the env fields
+
+    @property
+    def batch_size(self) -> int:
+        return self.num_envs * self.unroll_length
+
+    @property
+    def num_iterations(self) -> int:
+        return self.total_env_steps // self.batch_size
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["env_overrides"] = dict(self.env_overrides)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PPOConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown PPOConfig field(s) {unknown}; known: {sorted(known)}")
+        return cls(**d)
+
+    def replace(self, **changes) -> "PPOConfig":
+        return dataclasses.replace(self, **changes)
+
+
+def _as_pairs(overrides) -> tuple:
+    items = overrides.items() if isinstance(overrides, dict) else overrides
+    pairs = []
+    for item in items:
+        name, value = item
+        pairs.append((str(name), tuple(value) if isinstance(value, list) else value))
+    return tuple(sorted(pairs))
+
+
+def _check_int(name, value, lo, hi):
+    if isinstance(value, bool) or not isinstance(value, int) or not (lo <= value <= hi):
+        raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """How a run is driven (seeds, chunking, checkpoints, evaluation); not part of the learning math.
+
+    Attributes:
+      seeds: independent seeds trained together in one compiled function (vmap).
+      seed: the base random seed; seed k of the run uses fold_in(PRNGKey(seed), k).
+      chunk_iterations: iterations per compiled chunk (0: about 20 chunks in the run).
+      checkpoint_every: save a checkpoint every this many chunks (and always at the end).
+      keep_checkpoints: how many checkpoints to keep (oldest removed first).
+      eval_every: evaluate every this many chunks (0: only at the end).
+      eval_episodes: episodes per seed in each evaluation.
+      tensorboard: also write TensorBoard event files.
+    """
+
+    seeds: int = 1
+    seed: int = 0
+    chunk_iterations: int = 0
+    checkpoint_every: int = 5
+    keep_checkpoints: int = 3
+    eval_every: int = 0
+    eval_episodes: int = 128
+    tensorboard: bool = True
+
+    def __post_init__(self):
+        for name, lo, hi in (("seeds", 1, 4096), ("seed", 0, 2**31 - 1), ("chunk_iterations", 0, 10**9),
+                             ("checkpoint_every", 1, 10**9), ("keep_checkpoints", 1, 1000), ("eval_every", 0, 10**9),
+                             ("eval_episodes", 1, 1 << 20)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ValueError(f"RunConfig.{name} must be an integer in [{lo}, {hi}], got {v!r}")
+
+    def chunk_size(self, num_iterations: int) -> int:
+        if self.chunk_iterations:
+            return min(self.chunk_iterations, num_iterations)
+        return max(1, math.ceil(num_iterations / 20))

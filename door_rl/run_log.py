@@ -1,0 +1,90 @@
+"""A run's metric logs: one CSV in long format (a row per chunk and seed) and TensorBoard.
+
+The CSV (`metrics.csv`) is the source for plots with seed bands; TensorBoard gets one event
+directory per seed (`tb/seed_0`, ...) so its curves overlay. Metric names are namespaced
+(`train/…`, `eval/…`, `loss/…`, `perf/…`).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import warnings
+from pathlib import Path
+
+
+class RunLog:
+    """Appends rows to `metrics.csv` (resuming keeps the rows written so far) and TensorBoard."""
+
+    def __init__(self, out_dir, num_seeds: int, tensorboard: bool = True):
+        self.out_dir = Path(out_dir)
+        self.path = self.out_dir / "metrics.csv"
+        self.num_seeds = num_seeds
+        self._writers = None
+        if tensorboard:
+            try:
+                from tensorboardX import SummaryWriter  # a small pure-Python writer (brax depends on it)
+
+                self._writers = [SummaryWriter(str(self.out_dir / "tb" / f"seed_{s}")) for s in range(num_seeds)]
+            except ImportError:
+                warnings.warn("tensorboardX is not installed: metrics go to metrics.csv only", RuntimeWarning)
+
+    def truncate_after(self, iteration: int) -> None:
+        """Drops CSV rows past `iteration` (written after the checkpoint a resume starts from)."""
+        if not self.path.exists():
+            return
+        with open(self.path, newline="") as f:
+            rows = list(csv.DictReader(f))
+        kept = [r for r in rows if int(float(r["iteration"])) <= iteration]
+        if len(kept) != len(rows):
+            self._write_all(kept)
+
+    def _write_all(self, rows: list[dict]) -> None:
+        fields = _fields(rows)
+        tmp = self.path.with_suffix(".csv.tmp")
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=fields)
+            w.writeheader()
+            w.writerows(rows)
+        tmp.replace(self.path)
+
+    def write(self, rows: list[dict]) -> None:
+        """Rows with `seed`, `iteration`, `env_steps` and metric columns."""
+        existing = []
+        if self.path.exists():
+            with open(self.path, newline="") as f:
+                existing = list(csv.DictReader(f))
+        new_fields = set(_fields(rows)) - set(_fields(existing)) if existing else set()
+        if not existing or new_fields:
+            self._write_all(existing + rows)
+        else:
+            with open(self.path, "a", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=_fields(existing), extrasaction="ignore")
+                w.writerows(rows)
+        if self._writers:
+            for r in rows:
+                writer = self._writers[int(r["seed"])]
+                for k, v in r.items():
+                    if "/" in k and isinstance(v, (int, float)) and math.isfinite(v):
+                        writer.add_scalar(k, v, int(r["env_steps"]))
+                writer.flush()
+
+    def close(self) -> None:
+        for w in self._writers or []:
+            w.close()
+
+
+def _fields(rows: list[dict]) -> list[str]:
+    head = ["seed", "chunk", "iteration", "env_steps", "wall_s"]
+    rest = sorted({k for r in rows for k in r} - set(head))
+    return head + rest
+
+
+def read_csv(path) -> list[dict]:
+    """Rows of a metrics.csv with numbers parsed."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    out = []
+    for r in rows:
+        out.append({k: (float(v) if v not in ("", None) else math.nan) for k, v in r.items()})
+    return out

@@ -1,0 +1,315 @@
+"""The outer training loop: jitted chunks of iterations, vmapped over seeds, with logs,
+evaluation and checkpoints between chunks.
+
+    from door_rl import train
+    from door_rl.algos.ppo import PPOConfig
+    summary = train.run(PPOConfig(env_name="DoorReach"), train.RunConfig(seeds=4), "runs/reach")
+    summary = train.resume("runs/reach")            # continues from the last good checkpoint
+
+A run directory holds `config.json` (everything needed to rebuild the run), `metrics.csv`,
+`tb/seed_*` (TensorBoard), `checkpoints/step_*` (see `door_rl.checkpoint`), `eval.json` and
+`summary.json`. Everything inside a chunk is one compiled function (`jax.vmap` over seeds of
+`Learner.run`), so the per-chunk Python work costs nothing measurable at useful chunk sizes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import platform
+import time
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from door_rl import checkpoint
+from door_rl.algos import ppo
+from door_rl.algos.config import RunConfig
+from door_rl.evaluate import make_evaluator, summarize
+from door_rl.run_log import RunLog
+
+CONFIG_FILE = "config.json"
+FORMAT_VERSION = 1
+
+
+# ----------------------------------------------------------------------------- run files
+def _config_record(config: ppo.PPOConfig, run_config: RunConfig, env) -> dict:
+    return {
+        "format_version": FORMAT_VERSION,
+        "algo": "ppo",
+        "ppo": config.to_dict(),
+        "run": dataclasses.asdict(run_config),
+        "env": {"name": config.env_name, "config": _jsonable(dataclasses.asdict(env.config)),
+                "observation_size": env.observation_size, "action_size": env.action_size,
+                "observation_layout": env.obs_layout.describe()},
+        "versions": {"python": platform.python_version(), "jax": jax.__version__, "numpy": np.__version__},
+    }
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    return x
+
+
+def _config_hash(config: ppo.PPOConfig, run_config: RunConfig) -> str:
+    blob = json.dumps({"ppo": config.to_dict(), "seeds": run_config.seeds, "seed": run_config.seed},
+                      sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def load_configs(out_dir) -> tuple[ppo.PPOConfig, RunConfig]:
+    """The PPO and run configs saved in a run directory."""
+    path = Path(out_dir) / CONFIG_FILE
+    if not path.is_file():
+        raise ValueError(f"{out_dir} is not a run directory (no {CONFIG_FILE})")
+    record = json.loads(path.read_text())
+    if record.get("algo") != "ppo":
+        raise ValueError(f"{path}: algo {record.get('algo')!r} is not supported by this version")
+    return ppo.PPOConfig.from_dict(record["ppo"]), RunConfig(**record["run"])
+
+
+# ----------------------------------------------------------------------------- state <-> checkpoint
+def _saveable(env, ts: ppo.TrainState) -> ppo.TrainState:
+    es = ts.env_state
+    return ts.replace(env_state=es.replace(pipeline_state=env.physics_checkpoint(es.pipeline_state)))
+
+
+def _restore_physics(env):
+    per_world = env.physics_restore
+    return jax.jit(jax.vmap(jax.vmap(per_world)))  # [seeds, worlds]
+
+
+def seed_keys(run_config: RunConfig) -> jax.Array:
+    base = jax.random.PRNGKey(run_config.seed)
+    return jnp.stack([jax.random.fold_in(base, s) for s in range(run_config.seeds)])
+
+
+def _eval_key(run_config: RunConfig, s: int) -> jax.Array:
+    return jax.random.fold_in(jax.random.PRNGKey(run_config.seed + 1), 1_000_003 + s)
+
+
+# ----------------------------------------------------------------------------- the loop
+class Trainer:
+    """Compiled pieces of one run, reusable across chunks (and across runs with the same config)."""
+
+    def __init__(self, config: ppo.PPOConfig, run_config: RunConfig):
+        self.config, self.run_config = config, run_config
+        self.env = ppo.make_env(config, num_seeds=run_config.seeds, extra_worlds=run_config.eval_episodes)
+        self.learner = ppo.make_learner(config, self.env)
+        self.num_iterations = config.num_iterations
+        self.chunk = run_config.chunk_size(self.num_iterations)
+        self.init = jax.jit(jax.vmap(self.learner.init))
+        self._chunks: dict[int, Callable] = {}
+        self.evaluator = make_evaluator(self.env, self.learner.policy, run_config.eval_episodes)
+        self.compile_s = 0.0
+
+    def chunk_fn(self, ts, n: int) -> Callable:
+        """The compiled chunk of `n` iterations (compiled ahead of time on first use, and timed)."""
+        if n not in self._chunks:
+            learner = self.learner
+            t0 = time.perf_counter()
+            self._chunks[n] = jax.jit(jax.vmap(lambda s: learner.run(s, n))).lower(ts).compile()
+            self.compile_s += time.perf_counter() - t0
+        return self._chunks[n]
+
+    def evaluate(self, ts) -> list[dict]:
+        out = []
+        for s in range(self.run_config.seeds):
+            params = jax.tree_util.tree_map(lambda x: x[s], ts.params)
+            stats = jax.tree_util.tree_map(lambda x: x[s], ts.obs_stats)
+            per_episode = jax.device_get(self.evaluator(params, stats, _eval_key(self.run_config, s)))
+            out.append(summarize(per_episode))
+        return out
+
+    def fresh_state(self):
+        return self.init(seed_keys(self.run_config))
+
+    def save(self, directory, ts, meta: dict):
+        host = jax.device_get(_saveable(self.env, ts))
+        return checkpoint.save(directory, int(np.max(host.iteration)), host, meta=meta,
+                               keep=self.run_config.keep_checkpoints)
+
+    def restore(self, directory):
+        template = self.fresh_state()
+        saveable_template = _saveable(self.env, template)
+        restored, meta, path = checkpoint.restore_latest(directory, jax.device_get(saveable_template))
+        restored = jax.tree_util.tree_map(jnp.asarray, restored)
+        physics = _restore_physics(self.env)(template.env_state.pipeline_state, restored.env_state.pipeline_state,
+                                              restored.env_state.info)
+        return restored.replace(env_state=restored.env_state.replace(pipeline_state=physics)), meta, path
+
+
+def _chunk_rows(m: dict, config: ppo.PPOConfig, chunk_index: int, iteration: int, wall_s: float, sps: float) -> list:
+    """Per-seed CSV rows from a chunk's metrics (arrays [seeds, iterations])."""
+    m = {k: np.asarray(v, np.float64) for k, v in m.items()}
+    rows = []
+    for s in range(m["episodes/episodes"].shape[0]):
+        episodes = m["episodes/episodes"][s].sum()
+        per = lambda k: m[k][s].sum() / episodes if episodes > 0 else math.nan
+        row = {"seed": s, "chunk": chunk_index, "iteration": iteration, "env_steps": ppo.env_steps(config, iteration),
+               "wall_s": round(wall_s, 3), "train/episodes": float(episodes),
+               "train/episode_return": per("episodes/return_sum"), "train/success_rate": per("episodes/success_sum"),
+               "train/episode_length": per("episodes/length_sum"), "train/nan_physics": float(m["episodes/nan_physics"][s].sum()),
+               "train/reward_mean": float(m["train/reward_mean"][s].mean()),
+               "train/action_std": float(m["train/action_std"][s][-1]), "perf/sps": sps}
+        for k, v in m.items():
+            if k.startswith("loss/"):
+                row[k] = float(v[s].mean())
+        rows.append(row)
+    return rows
+
+
+def _progress(done: int, total: int, rows: list, sps: float, width: int = 24) -> str:
+    frac = done / max(total, 1)
+    bar = "#" * int(round(frac * width)) + "." * (width - int(round(frac * width)))
+    mean = lambda k: np.nanmean([r[k] for r in rows]) if rows and not all(math.isnan(r[k]) for r in rows) else math.nan
+    return (f"[{bar}] {rows[0]['env_steps'] if rows else 0:>12,d} steps/seed  {sps:>10,.0f} steps/s  "
+            f"return {mean('train/episode_return'):8.2f}  success {mean('train/success_rate'):5.2f}  "
+            f"kl {mean('loss/approx_kl'):.4f}")
+
+
+def run(config: ppo.PPOConfig, run_config: RunConfig, out_dir, resume: bool = False,
+        log: Callable[[str], None] = print, trainer: Trainer | None = None, stop_after_chunks: int | None = None) -> dict:
+    """Trains (or continues) a run in `out_dir` and returns its summary (also in summary.json).
+
+    `stop_after_chunks`: stop (with a checkpoint) after this many chunks of this call, to continue
+    later with `resume` (a job on a time-limited queue); the summary then says `"finished": False`.
+    """
+    out = Path(out_dir)
+    cfg_path = out / CONFIG_FILE
+    if resume:
+        saved_config, saved_run = load_configs(out)
+        if (saved_config, saved_run) != (config, run_config):
+            raise ValueError(f"{out} was started with another configuration; resume it with `train.resume({str(out)!r})`")
+    elif cfg_path.exists():
+        raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    trainer = trainer if trainer is not None else Trainer(config, run_config)
+    env = trainer.env
+    if not resume:
+        tmp = cfg_path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(_config_record(config, run_config, env), indent=2, default=str))
+        tmp.replace(cfg_path)
+    ck_dir = out / "checkpoints"
+    runlog = RunLog(out, run_config.seeds, tensorboard=run_config.tensorboard)
+    meta_common = {"config_hash": _config_hash(config, run_config)}
+
+    iteration = 0
+    ts = None
+    if resume and checkpoint.list_steps(ck_dir):
+        ts, meta, path = trainer.restore(ck_dir)
+        if meta.get("config_hash") != meta_common["config_hash"]:
+            raise ValueError(f"checkpoint {path} belongs to another configuration")
+        iteration = int(meta["iteration"])
+        runlog.truncate_after(iteration)
+        log(f"resumed from {path} (iteration {iteration}, {ppo.env_steps(config, iteration):,} env steps per seed)")
+    if ts is None:
+        ts = trainer.fresh_state()
+
+    total = trainer.num_iterations
+    chunk_index = iteration // trainer.chunk
+    log(f"{config.env_name} / ppo: {run_config.seeds} seed(s) x {config.num_envs} worlds, {total} iterations of "
+        f"{config.batch_size:,} steps ({ppo.env_steps(config, total):,} env steps per seed), chunks of {trainer.chunk}")
+    wall_train = 0.0
+    eval_rows = []
+    chunks_this_call = 0
+    try:
+        while iteration < total:
+            if stop_after_chunks is not None and chunks_this_call >= stop_after_chunks:
+                break
+            n = min(trainer.chunk, total - iteration)
+            fn = trainer.chunk_fn(ts, n)
+            t0 = time.perf_counter()
+            ts, m = fn(ts)
+            m = jax.device_get(m)
+            dt = time.perf_counter() - t0
+            wall_train += dt
+            iteration += n
+            chunk_index += 1
+            chunks_this_call += 1
+            sps = run_config.seeds * n * config.batch_size / dt
+            rows = _chunk_rows(m, config, chunk_index, iteration, time.perf_counter() - t_start, sps)
+            if run_config.eval_every and chunk_index % run_config.eval_every == 0 and iteration < total:
+                for r, e in zip(rows, trainer.evaluate(ts)):
+                    r.update(e)
+            runlog.write(rows)
+            log(_progress(iteration, total, rows, sps))
+            stopping = stop_after_chunks is not None and chunks_this_call >= stop_after_chunks
+            if chunk_index % run_config.checkpoint_every == 0 or iteration >= total or stopping:
+                trainer.save(ck_dir, ts, {**meta_common, "iteration": iteration,
+                                          "env_steps": ppo.env_steps(config, iteration)})
+    except KeyboardInterrupt:
+        log("interrupted: saving a checkpoint of the last finished chunk before stopping")
+        trainer.save(ck_dir, ts, {**meta_common, "iteration": iteration, "env_steps": ppo.env_steps(config, iteration)})
+        runlog.close()
+        raise
+
+    if iteration < total:
+        runlog.close()
+        log(f"stopped after {chunks_this_call} chunk(s) at iteration {iteration} of {total}; continue with resume")
+        return {"finished": False, "iterations": iteration, "env_steps_per_seed": ppo.env_steps(config, iteration)}
+    evals = trainer.evaluate(ts)
+    final_rows = []
+    for s, e in enumerate(evals):
+        final_rows.append({"seed": s, "chunk": chunk_index, "iteration": iteration,
+                           "env_steps": ppo.env_steps(config, iteration), "wall_s": round(time.perf_counter() - t_start, 3),
+                           **e})
+        eval_rows.append({"seed": s, **e})
+    runlog.write(final_rows)
+    runlog.close()
+    (out / "eval.json").write_text(json.dumps({"episodes_per_seed": run_config.eval_episodes, "seeds": eval_rows},
+                                              indent=2))
+    summary = {
+        "finished": True, "env": config.env_name, "algo": "ppo", "seeds": run_config.seeds, "iterations": iteration,
+        "env_steps_per_seed": ppo.env_steps(config, iteration),
+        "wall_s_total": time.perf_counter() - t_start, "compile_s": trainer.compile_s, "train_s_this_session": wall_train,
+        "device": jax.devices()[0].device_kind,
+        "eval": {k: float(np.mean([e[k] for e in evals])) for k in evals[0]},
+        "eval_per_seed": evals,
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    log(f"done: eval success {summary['eval']['eval/success_rate']:.3f} (mean over seeds), final distance "
+        f"{summary['eval']['eval/final_distance_mean_m'] * 100:.1f} cm; {summary['wall_s_total']:.0f} s in all "
+        f"({trainer.compile_s:.0f} s compiling); run in {out}")
+    return summary
+
+
+def resume(out_dir, log: Callable[[str], None] = print, stop_after_chunks: int | None = None) -> dict:
+    """Continues the run in `out_dir` from its newest usable checkpoint."""
+    config, run_config = load_configs(out_dir)
+    return run(config, run_config, out_dir, resume=True, log=log, stop_after_chunks=stop_after_chunks)
+
+
+def evaluate_run(out_dir, episodes: int = 1000, seed: int = 0, log: Callable[[str], None] = print) -> dict:
+    """Deterministic-policy evaluation of a run's newest checkpoint on `episodes` fresh episodes per seed."""
+    config, run_config = load_configs(out_dir)
+    eval_run = dataclasses.replace(run_config, eval_episodes=episodes, seed=run_config.seed)
+    trainer = Trainer(config, eval_run)
+    ts, meta, path = trainer.restore(Path(out_dir) / "checkpoints")
+    results = []
+    for s in range(run_config.seeds):
+        params = jax.tree_util.tree_map(lambda x: x[s], ts.params)
+        stats = jax.tree_util.tree_map(lambda x: x[s], ts.obs_stats)
+        key = jax.random.fold_in(jax.random.PRNGKey(10_000 + seed), s)
+        results.append(summarize(jax.device_get(trainer.evaluator(params, stats, key))))
+    mean = {k: float(np.mean([r[k] for r in results])) for k in results[0]}
+    record = {"checkpoint": str(path), "iteration": meta["iteration"], "episodes_per_seed": episodes, "seed": seed,
+              "mean_over_seeds": mean, "per_seed": results}
+    log(f"{config.env_name}: {episodes} episodes x {run_config.seeds} seed(s) from {path.name}")
+    for s, r in enumerate(results):
+        log(f"  seed {s}: success {r['eval/success_rate']:.3f}  final distance {r['eval/final_distance_mean_m']*100:.2f}"
+            f" ± {r['eval/final_distance_std_m']*100:.2f} cm  action change² {r['eval/action_change_sq_mean']:.4f}  "
+            f"joint accel² {r['eval/joint_accel_sq_mean']:.1f}")
+    return record
+
+
+__all__ = ["RunConfig", "Trainer", "run", "resume", "evaluate_run", "load_configs", "seed_keys"]

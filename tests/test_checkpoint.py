@@ -1,0 +1,159 @@
+"""Checkpoints: atomic saves, a killed save, corrupt files, mismatched states; a training run
+resumed in a new process equals the uninterrupted run; `door-rl train` / `eval` end to end."""
+
+import csv
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from door_rl import checkpoint
+
+TREE = {"params": {"w": np.arange(6, dtype=np.float32).reshape(2, 3), "b": np.ones(3, np.float32)},
+        "step": np.array(7, np.int32), "key": np.array([1, 2], np.uint32), "empty": np.zeros((4, 0), np.float32)}
+
+
+def _bump(tree, d):
+    return {**tree, "params": {k: v + d for k, v in tree["params"].items()}}
+
+
+def test_round_trip_and_pruning(tmp_path):
+    for step in (1, 2, 3, 4):
+        checkpoint.save(tmp_path, step, _bump(TREE, step), meta={"iteration": step}, keep=2)
+    assert checkpoint.list_steps(tmp_path) == [3, 4]
+    state, meta, path = checkpoint.restore_latest(tmp_path, TREE)
+    assert meta["iteration"] == 4 and path.name == "step_000000004"
+    np.testing.assert_array_equal(state["params"]["w"], TREE["params"]["w"] + 4)
+    assert state["empty"].shape == (4, 0) and state["key"].dtype == np.uint32
+
+
+def test_a_killed_save_leaves_the_previous_checkpoint_restorable(tmp_path):
+    script = textwrap.dedent(f"""
+        import os, signal, numpy as np
+        from door_rl import checkpoint
+        tree = {{"w": np.arange(4, dtype=np.float32)}}
+        checkpoint.save({str(tmp_path)!r}, 1, tree)
+        # The second save is killed once its files are written, before it is committed.
+        checkpoint.save({str(tmp_path)!r}, 2, {{"w": tree["w"] + 1}},
+                        _before_commit=lambda p: os.kill(os.getpid(), signal.SIGKILL))
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == -9, proc.stderr[-2000:]
+    assert any(p.name.startswith(".tmp-") for p in tmp_path.iterdir())  # the half-done save is there ...
+    assert checkpoint.list_steps(tmp_path) == [1]  # ... but not counted
+    state, meta, _ = checkpoint.restore_latest(tmp_path, {"w": np.zeros(4, np.float32)})
+    np.testing.assert_array_equal(state["w"], np.arange(4))
+    checkpoint.save(tmp_path, 3, {"w": np.zeros(4, np.float32)})  # the next save cleans the leftover
+    assert not any(p.name.startswith(".tmp-") for p in tmp_path.iterdir())
+
+
+def test_a_corrupt_or_partial_checkpoint_is_detected_and_skipped(tmp_path):
+    checkpoint.save(tmp_path, 1, TREE, keep=5)
+    checkpoint.save(tmp_path, 2, _bump(TREE, 1.0), keep=5)
+    checkpoint.save(tmp_path, 3, _bump(TREE, 2.0), keep=5)
+    # Step 3: flip bytes in one data file. Step 2: lose the manifest (an incomplete copy).
+    data_files = [p for p in (tmp_path / "step_000000003").rglob("*") if p.is_file() and p.stat().st_size > 0
+                  and p.name not in ("MANIFEST.json", "meta.json")]
+    target = max(data_files, key=lambda p: p.stat().st_size)
+    raw = bytearray(target.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    target.write_bytes(bytes(raw))
+    (tmp_path / "step_000000002" / "MANIFEST.json").unlink()
+    assert "checksum" in checkpoint.verify(tmp_path / "step_000000003")
+    with pytest.warns(RuntimeWarning) as record:
+        state, meta, path = checkpoint.restore_latest(tmp_path, TREE)
+    messages = " ".join(str(w.message) for w in record)
+    assert "step_000000003" in messages and "checksum" in messages
+    assert "step_000000002" in messages and "MANIFEST" in messages
+    assert path.name == "step_000000001"
+    np.testing.assert_array_equal(state["params"]["w"], TREE["params"]["w"])
+    # Nothing usable left: a clear error.
+    (tmp_path / "step_000000001" / "MANIFEST.json").unlink()
+    with pytest.warns(RuntimeWarning), pytest.raises(checkpoint.CheckpointError, match="no usable checkpoint"):
+        checkpoint.restore_latest(tmp_path, TREE)
+
+
+def test_restoring_into_another_structure_names_the_mismatch(tmp_path):
+    checkpoint.save(tmp_path, 1, TREE)
+    other = {**TREE, "params": {**TREE["params"], "w": np.zeros((3, 3), np.float32)}}
+    with pytest.warns(RuntimeWarning, match=r"params\.w"), pytest.raises(checkpoint.CheckpointError):
+        checkpoint.restore_latest(tmp_path, other)
+    with pytest.raises(checkpoint.CheckpointError, match="no checkpoint found"):
+        checkpoint.restore_latest(tmp_path / "nothing", TREE)
+
+
+# ----------------------------------------------------------------------------- training runs
+TRAIN = ["--env", "PointReach", "--num-envs", "32", "--unroll-length", "8", "--num-minibatches", "4",
+         "--update-epochs", "2", "--total-steps", "2048", "--policy-hidden", "32,32", "--value-hidden", "32,32",
+         "--seeds", "2", "--chunk-iterations", "2", "--checkpoint-every", "1", "--eval-episodes", "16"]
+TIMING = {"wall_s", "perf/sps"}
+
+
+def _cli(*args, timeout=600):
+    proc = subprocess.run([sys.executable, "-m", "door_rl.cli", *args], capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    return proc
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(f)]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "full"
+    proc = _cli("train", *TRAIN, "--out", str(out))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out, proc
+
+
+def test_train_writes_config_logs_tensorboard_checkpoints(uninterrupted):
+    out, proc = uninterrupted
+    assert "steps/s" in proc.stdout and "done: eval success" in proc.stdout
+    record = json.loads((out / "config.json").read_text())
+    assert record["ppo"]["env_name"] == "PointReach" and record["run"]["seeds"] == 2
+    assert record["env"]["observation_layout"][0]["name"] == "point_pos"
+    header = next(csv.reader(open(out / "metrics.csv")))
+    for name in ("train/episode_return", "train/success_rate", "loss/approx_kl", "loss/clip_frac", "perf/sps",
+                 "eval/success_rate"):
+        assert name in header
+    assert list((out / "tb" / "seed_1").glob("events.out.tfevents.*"))
+    assert checkpoint.list_steps(out / "checkpoints")[-1] == 8
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["finished"] and summary["env_steps_per_seed"] == 2048
+
+
+def test_resume_in_a_new_process_equals_the_uninterrupted_run(uninterrupted, tmp_path):
+    full, _ = uninterrupted
+    out = tmp_path / "split"
+    first = _cli("train", *TRAIN, "--out", str(out), "--stop-after-chunks", "2")
+    assert first.returncode == 0 and "continue with resume" in first.stdout, first.stderr[-3000:]
+    second = _cli("train", "--resume", str(out))
+    assert second.returncode == 0 and "resumed from" in second.stdout, second.stderr[-3000:]
+    assert _rows(out / "metrics.csv") == _rows(full / "metrics.csv")
+    a, _, _ = checkpoint.restore_latest(full / "checkpoints")
+    b, _, _ = checkpoint.restore_latest(out / "checkpoints")
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_eval_command_and_clear_cli_errors(uninterrupted, tmp_path):
+    out, _ = uninterrupted
+    proc = _cli("eval", str(out), "--episodes", "20")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    record = json.loads((out / "eval_20x_seed0.json").read_text())
+    assert record["episodes_per_seed"] == 20 and len(record["per_seed"]) == 2
+    assert 0.0 <= record["mean_over_seeds"]["eval/success_rate"] <= 1.0
+    bad = _cli("train", *TRAIN, "--gamma", "2", "--out", str(tmp_path / "bad"))
+    assert bad.returncode == 2 and "PPOConfig.gamma must be in [0, 1]" in bad.stderr and "Traceback" not in bad.stderr
+    again = _cli("train", *TRAIN, "--out", str(out))
+    assert again.returncode == 2 and "already holds a run" in again.stderr
+    missing = _cli("eval", str(tmp_path / "nowhere"))
+    assert missing.returncode == 2 and "not a run directory" in missing.stderr

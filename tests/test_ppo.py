@@ -1,0 +1,193 @@
+"""PPO and its shared pieces: GAE against a plain loop, the loss against hand values, the
+normaliser against numpy, learning, determinism and seeds (on PointReach: the same code paths
+as the door tasks, without the physics cost)."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from door_rl import envs
+from door_rl.algos import gae, networks, normalizer, ppo
+from door_rl.algos.config import PPOConfig, RunConfig
+from door_rl.envs.wrappers import make_batched
+from door_rl.evaluate import make_evaluator, summarize
+
+TINY = dict(env_name="PointReach", num_envs=64, unroll_length=16, num_minibatches=4, update_epochs=4,
+            learning_rate=1e-3, policy_hidden=(64, 64), value_hidden=(64, 64))
+
+
+def gae_loop(rewards, values, next_values, term, trunc, gamma, lam):
+    """GAE written as the textbook backward loop over time, world by world."""
+    T, B = rewards.shape
+    adv = np.zeros((T, B))
+    for b in range(B):
+        running = 0.0
+        for t in reversed(range(T)):
+            if term[t, b]:
+                delta = rewards[t, b] - values[t, b]
+            else:
+                delta = rewards[t, b] + gamma * next_values[t, b] - values[t, b]
+            if term[t, b] or trunc[t, b]:
+                running = 0.0  # the next step belongs to another episode
+            running = delta + gamma * lam * running
+            adv[t, b] = running
+    return adv, adv + values
+
+
+def test_gae_equals_a_plain_loop_with_truncations_and_terminations():
+    rng = np.random.default_rng(0)
+    T, B = 23, 5
+    rewards, values, next_values = (rng.normal(size=(T, B)) for _ in range(3))
+    term = rng.random((T, B)) < 0.1
+    trunc = (rng.random((T, B)) < 0.1) & ~term
+    assert term.any() and trunc.any()
+    adv, target = gae.compute_gae(jnp.asarray(rewards), jnp.asarray(values), jnp.asarray(next_values),
+                                  jnp.asarray(term, jnp.float32), jnp.asarray(trunc, jnp.float32), 0.97, 0.9)
+    adv_ref, target_ref = gae_loop(rewards, values, next_values, term, trunc, 0.97, 0.9)
+    np.testing.assert_allclose(np.asarray(adv), adv_ref, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(target), target_ref, rtol=1e-5, atol=1e-5)
+
+
+def test_truncation_bootstraps_and_termination_does_not():
+    # One step each: truncated -> r + γ V(s'), terminated -> r.
+    one = jnp.ones((1, 2))
+    adv, target = gae.compute_gae(one, 0 * one, 2 * one, jnp.array([[0.0, 1.0]]), jnp.array([[1.0, 0.0]]), 0.5, 1.0)
+    np.testing.assert_allclose(np.asarray(target), [[1.0 + 0.5 * 2.0, 1.0]])
+
+
+def test_ppo_loss_terms_equal_hand_computed_values():
+    eps = 0.2
+    old = jnp.log(jnp.array([0.5, 0.5, 0.5, 0.5]))
+    # ratios 1.5, 0.5, 1.1, 0.9 with advantages +1, +1, -2, -1
+    new = jnp.log(jnp.array([0.75, 0.25, 0.55, 0.45]))
+    adv = jnp.array([1.0, 1.0, -2.0, -1.0])
+    values = jnp.array([0.0, 1.0, 2.0, 3.0])
+    targets = jnp.array([1.0, 1.0, 0.0, 3.0])
+    entropy = jnp.array([0.3, 0.3, 0.3, 0.3])
+    t = ppo.ppo_loss_terms(new, old, adv, values, targets, entropy, eps)
+    # min(ρA, clip(ρ)A): 1.5 -> min(1.5, 1.2) = 1.2; 0.5 -> min(0.5, 0.8) = 0.5;
+    # 1.1, A=-2 -> min(-2.2, -2.2) = -2.2; 0.9, A=-1 -> min(-0.9, -0.9) = -0.9.
+    assert float(t["policy"]) == pytest.approx(-(1.2 + 0.5 - 2.2 - 0.9) / 4, abs=1e-6)
+    assert float(t["value"]) == pytest.approx(0.5 * (1 + 0 + 4 + 0) / 4, abs=1e-6)
+    assert float(t["entropy"]) == pytest.approx(0.3, abs=1e-6)
+    kl = np.mean([(r - 1) - math.log(r) for r in (1.5, 0.5, 1.1, 0.9)])
+    assert float(t["approx_kl"]) == pytest.approx(kl, abs=1e-6)
+    assert float(t["clip_frac"]) == pytest.approx(0.5)  # 1.5 and 0.5 are outside [0.8, 1.2]
+
+
+def test_gaussian_log_prob_and_entropy_match_the_formulas():
+    mean, log_std, x = jnp.array([0.1, -0.3]), jnp.array([-0.5, 0.2]), jnp.array([0.4, 0.0])
+    sd = np.exp(np.asarray(log_std))
+    ref = np.sum(-0.5 * ((np.asarray(x) - np.asarray(mean)) / sd) ** 2 - np.log(sd) - 0.5 * np.log(2 * np.pi))
+    assert float(networks.gaussian_log_prob(mean, log_std, x)) == pytest.approx(ref, abs=1e-5)
+    assert float(networks.gaussian_entropy(log_std)) == pytest.approx(np.sum(np.log(sd) + 0.5 * np.log(2 * np.pi * np.e)),
+                                                                     abs=1e-5)
+
+
+def test_running_normalizer_equals_numpy_over_all_batches():
+    rng = np.random.default_rng(1)
+    batches = [rng.normal(3.0, 2.0, size=(n, 4)) for n in (7, 50, 3)]
+    stats = normalizer.init(4)
+    for b in batches:
+        stats = normalizer.update(stats, jnp.asarray(b))
+    allx = np.concatenate(batches)
+    np.testing.assert_allclose(np.asarray(stats.mean), allx.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(normalizer.std(stats)), allx.std(0, ddof=1), rtol=1e-4)
+    z = normalizer.normalize(stats, jnp.asarray(allx[:2]))
+    np.testing.assert_allclose(np.asarray(z), (allx[:2] - allx.mean(0)) / allx.std(0, ddof=1), rtol=1e-3, atol=1e-4)
+
+
+def test_auto_reset_keeps_the_true_final_observation():
+    env = envs.make("PointReach", episode_length=3, terminate_on_success=False)
+    reset, step, _ = make_batched(env, 2)
+    s = jax.jit(reset)(jax.random.PRNGKey(0))
+    step = jax.jit(step)
+    a = jnp.full((2, 3), 0.5)
+    for _ in range(3):
+        prev = s
+        s = step(s, a)
+    assert np.all(np.asarray(s.info["truncation"]) == 1.0)
+    # The final observation continues the episode (point moved by 0.05 * 0.5 per axis, unless at the wall)...
+    pos_prev = np.asarray(prev.obs[:, :3])
+    np.testing.assert_allclose(np.asarray(s.info["final_obs"][:, :3]), np.clip(pos_prev + 0.025, -0.5, 0.5), atol=1e-6)
+    # ... while the observation is the fresh episode's.
+    assert not np.allclose(np.asarray(s.obs), np.asarray(s.info["final_obs"]))
+
+
+@pytest.fixture(scope="module")
+def tiny_learner():
+    config = PPOConfig(**TINY, total_env_steps=64 * 16 * 50)
+    learner = ppo.make_learner(config)
+    run = jax.jit(lambda ts: learner.run(ts, config.num_iterations))
+    return config, learner, run
+
+
+def test_tiny_ppo_run_learns_to_reach(tiny_learner):
+    config, learner, run = tiny_learner
+    ts0 = jax.jit(learner.init)(jax.random.PRNGKey(0))
+    evaluate = make_evaluator(learner.env, learner.policy, 256)
+    before = summarize(evaluate(ts0.params, ts0.obs_stats, jax.random.PRNGKey(7)))
+    ts, metrics = run(ts0)
+    after = summarize(evaluate(ts.params, ts.obs_stats, jax.random.PRNGKey(7)))
+    # A random-action policy for comparison, over the same number of steps.
+    reset, step, _ = make_batched(learner.env, 256)
+
+    def random_rollout(key):
+        def body(s, k):
+            s = step(s, jax.random.uniform(k, (256, 3), minval=-1, maxval=1))
+            return s, (s.metrics["episode_done"].sum(), s.metrics["episode_success"].sum())
+
+        _, (done, succ) = jax.lax.scan(body, reset(key), jax.random.split(key, 200))
+        return succ.sum() / done.sum()
+
+    random_success = float(jax.jit(random_rollout)(jax.random.PRNGKey(3)))
+    assert before["eval/success_rate"] < 0.1 and random_success < 0.15
+    assert after["eval/success_rate"] > 0.8, (before, after, random_success)
+    assert after["eval/final_distance_mean_m"] < 0.5 * before["eval/final_distance_mean_m"]
+    assert np.all(np.isfinite(np.asarray(metrics["loss/total"])))
+
+
+def test_same_seed_same_metrics_and_seeds_vmap(tiny_learner):
+    config = PPOConfig(**{**TINY, "num_envs": 16}, total_env_steps=16 * 16 * 3)
+    keys = jax.random.split(jax.random.PRNGKey(5), 2)
+    # Two independently built and compiled trainings with the same seed.
+    a = jax.jit(ppo.make_train(config))(keys[0])
+    b = jax.jit(ppo.make_train(config))(keys[0])
+    for k in a[1]:
+        np.testing.assert_array_equal(np.asarray(a[1][k]), np.asarray(b[1][k]), err_msg=k)
+    # vmap over seeds gives each seed what training it alone gives; different seeds differ.
+    both = jax.jit(jax.vmap(ppo.make_train(config)))(keys)
+    np.testing.assert_allclose(np.asarray(both[1]["loss/total"][0]), np.asarray(a[1]["loss/total"]), rtol=1e-4, atol=1e-5)
+    assert not np.allclose(np.asarray(both[1]["loss/total"][0]), np.asarray(both[1]["loss/total"][1]))
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("num_minibatches", 3, "PPOConfig.num_minibatches"),
+    ("gamma", 1.5, r"PPOConfig.gamma must be in \[0, 1\]"),
+    ("num_envs", 0, r"PPOConfig.num_envs must be an integer in \[1,"),
+    ("lr_schedule", "cosine", "PPOConfig.lr_schedule"),
+    ("env_name", "DoorClose", "PPOConfig.env_name must be one of"),
+    ("env_overrides", {"episode_lenght": 5}, "unknown EnvConfig field"),
+    ("env_overrides", {"episode_length": 0}, "EnvConfig.episode_length"),
+    ("activation", "gelu", "PPOConfig.activation"),
+])
+def test_bad_config_is_a_clear_error(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        PPOConfig(**{**TINY, "total_env_steps": 10_000, field: value})
+
+
+def test_bad_run_config_is_a_clear_error():
+    with pytest.raises(ValueError, match=r"RunConfig.seeds must be an integer in \[1, 4096\]"):
+        RunConfig(seeds=0)
+    with pytest.raises(ValueError, match="RunConfig.eval_episodes"):
+        RunConfig(eval_episodes=-1)
+
+
+def test_config_round_trips_through_a_dict():
+    c = PPOConfig(**TINY, total_env_steps=5000, env_overrides={"episode_length": 20})
+    assert PPOConfig.from_dict(c.to_dict()) == c
+    with pytest.raises(ValueError, match="unknown PPOConfig field"):
+        PPOConfig.from_dict({**c.to_dict(), "learning_rat": 1.0})
