@@ -278,7 +278,6 @@ def _checkpoint_error():
 
 
 def main(argv: list[str] | None = None) -> int:
-    _choose_gl_backend()  # before anything imports MuJoCo
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
