@@ -132,7 +132,7 @@ def save(directory, step: int, tree, meta: dict | None = None, keep: int = 3,
     """
     import orbax.checkpoint as ocp
 
-    directory = Path(directory)
+    directory = Path(directory).absolute()  # orbax needs absolute paths
     directory.mkdir(parents=True, exist_ok=True)
     final = directory / step_dir_name(step)
     tmp = directory / f"{_TMP_PREFIX}{final.name}-{os.getpid()}-{time.time_ns()}"

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from door_rl import checkpoint
-from door_rl.algos import ppo
+from door_rl.algos import normalizer, ppo
 from door_rl.algos.config import RunConfig
 from door_rl.evaluate import make_evaluator, summarize
 from door_rl.run_log import RunLog
@@ -289,21 +289,69 @@ def resume(out_dir, log: Callable[[str], None] = print, stop_after_chunks: int |
     return run(config, run_config, out_dir, resume=True, log=log, stop_after_chunks=stop_after_chunks)
 
 
+POLICY_PREFIXES = ("params.", "obs_stats.")  # the checkpoint entries a policy needs
+
+
+def load_policy(out_dir):
+    """(config, run_config, learner, params [seeds, ...], obs_stats [seeds, ...], meta, path) of a run.
+
+    Reads only the policy's entries of the newest usable checkpoint, so it works on a full
+    training checkpoint and on a policy-only one (`keep_policy`), without rebuilding the
+    training state.
+    """
+    config, run_config = load_configs(out_dir)
+    env = ppo.make_env(config, num_seeds=0, extra_worlds=1)
+    learner = ppo.make_learner(config, env)
+    keys = seed_keys(run_config)
+    template = {
+        "params": jax.eval_shape(jax.vmap(lambda k: learner.net.init(k, env.observation_size)), keys),
+        "obs_stats": jax.eval_shape(jax.vmap(lambda k: normalizer.init(env.observation_size)), keys),
+    }
+    arrays, meta, path = checkpoint.restore_latest(Path(out_dir) / "checkpoints")
+    picked = {k: v for k, v in arrays.items() if k.startswith(POLICY_PREFIXES)}
+    policy = jax.tree_util.tree_map(jnp.asarray, checkpoint.unflatten(template, picked))
+    return config, run_config, learner, policy["params"], policy["obs_stats"], meta, path
+
+
+def keep_policy(out_dir, dest) -> Path:
+    """Copies a run's configuration, logs and summaries and a policy-only checkpoint to `dest`.
+
+    The result is small enough to keep in a repository and is read by `load_policy` and
+    `door-rl eval` like the run itself.
+    """
+    import shutil
+
+    src, dest = Path(out_dir), Path(dest)
+    if (dest / CONFIG_FILE).exists():
+        raise ValueError(f"{dest} already holds a run")
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in [CONFIG_FILE, "metrics.csv", "summary.json", "eval.json"] + [p.name for p in src.glob("eval_*.json")]:
+        if (src / name).is_file():
+            shutil.copy2(src / name, dest / name)
+    _, _, _, params, stats, meta, path = load_policy(src)
+    tree = {"params": jax.device_get(params), "obs_stats": jax.device_get(stats)}
+    checkpoint.save(dest / "checkpoints", int(meta["iteration"]), tree,
+                    meta={k: v for k, v in meta.items() if k not in ("step", "written_at", "num_leaves", "empty_leaves")}
+                    | {"policy_only": True, "source": str(path)})
+    return dest
+
+
 def evaluate_run(out_dir, episodes: int = 1000, seed: int = 0, log: Callable[[str], None] = print) -> dict:
     """Deterministic-policy evaluation of a run's newest checkpoint on `episodes` fresh episodes per seed."""
     config, run_config = load_configs(out_dir)
-    eval_run = dataclasses.replace(run_config, eval_episodes=episodes, seed=run_config.seed)
-    trainer = Trainer(config, eval_run)
-    ts, meta, path = trainer.restore(Path(out_dir) / "checkpoints")
+    env = ppo.make_env(config, num_seeds=0, extra_worlds=episodes)
+    learner = ppo.make_learner(config, env)
+    _, _, _, params_all, stats_all, meta, path = load_policy(out_dir)
+    evaluator = make_evaluator(env, learner.policy, episodes)
     results = []
     for s in range(run_config.seeds):
-        params = jax.tree_util.tree_map(lambda x: x[s], ts.params)
-        stats = jax.tree_util.tree_map(lambda x: x[s], ts.obs_stats)
+        params = jax.tree_util.tree_map(lambda x: x[s], params_all)
+        stats = jax.tree_util.tree_map(lambda x: x[s], stats_all)
         key = jax.random.fold_in(jax.random.PRNGKey(10_000 + seed), s)
-        results.append(summarize(jax.device_get(trainer.evaluator(params, stats, key))))
+        results.append(summarize(jax.device_get(evaluator(params, stats, key))))
     mean = {k: float(np.mean([r[k] for r in results])) for k in results[0]}
     record = {"checkpoint": str(path), "iteration": meta["iteration"], "episodes_per_seed": episodes, "seed": seed,
-              "mean_over_seeds": mean, "per_seed": results}
+              "device": jax.devices()[0].device_kind, "mean_over_seeds": mean, "per_seed": results}
     log(f"{config.env_name}: {episodes} episodes x {run_config.seeds} seed(s) from {path.name}")
     for s, r in enumerate(results):
         log(f"  seed {s}: success {r['eval/success_rate']:.3f}  final distance {r['eval/final_distance_mean_m']*100:.2f}"
@@ -312,4 +360,4 @@ def evaluate_run(out_dir, episodes: int = 1000, seed: int = 0, log: Callable[[st
     return record
 
 
-__all__ = ["RunConfig", "Trainer", "run", "resume", "evaluate_run", "load_configs", "seed_keys"]
+__all__ = ["RunConfig", "Trainer", "run", "resume", "evaluate_run", "load_configs", "load_policy", "keep_policy", "seed_keys"]

@@ -32,6 +32,13 @@ def test_round_trip_and_pruning(tmp_path):
     assert state["empty"].shape == (4, 0) and state["key"].dtype == np.uint32
 
 
+def test_relative_paths_work(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    checkpoint.save("ck", 5, TREE)
+    state, meta, _ = checkpoint.restore_latest("ck", TREE)
+    assert meta["step"] == 5
+
+
 def test_a_killed_save_leaves_the_previous_checkpoint_restorable(tmp_path):
     script = textwrap.dedent(f"""
         import os, signal, numpy as np

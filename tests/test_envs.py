@@ -222,3 +222,16 @@ def test_jax_and_warp_implementations_agree_on_reset(reach):
     s_warp = jax.jit(jax.vmap(reach.env.reset))(keys)
     np.testing.assert_allclose(np.asarray(s_jax.obs), np.asarray(s_warp.obs), atol=1e-4)
     np.testing.assert_allclose(np.asarray(s_jax.info["desired_goal"]), np.asarray(s_warp.info["desired_goal"]), atol=1e-5)
+
+
+def test_door_open_task_term_pays_the_change_of_its_progress_potential(task):
+    if not task.env.mobile_base:
+        pytest.skip("DoorOpen only")
+    s = task.reset(task.keys)
+    prev = np.asarray(s.info["progress"])
+    for i in range(3):
+        s = task.step(s, random_actions(jax.random.PRNGKey(10 + i), task.env))
+        m = {k: np.asarray(v) for k, v in s.metrics.items()}
+        np.testing.assert_allclose(m["reward/task"], m["reward/progress"] - prev + m["reward/success"], atol=1e-6)
+        np.testing.assert_array_equal(np.asarray(s.info["progress"]), m["reward/progress"])
+        prev = m["reward/progress"]

@@ -174,10 +174,12 @@ class DoorEnv(Env):
             "door_params": params,
             "q_target": q_arm,
             "prev_action": jnp.zeros(self.action_size),
+            "progress": jnp.zeros(()),
         }
         info.update(self._goal_info(data, info))
         obs = self._observe(data, info)
         terms = self._reward_terms(data, info, jnp.zeros(self.action_size), q_arm)
+        info["progress"] = terms.get("progress", info["progress"])  # staged tasks' potential
         metrics = self._metrics(terms, jnp.zeros(()), jnp.zeros(()))
         return State(data, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
 
@@ -215,6 +217,7 @@ class DoorEnv(Env):
         info.update(self._goal_info(data, info))
         terms = self._reward_terms(data, info, action, state.info["q_target"])
         info["prev_action"] = action
+        info["progress"] = terms.get("progress", info["progress"])
         reward, success = self._reward(terms, info)
         obs = self._observe(data, info)
         obs = jnp.where(finite, jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0), jnp.zeros_like(obs))

@@ -71,7 +71,7 @@ class DoorOpen(DoorEnv):
     so the platform must give way (the scripted expert drives it along the door's arc). Action
     (10, in [-1, 1]): the 7 of DoorReach, then the base's x, y and yaw velocities in its own
     frame (scaled by `base_speed`). Staged shaping (documented in docs/rewards.md): the task term
-    adds progress of grasping, turning and swinging, and a bonus at success.
+    pays the change of a progress potential (grasping, turning, swinging) and a bonus at success.
     """
 
     mobile_base = True
@@ -97,8 +97,11 @@ class DoorOpen(DoorEnv):
         turned = jnp.clip(handle / self.latch.unlatch_angle_rad, 0.0, 1.0)
         swung = jnp.clip(door_angle / self.config.door_target_rad, 0.0, 1.0)
         success = (door_angle >= self.config.door_target_rad).astype(jnp.float32)
-        # Stages: grasp (0.2), turn while grasped (0.3), swing (0.5), and 1 at success.
-        task = 0.2 * grasped + 0.3 * turned * grasped + 0.5 * swung + success
+        # Stages as a potential: grasp (0.2), turn while grasped (0.3), swing (0.5). The task term
+        # pays its *change* each step, plus 1 at success (which ends the episode): paying the
+        # level instead would make holding the door half open worth more than opening it.
+        progress = 0.2 * grasped + 0.3 * turned * grasped + 0.5 * swung
+        task = progress - info["progress"] + success
         return {
             "distance": rewards.distance_term(info["achieved_goal"], info["desired_goal"]),
             "action": rewards.action_term(q_norm),
@@ -106,10 +109,11 @@ class DoorOpen(DoorEnv):
             "task": task,
             "collision": jnp.asarray(info["collision"], jnp.float32),
             "success": success,
+            "progress": progress,
         }
 
     def _reward(self, terms, info):
-        t = {k: v for k, v in terms.items() if k != "success"}
+        t = {k: v for k, v in terms.items() if k not in ("success", "progress")}
         if self.config.sparse_reward:
             t["task"] = terms["success"]
         return rewards.combine(t, self.reward_scales, self.config.sparse_reward), terms["success"]
