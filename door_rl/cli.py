@@ -195,10 +195,14 @@ def cmd_train(args: argparse.Namespace) -> int:
     from door_rl import train
     from door_rl.algos.config import PPOConfig
 
+    if args.distributed:
+        import jax
+
+        jax.distributed.initialize()  # reads JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID
     if args.algo != "ppo":
         raise ValueError(f"--algo must be 'ppo' (the only learner so far), got {args.algo!r}")
     if args.resume:
-        summary = train.resume(args.resume, stop_after_chunks=args.stop_after_chunks)
+        summary = train.resume(args.resume, stop_after_chunks=args.stop_after_chunks, devices=args.devices)
         return 0 if summary is not None else 1
     if not args.out:
         raise ValueError("--out is required (the run directory), or --resume RUN_DIR")
@@ -211,7 +215,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     fields["env_overrides"] = env_overrides
     config = PPOConfig.from_dict(fields)
     run_config = train.RunConfig(**_picked(args, train.RunConfig))
-    train.run(config, run_config, args.out, stop_after_chunks=args.stop_after_chunks)
+    train.run(config, run_config, args.out, stop_after_chunks=args.stop_after_chunks, devices=args.devices)
     return 0
 
 
@@ -257,6 +261,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="a JSON file of PPOConfig fields (or a run's config.json) to start from")
     p.add_argument("--env-set", action="append", metavar="NAME=VALUE",
                    help="override an EnvConfig field, e.g. --env-set episode_length=100 (repeatable)")
+    p.add_argument("--devices", default="all",
+                   help="devices to split the worlds over: 'all' (default) or the first N")
+    p.add_argument("--distributed", action="store_true",
+                   help="multi-host: call jax.distributed.initialize() first (see door_rl/parallel.py)")
     p.add_argument("--stop-after-chunks", type=_positive_int, default=None,
                    help="stop with a checkpoint after this many chunks (continue later with --resume)")
     _add_dataclass_args(p, PPOConfig, skip=("env_overrides",), renames={"env_name": "env", "total_env_steps": "total_steps"})

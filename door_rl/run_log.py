@@ -16,12 +16,13 @@ from pathlib import Path
 class RunLog:
     """Appends rows to `metrics.csv` (resuming keeps the rows written so far) and TensorBoard."""
 
-    def __init__(self, out_dir, num_seeds: int, tensorboard: bool = True):
+    def __init__(self, out_dir, num_seeds: int, tensorboard: bool = True, enabled: bool = True):
         self.out_dir = Path(out_dir)
         self.path = self.out_dir / "metrics.csv"
         self.num_seeds = num_seeds
+        self.enabled = enabled  # a log that writes nothing (the non-leading processes of a multi-host run)
         self._writers = None
-        if tensorboard:
+        if tensorboard and enabled:
             try:
                 from tensorboardX import SummaryWriter  # a small pure-Python writer (brax depends on it)
 
@@ -31,7 +32,7 @@ class RunLog:
 
     def truncate_after(self, iteration: int) -> None:
         """Drops CSV rows past `iteration` (written after the checkpoint a resume starts from)."""
-        if not self.path.exists():
+        if not self.enabled or not self.path.exists():
             return
         with open(self.path, newline="") as f:
             rows = list(csv.DictReader(f))
@@ -50,6 +51,8 @@ class RunLog:
 
     def write(self, rows: list[dict]) -> None:
         """Rows with `seed`, `iteration`, `env_steps` and metric columns."""
+        if not self.enabled:
+            return
         existing = []
         if self.path.exists():
             with open(self.path, newline="") as f:

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from door_rl import checkpoint
+from door_rl import checkpoint, parallel
 from door_rl.algos import normalizer, ppo
 from door_rl.algos.config import RunConfig
 from door_rl.evaluate import make_evaluator, summarize
@@ -98,12 +98,20 @@ def _eval_key(run_config: RunConfig, s: int) -> jax.Array:
 
 # ----------------------------------------------------------------------------- the loop
 class Trainer:
-    """Compiled pieces of one run, reusable across chunks (and across runs with the same config)."""
+    """Compiled pieces of one run, reusable across chunks (and across runs with the same config).
 
-    def __init__(self, config: ppo.PPOConfig, run_config: RunConfig):
+    `devices`: "all" local (and, after `jax.distributed.initialize`, remote) devices or the first
+    N; the worlds are split over them (`door_rl.parallel`). The number of devices is not part of
+    the run's configuration: a run saved on 4 devices continues on 1, with the same results to
+    float rounding.
+    """
+
+    def __init__(self, config: ppo.PPOConfig, run_config: RunConfig, devices="all"):
         self.config, self.run_config = config, run_config
+        self.devices = parallel.select_devices(devices)
+        self.mesh = parallel.make_mesh(self.devices)
         self.env = ppo.make_env(config, num_seeds=run_config.seeds, extra_worlds=run_config.eval_episodes)
-        self.learner = ppo.make_learner(config, self.env)
+        self.learner = ppo.make_learner(config, self.env, axis_name=parallel.AXIS, num_shards=len(self.devices))
         self.num_iterations = config.num_iterations
         self.chunk = run_config.chunk_size(self.num_iterations)
         self.init = jax.jit(jax.vmap(self.learner.init))
@@ -114,37 +122,40 @@ class Trainer:
     def chunk_fn(self, ts, n: int) -> Callable:
         """The compiled chunk of `n` iterations (compiled ahead of time on first use, and timed)."""
         if n not in self._chunks:
-            learner = self.learner
             t0 = time.perf_counter()
-            self._chunks[n] = jax.jit(jax.vmap(lambda s: learner.run(s, n))).lower(ts).compile()
+            self._chunks[n] = parallel.sharded_run(self.learner, self.mesh, n, ts).lower(ts).compile()
             self.compile_s += time.perf_counter() - t0
         return self._chunks[n]
 
     def evaluate(self, ts) -> list[dict]:
         out = []
+        params_all, stats_all = parallel.to_host((ts.params, ts.obs_stats))
         for s in range(self.run_config.seeds):
-            params = jax.tree_util.tree_map(lambda x: x[s], ts.params)
-            stats = jax.tree_util.tree_map(lambda x: x[s], ts.obs_stats)
+            params = jax.tree_util.tree_map(lambda x: x[s], params_all)
+            stats = jax.tree_util.tree_map(lambda x: x[s], stats_all)
             per_episode = jax.device_get(self.evaluator(params, stats, _eval_key(self.run_config, s)))
             out.append(summarize(per_episode))
         return out
 
     def fresh_state(self):
-        return self.init(seed_keys(self.run_config))
+        return parallel.shard_state(self.init(seed_keys(self.run_config)), self.mesh)
 
     def save(self, directory, ts, meta: dict):
-        host = jax.device_get(_saveable(self.env, ts))
+        host = parallel.to_host(_saveable(self.env, ts))
+        if jax.process_index() != 0:  # one writer per run
+            return None
         return checkpoint.save(directory, int(np.max(host.iteration)), host, meta=meta,
                                keep=self.run_config.keep_checkpoints)
 
     def restore(self, directory):
-        template = self.fresh_state()
+        template = self.init(seed_keys(self.run_config))
         saveable_template = _saveable(self.env, template)
         restored, meta, path = checkpoint.restore_latest(directory, jax.device_get(saveable_template))
         restored = jax.tree_util.tree_map(jnp.asarray, restored)
         physics = _restore_physics(self.env)(template.env_state.pipeline_state, restored.env_state.pipeline_state,
                                               restored.env_state.info)
-        return restored.replace(env_state=restored.env_state.replace(pipeline_state=physics)), meta, path
+        ts = restored.replace(env_state=restored.env_state.replace(pipeline_state=physics))
+        return parallel.shard_state(ts, self.mesh), meta, path
 
 
 def _chunk_rows(m: dict, config: ppo.PPOConfig, chunk_index: int, iteration: int, wall_s: float, sps: float) -> list:
@@ -177,7 +188,8 @@ def _progress(done: int, total: int, rows: list, sps: float, width: int = 24) ->
 
 
 def run(config: ppo.PPOConfig, run_config: RunConfig, out_dir, resume: bool = False,
-        log: Callable[[str], None] = print, trainer: Trainer | None = None, stop_after_chunks: int | None = None) -> dict:
+        log: Callable[[str], None] = print, trainer: Trainer | None = None, stop_after_chunks: int | None = None,
+        devices="all") -> dict:
     """Trains (or continues) a run in `out_dir` and returns its summary (also in summary.json).
 
     `stop_after_chunks`: stop (with a checkpoint) after this many chunks of this call, to continue
@@ -185,22 +197,23 @@ def run(config: ppo.PPOConfig, run_config: RunConfig, out_dir, resume: bool = Fa
     """
     out = Path(out_dir)
     cfg_path = out / CONFIG_FILE
+    lead = jax.process_index() == 0  # with several processes, only the first writes files
     if resume:
         saved_config, saved_run = load_configs(out)
         if (saved_config, saved_run) != (config, run_config):
             raise ValueError(f"{out} was started with another configuration; resume it with `train.resume({str(out)!r})`")
-    elif cfg_path.exists():
+    elif cfg_path.exists() and lead:
         raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    trainer = trainer if trainer is not None else Trainer(config, run_config)
+    trainer = trainer if trainer is not None else Trainer(config, run_config, devices)
     env = trainer.env
-    if not resume:
+    if not resume and lead:
         tmp = cfg_path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(_config_record(config, run_config, env), indent=2, default=str))
         tmp.replace(cfg_path)
     ck_dir = out / "checkpoints"
-    runlog = RunLog(out, run_config.seeds, tensorboard=run_config.tensorboard)
+    runlog = RunLog(out, run_config.seeds, tensorboard=run_config.tensorboard, enabled=lead)
     meta_common = {"config_hash": _config_hash(config, run_config)}
 
     iteration = 0
@@ -217,7 +230,8 @@ def run(config: ppo.PPOConfig, run_config: RunConfig, out_dir, resume: bool = Fa
 
     total = trainer.num_iterations
     chunk_index = iteration // trainer.chunk
-    log(f"{config.env_name} / ppo: {run_config.seeds} seed(s) x {config.num_envs} worlds, {total} iterations of "
+    log(f"{config.env_name} / ppo on {len(trainer.devices)} device(s) ({trainer.devices[0].device_kind}): "
+        f"{run_config.seeds} seed(s) x {config.num_envs} worlds, {total} iterations of "
         f"{config.batch_size:,} steps ({ppo.env_steps(config, total):,} env steps per seed), chunks of {trainer.chunk}")
     wall_train = 0.0
     eval_rows = []
@@ -266,8 +280,9 @@ def run(config: ppo.PPOConfig, run_config: RunConfig, out_dir, resume: bool = Fa
         eval_rows.append({"seed": s, **e})
     runlog.write(final_rows)
     runlog.close()
-    (out / "eval.json").write_text(json.dumps({"episodes_per_seed": run_config.eval_episodes, "seeds": eval_rows},
-                                              indent=2))
+    if lead:
+        (out / "eval.json").write_text(json.dumps({"episodes_per_seed": run_config.eval_episodes, "seeds": eval_rows},
+                                                  indent=2))
     summary = {
         "finished": True, "env": config.env_name, "algo": "ppo", "seeds": run_config.seeds, "iterations": iteration,
         "env_steps_per_seed": ppo.env_steps(config, iteration),
@@ -276,17 +291,18 @@ def run(config: ppo.PPOConfig, run_config: RunConfig, out_dir, resume: bool = Fa
         "eval": {k: float(np.mean([e[k] for e in evals])) for k in evals[0]},
         "eval_per_seed": evals,
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    if lead:
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
     log(f"done: eval success {summary['eval']['eval/success_rate']:.3f} (mean over seeds), final distance "
         f"{summary['eval']['eval/final_distance_mean_m'] * 100:.1f} cm; {summary['wall_s_total']:.0f} s in all "
         f"({trainer.compile_s:.0f} s compiling); run in {out}")
     return summary
 
 
-def resume(out_dir, log: Callable[[str], None] = print, stop_after_chunks: int | None = None) -> dict:
-    """Continues the run in `out_dir` from its newest usable checkpoint."""
+def resume(out_dir, log: Callable[[str], None] = print, stop_after_chunks: int | None = None, devices="all") -> dict:
+    """Continues the run in `out_dir` from its newest usable checkpoint (on any number of devices)."""
     config, run_config = load_configs(out_dir)
-    return run(config, run_config, out_dir, resume=True, log=log, stop_after_chunks=stop_after_chunks)
+    return run(config, run_config, out_dir, resume=True, log=log, stop_after_chunks=stop_after_chunks, devices=devices)
 
 
 POLICY_PREFIXES = ("params.", "obs_stats.")  # the checkpoint entries a policy needs

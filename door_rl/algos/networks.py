@@ -107,5 +107,11 @@ def sample_action(key, mean, log_std):
     return x, gaussian_log_prob(mean, log_std, x)
 
 
+def action_from_noise(mean, log_std, noise):
+    """(action, log_prob) of the Gaussian sample mean + std * noise, noise ~ N(0, 1) of mean's shape."""
+    x = mean + jnp.exp(log_std) * noise
+    return x, gaussian_log_prob(mean, log_std, x)
+
+
 def deterministic_action(mean):
     return jnp.clip(mean, -1.0, 1.0)

@@ -54,14 +54,20 @@ def ppo_loss_terms(new_log_prob, old_log_prob, advantages, values, value_targets
     }
 
 
-def ppo_loss(net: networks.ActorCritic, params, batch: dict, config: PPOConfig):
-    """Total loss on a minibatch {obs (normalised), action, log_prob, advantage, target} and its terms."""
+def ppo_loss(net: networks.ActorCritic, params, batch: dict, config: PPOConfig, adv_mean=None, adv_std=None):
+    """Total loss on a minibatch {obs (normalised), action, log_prob, advantage, target} and its terms.
+
+    `adv_mean`, `adv_std`: the advantage statistics to normalise with (default: this batch's);
+    a device holding part of a minibatch passes the whole minibatch's.
+    """
     mean, log_std = net.distribution(params, batch["obs"])
     new_log_prob = networks.gaussian_log_prob(mean, log_std, batch["action"])
     values = net.value_of(params, batch["obs"])
     adv = batch["advantage"]
     if config.normalize_advantages:
-        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        adv_mean = adv.mean() if adv_mean is None else adv_mean
+        adv_std = adv.std() if adv_std is None else adv_std
+        adv = (adv - adv_mean) / (adv_std + 1e-8)
     entropy = jnp.broadcast_to(networks.gaussian_entropy(log_std), new_log_prob.shape)
     terms = ppo_loss_terms(new_log_prob, batch["log_prob"], adv, values, batch["target"], entropy, config.clip_eps)
     total = terms["policy"] + config.value_coef * terms["value"] - config.entropy_coef * terms["entropy"]
@@ -88,9 +94,25 @@ def make_env(config: PPOConfig, num_seeds: int = 1, extra_worlds: int = 0):
     return envs.make(config.env_name, **overrides)
 
 
-def make_learner(config: PPOConfig, env=None, axis_name: str | None = None) -> Learner:
-    """Builds the learner. `axis_name`: average gradients and statistics over this mapped axis."""
+def make_learner(config: PPOConfig, env=None, axis_name: str | None = None, num_shards: int = 1) -> Learner:
+    """Builds the learner.
+
+    Data parallelism: with `axis_name` (a mesh axis of `num_shards` devices, under `shard_map`)
+    `run` receives this device's slice of the worlds (`num_envs / num_shards` of them, in world
+    order) and all else replicated. Randomness is drawn for all worlds and sliced, the
+    rollout batch is gathered so every device sees the same minibatches, each device takes
+    the gradient of its share of a minibatch, and gradients, losses and statistics are averaged
+    over the axis: the run equals the single-device run with the same total batch to float
+    rounding, whatever the number of devices. `init` always builds the whole state.
+    """
     env = env if env is not None else make_env(config)
+    if num_shards > 1 and axis_name is None:
+        raise ValueError("num_shards > 1 needs an axis_name")
+    if config.num_envs % num_shards or (config.batch_size // config.num_minibatches) % num_shards:
+        raise ValueError(f"PPOConfig.num_envs ({config.num_envs}) and the minibatch size "
+                         f"({config.batch_size // config.num_minibatches}) must be multiples of the number of "
+                         f"devices ({num_shards})")
+    local_envs = config.num_envs // num_shards
     batched_reset, batched_step, _ = make_batched(env, config.num_envs)
     net = networks.make_actor_critic(env.observation_size, env.action_size, config.policy_hidden,
                                      config.value_hidden, config.activation, config.init_log_std)
@@ -110,13 +132,20 @@ def make_learner(config: PPOConfig, env=None, axis_name: str | None = None) -> L
         return TrainState(params=params, opt_state=tx.init(params), obs_stats=normalizer.init(env.observation_size),
                           env_state=batched_reset(k_env), rng=k_run, iteration=jnp.zeros((), jnp.int32))
 
+    def shard_index():
+        return jax.lax.axis_index(axis_name) if axis_name is not None else 0
+
     def iterate(ts: TrainState, _):
         rng, k_roll, k_update = jax.random.split(ts.rng, 3)
         stats = ts.obs_stats
 
         def act(k, obs):
             mean, log_std = net.distribution(ts.params, norm(stats, obs))
-            return networks.sample_action(k, mean, log_std)
+            # Noise for every world of the run, then this device's slice: the draws do not
+            # depend on how the worlds are spread over devices.
+            noise = jax.random.normal(k, (config.num_envs, env.action_size))
+            noise = jax.lax.dynamic_slice_in_dim(noise, shard_index() * local_envs, local_envs)
+            return networks.action_from_noise(mean, log_std, noise)
 
         env_state, tr = rollout.collect(batched_step, act, ts.env_state, k_roll, config.unroll_length)
         obs_n, next_obs_n = norm(stats, tr.obs), norm(stats, tr.next_obs)
@@ -125,7 +154,6 @@ def make_learner(config: PPOConfig, env=None, axis_name: str | None = None) -> L
         adv, targets = gae.compute_gae(tr.reward * config.reward_scaling, values, next_values, tr.termination,
                                        tr.truncation, config.gamma, config.gae_lambda)
         batch = {"obs": obs_n, "action": tr.action, "log_prob": tr.log_prob, "advantage": adv, "target": targets}
-        batch = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), batch)
         params, opt_state, losses = update(ts.params, ts.opt_state, batch, k_update)
         # The normaliser learns from this rollout after the update, so that the update used the
         # same statistics the actions were sampled with.
@@ -134,33 +162,41 @@ def make_learner(config: PPOConfig, env=None, axis_name: str | None = None) -> L
             count, mean, m2 = _merge_over_axis(count, mean, m2, axis_name)
         new_stats = normalizer.merge(stats, count, mean, m2)
         summary = rollout.episode_summary(tr.episode)
+        reward_mean = jnp.mean(tr.reward)
         if axis_name is not None:
             summary = jax.lax.psum(summary, axis_name)
-            losses = jax.lax.pmean(losses, axis_name)
+            reward_mean = jax.lax.pmean(reward_mean, axis_name)
         metrics = {**{f"loss/{k}": v for k, v in losses.items()}, **{f"episodes/{k}": v for k, v in summary.items()},
-                   "train/reward_mean": jnp.mean(tr.reward), "train/action_std": jnp.mean(
+                   "train/reward_mean": reward_mean, "train/action_std": jnp.mean(
                        jnp.exp(ts.params["policy"]["log_std"]))}
         ts = TrainState(params=params, opt_state=opt_state, obs_stats=new_stats, env_state=env_state, rng=rng,
                         iteration=ts.iteration + 1)
         return ts, metrics
 
     def update(params, opt_state, batch, key):
+        """Epochs of minibatch steps on a rollout batch {name: [T, worlds, ...]} (this device's worlds)."""
+        if axis_name is not None:  # every device sees the whole batch, in world order
+            batch = jax.tree_util.tree_map(lambda x: jax.lax.all_gather(x, axis_name, axis=1, tiled=True), batch)
+        batch = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), batch)
         n = config.batch_size
         mb = n // config.num_minibatches
+        part = mb // num_shards  # this device's share of a minibatch
 
-        def minibatch_step(carry, minibatch):
+        def minibatch_step(carry, idx):
             params, opt_state = carry
-            grads, aux = jax.grad(lambda p: ppo_loss(net, p, minibatch, config), has_aux=True)(params)
+            adv = batch["advantage"][idx]
+            mine = jax.lax.dynamic_slice_in_dim(idx, shard_index() * part, part)
+            minibatch = jax.tree_util.tree_map(lambda x: x[mine], batch)
+            loss = lambda p: ppo_loss(net, p, minibatch, config, adv.mean(), adv.std())
+            grads, aux = jax.grad(loss, has_aux=True)(params)
             if axis_name is not None:
-                grads = jax.lax.pmean(grads, axis_name)
+                grads, aux = jax.lax.pmean((grads, aux), axis_name)
             updates, opt_state = tx.update(grads, opt_state, params)
             return (optax.apply_updates(params, updates), opt_state), aux
 
         def epoch(carry, k):
-            perm = jax.random.permutation(k, n)
-            shuffled = jax.tree_util.tree_map(lambda x: x[perm].reshape((config.num_minibatches, mb) + x.shape[1:]),
-                                              batch)
-            return jax.lax.scan(minibatch_step, carry, shuffled)
+            minibatches = jax.random.permutation(k, n).reshape(config.num_minibatches, mb)
+            return jax.lax.scan(minibatch_step, carry, minibatches)
 
         (params, opt_state), aux = jax.lax.scan(epoch, (params, opt_state),
                                                 jax.random.split(key, config.update_epochs))

@@ -1,0 +1,74 @@
+"""Data parallelism over devices (and hosts) with JAX's own machinery: a 1-D device mesh whose
+axis splits the worlds, and `jax.shard_map` around the learner.
+
+Each device steps its slice of the worlds; parameters, optimizer state and normaliser are
+replicated, and the learner averages gradients and statistics over the mesh axis (see
+`algos.ppo.make_learner`). The same code runs on one device (a mesh of one).
+
+Several hosts: start one process per host with the same command after setting the variables
+`jax.distributed.initialize()` reads (`JAX_COORDINATOR_ADDRESS=host:port`,
+`JAX_NUM_PROCESSES`, `JAX_PROCESS_ID`; on SLURM or Cloud TPU they are detected), and pass
+`--distributed` to `door-rl train`: the mesh then spans every process's devices, every process
+builds the same initial state from the seed, and process 0 writes the config, logs and
+checkpoints (the run directory must be on a file system all hosts see, for resuming). This path
+follows JAX's multi-controller model but has not been run on several hosts here.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+AXIS = "worlds"
+
+
+def select_devices(devices="all") -> list:
+    """`"all"` (every device of every process), or the first N devices."""
+    available = jax.devices()
+    if devices in (None, "all"):
+        return list(available)
+    try:
+        n = int(devices)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"devices must be 'all' or a number in [1, {len(available)}], got {devices!r}") from err
+    if not 1 <= n <= len(available):
+        raise ValueError(f"devices must be 'all' or a number in [1, {len(available)}], got {n}")
+    return list(available[:n])
+
+
+def make_mesh(devices) -> Mesh:
+    return Mesh(np.array(devices), (AXIS,))
+
+
+def state_specs(ts):
+    """PartitionSpecs of a TrainState with a leading seed axis: env worlds split, the rest replicated."""
+    replicated = jax.tree_util.tree_map(lambda _: P(), ts)
+    return replicated.replace(env_state=jax.tree_util.tree_map(lambda _: P(None, AXIS), ts.env_state))
+
+
+def shard_state(ts, mesh: Mesh):
+    """Places a TrainState on the mesh (worlds split over devices)."""
+    shardings = jax.tree_util.tree_map(lambda spec: NamedSharding(mesh, spec), state_specs(ts))
+    return jax.device_put(ts, shardings)
+
+
+def sharded_run(learner, mesh: Mesh, num_iterations: int, example_state):
+    """jit(shard_map(vmap over seeds of `learner.run`)) for `num_iterations` iterations."""
+    specs = state_specs(example_state)
+
+    def per_device(ts):
+        return jax.vmap(lambda s: learner.run(s, num_iterations))(ts)
+
+    # Metrics are psum'd / pmean'd inside the learner, so they leave the map replicated.
+    mapped = jax.shard_map(per_device, mesh=mesh, in_specs=(specs,), out_specs=(specs, P()), check_vma=False)
+    return jax.jit(mapped)
+
+
+def to_host(tree):
+    """The whole (possibly multi-process) pytree as host numpy arrays on every process."""
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        return multihost_utils.process_allgather(tree, tiled=True)
+    return jax.device_get(tree)

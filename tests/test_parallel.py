@@ -1,0 +1,54 @@
+"""Data parallelism on 4 virtual CPU devices: the same run on 4 devices and on 1 (same total
+batch, same seed) gives the same metrics to float rounding, and a 4-device checkpoint continues
+on 1 device. Runs in a subprocess, since the device count is fixed when jax starts."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+SCRIPT = textwrap.dedent("""
+    import json, sys, math
+    import jax, numpy as np
+    assert len(jax.devices()) == 4, jax.devices()
+    from door_rl import train, checkpoint
+    from door_rl.algos.config import PPOConfig, RunConfig
+    from door_rl.run_log import read_csv
+
+    out = sys.argv[1]
+    config = PPOConfig(env_name="PointReach", num_envs=32, unroll_length=8, num_minibatches=4, update_epochs=2,
+                       total_env_steps=32 * 8 * 6, learning_rate=1e-3, policy_hidden=(32, 32), value_hidden=(32, 32))
+    run = RunConfig(seeds=2, chunk_iterations=2, checkpoint_every=1, eval_episodes=16, tensorboard=False)
+    quiet = lambda msg: None
+    four = train.Trainer(config, run, devices=4)
+    assert len(four.devices) == 4
+    train.run(config, run, out + "/four", log=quiet, trainer=four, stop_after_chunks=2)
+    train.run(config, run, out + "/one", log=quiet, devices=1)
+    # The 4-device run's checkpoint continues on one device.
+    train.resume(out + "/four", log=quiet, devices=1)
+    rows = {name: [r for r in read_csv(out + "/" + name + "/metrics.csv")] for name in ("four", "one")}
+    keys = sorted(k for k in rows["one"][0] if k not in ("wall_s", "perf/sps"))
+    diffs = []
+    for a, b in zip(rows["four"], rows["one"]):
+        for k in keys:
+            x, y = a[k], b[k]
+            if not (math.isnan(x) and math.isnan(y)):
+                diffs.append((abs(x - y) / max(1e-3, abs(y)), k, x, y))
+    a, _, _ = checkpoint.restore_latest(out + "/four/checkpoints")
+    b, _, _ = checkpoint.restore_latest(out + "/one/checkpoints")
+    param_diff = max(float(np.max(np.abs(a[k] - b[k]))) for k in a if k.startswith("params."))
+    print(json.dumps({"rows": [len(rows["four"]), len(rows["one"])], "worst": max(diffs)[:2] if diffs else None,
+                      "worst_rel": max(diffs)[0] if diffs else 0.0, "param_diff": param_diff}))
+""")
+
+
+def test_four_devices_equal_one_device_and_checkpoints_move_between_them(tmp_path):
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
+    proc = subprocess.run([sys.executable, "-c", SCRIPT, str(tmp_path)], capture_output=True, text=True, env=env,
+                          timeout=900)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["rows"][0] == result["rows"][1] > 0
+    assert result["worst_rel"] < 1e-3, result
+    assert result["param_diff"] < 1e-4, result
