@@ -1,7 +1,8 @@
 """Training throughput: our PPO (learner included) vs rollout-only at the same batch vs Brax's PPO.
 
 Three numbers at one setting (env, worlds, unroll length, minibatches, epochs, network widths):
-- ours: env steps/s of `Learner.run` over `--iterations` iterations (compile timed apart);
+- ours: env steps/s of `Learner.run` over `--iterations` iterations (compile timed apart), and
+  the same through the data-parallel path of `door-rl train` (`--sharded-devices`);
 - rollout-only: env steps/s of the same collection (`algos.rollout.collect` with the same policy
   sampling) without the update, so `ours / rollout` is the learner's overhead;
 - brax: `brax.training.agents.ppo.train` on the same raw env with matching num_envs, unroll
@@ -59,6 +60,24 @@ def measure_ours(config: PPOConfig, iterations: int) -> dict:
     steps = iterations * config.batch_size
     return {"compile_s": compile_s, "run_s": run_s, "first_run_s": first_s, "env_steps_per_s": steps / run_s,
             "learner": learner, "state": ts}
+
+
+def measure_sharded(config: PPOConfig, iterations: int, num_devices: int) -> dict:
+    """Our training through the data-parallel path (`door_rl.parallel`, as `door-rl train` runs it)."""
+    from door_rl import parallel
+
+    devices = parallel.select_devices(num_devices)
+    mesh = parallel.make_mesh(devices)
+    learner = ppo.make_learner(config, axis_name=parallel.AXIS, num_shards=len(devices))
+    ts = jax.jit(jax.vmap(learner.init))(jax.random.PRNGKey(0)[None])
+    ts = parallel.shard_state(ts, mesh)
+    t0 = time.perf_counter()
+    run = parallel.sharded_run(learner, mesh, iterations, ts).lower(ts).compile()
+    compile_s = time.perf_counter() - t0
+    (ts, _), _ = _timed(run, ts)
+    (ts, _), run_s = _timed(run, ts)
+    return {"devices": len(devices), "compile_s": compile_s, "run_s": run_s,
+            "env_steps_per_s": iterations * config.batch_size / run_s}
 
 
 def measure_rollout_only(config: PPOConfig, learner, ts, iterations: int) -> dict:
@@ -128,6 +147,8 @@ def main() -> None:
     p.add_argument("--iterations", type=int, default=20, help="timed training iterations")
     p.add_argument("--hidden", default="256,256", help="policy and value hidden widths")
     p.add_argument("--skip-brax", action="store_true")
+    p.add_argument("--sharded-devices", type=int, default=1,
+                   help="also time the data-parallel path on this many devices (0: skip)")
     p.add_argument("--out", default="train_throughput.json")
     args = p.parse_args()
     hidden = tuple(int(w) for w in args.hidden.split(","))
@@ -157,8 +178,15 @@ def main() -> None:
     save()
     print(f"rollout only: {roll['env_steps_per_s']:>12,.0f} env steps/s  -> training / rollout = "
           f"{result['ours_over_rollout']:.2f}", flush=True)
-    if not args.skip_brax:
+    if args.sharded_devices:
         del learner, ts
+        sh = measure_sharded(config, args.iterations, args.sharded_devices)
+        result["sharded"] = sh
+        result["sharded_over_plain"] = sh["env_steps_per_s"] / ours["env_steps_per_s"]
+        save()
+        print(f"sharded ({sh['devices']} device(s)): {sh['env_steps_per_s']:>10,.0f} env steps/s  -> sharded / plain = "
+              f"{result['sharded_over_plain']:.2f} (compile {sh['compile_s']:.1f} s)", flush=True)
+    if not args.skip_brax:
         b = measure_brax(config, args.iterations)
         result["brax"] = b
         if b["env_steps_per_s"]:
