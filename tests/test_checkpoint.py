@@ -151,16 +151,24 @@ def test_resume_in_a_new_process_equals_the_uninterrupted_run(uninterrupted, tmp
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
-def test_eval_command_and_clear_cli_errors(uninterrupted, tmp_path):
+def test_eval_command(uninterrupted):
     out, _ = uninterrupted
     proc = _cli("eval", str(out), "--episodes", "20")
     assert proc.returncode == 0, proc.stderr[-3000:]
     record = json.loads((out / "eval_20x_seed0.json").read_text())
     assert record["episodes_per_seed"] == 20 and len(record["per_seed"]) == 2
     assert 0.0 <= record["mean_over_seeds"]["eval/success_rate"] <= 1.0
-    bad = _cli("train", *TRAIN, "--gamma", "2", "--out", str(tmp_path / "bad"))
-    assert bad.returncode == 2 and "PPOConfig.gamma must be in [0, 1]" in bad.stderr and "Traceback" not in bad.stderr
-    again = _cli("train", *TRAIN, "--out", str(out))
-    assert again.returncode == 2 and "already holds a run" in again.stderr
-    missing = _cli("eval", str(tmp_path / "nowhere"))
-    assert missing.returncode == 2 and "not a run directory" in missing.stderr
+
+
+def test_bad_cli_input_is_one_clear_line(uninterrupted, tmp_path, capsys):
+    from door_rl import cli
+
+    out, _ = uninterrupted
+    assert cli.main(["train", *TRAIN, "--gamma", "2", "--out", str(tmp_path / "bad")]) == 2
+    assert "PPOConfig.gamma must be in [0, 1]" in capsys.readouterr().err
+    assert cli.main(["train", *TRAIN, "--out", str(out)]) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert cli.main(["eval", str(tmp_path / "nowhere")]) == 2
+    assert "not a run directory" in capsys.readouterr().err
+    assert cli.main(["train", *TRAIN, "--devices", "99", "--out", str(tmp_path / "bad2")]) == 2
+    assert "devices must be 'all' or a number in [1," in capsys.readouterr().err

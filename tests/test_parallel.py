@@ -24,9 +24,10 @@ SCRIPT = textwrap.dedent("""
     four = train.Trainer(config, run, devices=4)
     assert len(four.devices) == 4
     train.run(config, run, out + "/four", log=quiet, trainer=four, stop_after_chunks=2)
-    train.run(config, run, out + "/one", log=quiet, devices=1)
-    # The 4-device run's checkpoint continues on one device.
-    train.resume(out + "/four", log=quiet, devices=1)
+    one = train.Trainer(config, run, devices=1)
+    train.run(config, run, out + "/one", log=quiet, trainer=one)
+    # The 4-device run's checkpoint continues on one device (the same compiled functions).
+    train.run(config, run, out + "/four", resume=True, log=quiet, trainer=one)
     rows = {name: [r for r in read_csv(out + "/" + name + "/metrics.csv")] for name in ("four", "one")}
     keys = sorted(k for k in rows["one"][0] if k not in ("wall_s", "perf/sps"))
     diffs = []

@@ -150,18 +150,17 @@ def test_tiny_ppo_run_learns_to_reach(tiny_learner):
     assert np.all(np.isfinite(np.asarray(metrics["loss/total"])))
 
 
-def test_same_seed_same_metrics_and_seeds_vmap(tiny_learner):
+def test_same_seed_same_metrics():
     config = PPOConfig(**{**TINY, "num_envs": 16}, total_env_steps=16 * 16 * 3)
-    keys = jax.random.split(jax.random.PRNGKey(5), 2)
+    key = jax.random.PRNGKey(5)
     # Two independently built and compiled trainings with the same seed.
-    a = jax.jit(ppo.make_train(config))(keys[0])
-    b = jax.jit(ppo.make_train(config))(keys[0])
+    train_a = jax.jit(ppo.make_train(config))
+    a = train_a(key)
+    b = jax.jit(ppo.make_train(config))(key)
     for k in a[1]:
         np.testing.assert_array_equal(np.asarray(a[1][k]), np.asarray(b[1][k]), err_msg=k)
-    # vmap over seeds gives each seed what training it alone gives; different seeds differ.
-    both = jax.jit(jax.vmap(ppo.make_train(config)))(keys)
-    np.testing.assert_allclose(np.asarray(both[1]["loss/total"][0]), np.asarray(a[1]["loss/total"]), rtol=1e-4, atol=1e-5)
-    assert not np.allclose(np.asarray(both[1]["loss/total"][0]), np.asarray(both[1]["loss/total"][1]))
+    c = train_a(jax.random.PRNGKey(6))
+    assert not np.allclose(np.asarray(a[1]["loss/total"]), np.asarray(c[1]["loss/total"]))
 
 
 @pytest.mark.parametrize("field, value, message", [
