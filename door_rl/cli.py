@@ -206,15 +206,16 @@ def cmd_train(args: argparse.Namespace) -> int:
         return 0 if summary is not None else 1
     if not args.out:
         raise ValueError("--out is required (the run directory), or --resume RUN_DIR")
-    base = {}
+    base, run_base = {}, {}
     if args.config:
         record = json.loads(Path(args.config).read_text())
         base = record.get("ppo", record)
+        run_base = record.get("run", {})
     fields = {**base, **_picked(args, PPOConfig)}
     env_overrides = {**dict(base.get("env_overrides", {})), **_parse_env_set(args.env_set)}
     fields["env_overrides"] = env_overrides
     config = PPOConfig.from_dict(fields)
-    run_config = train.RunConfig(**_picked(args, train.RunConfig))
+    run_config = train.RunConfig(**{**run_base, **_picked(args, train.RunConfig)})
     train.run(config, run_config, args.out, stop_after_chunks=args.stop_after_chunks, devices=args.devices)
     return 0
 
@@ -258,7 +259,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--algo", default="ppo", help="learner (ppo)")
     p.add_argument("--out", help="run directory to create (config, logs, checkpoints)")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue this run from its last good checkpoint")
-    p.add_argument("--config", help="a JSON file of PPOConfig fields (or a run's config.json) to start from")
+    p.add_argument("--config", help="a JSON file to start from: {\"ppo\": PPOConfig fields, \"run\": RunConfig fields} "
+                                    "(a run's config.json, or experiments/*.json); options given here win")
     p.add_argument("--env-set", action="append", metavar="NAME=VALUE",
                    help="override an EnvConfig field, e.g. --env-set episode_length=100 (repeatable)")
     p.add_argument("--devices", default="all",

@@ -190,3 +190,15 @@ def test_config_round_trips_through_a_dict():
     assert PPOConfig.from_dict(c.to_dict()) == c
     with pytest.raises(ValueError, match="unknown PPOConfig field"):
         PPOConfig.from_dict({**c.to_dict(), "learning_rat": 1.0})
+
+
+def test_experiment_configs_are_valid():
+    import json
+    from pathlib import Path
+
+    files = sorted((Path(__file__).resolve().parent.parent / "experiments").glob("*.json"))
+    assert files
+    for f in files:
+        record = json.loads(f.read_text())
+        PPOConfig.from_dict(record["ppo"])
+        RunConfig(**record.get("run", {}))
