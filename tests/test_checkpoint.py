@@ -101,10 +101,21 @@ TRAIN = ["--env", "PointReach", "--num-envs", "32", "--unroll-length", "8", "--n
 TIMING = {"wall_s", "perf/sps"}
 
 
+_COMPILE_CACHE = None
+
+
 def _cli(*args, timeout=600):
-    proc = subprocess.run([sys.executable, "-m", "door_rl.cli", *args], capture_output=True, text=True, timeout=timeout,
-                          env={**os.environ, "JAX_PLATFORMS": "cpu"})
-    return proc
+    # The processes compile the same functions: JAX's persistent compilation cache lets the later
+    # ones reuse them (it changes no result, only the time spent compiling).
+    global _COMPILE_CACHE
+    if _COMPILE_CACHE is None:
+        import tempfile
+
+        _COMPILE_CACHE = tempfile.mkdtemp(prefix="door_rl_jax_cache_")
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": _COMPILE_CACHE,
+           "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0", "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"}
+    return subprocess.run([sys.executable, "-m", "door_rl.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, env=env)
 
 
 def _rows(path):
