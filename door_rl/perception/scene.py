@@ -33,14 +33,19 @@ class HandleShape:
 
 
 LEVER_HALF_LENGTH_M, LEVER_RADIUS_M = 0.065, 0.011
-KNOB_RADIUS_M = 0.03
+LEVER_ROSE_RADIUS_M = 0.03
+KNOB_RADIUS_M, KNOB_ROSE_RADIUS_M = 0.03, 0.032
 BAR_HALF_LENGTH_M, BAR_RADIUS_M = 0.125, 0.012
+# Extents are of everything a box around the handle holds, seen from the front: the lever from
+# the far edge of its rose to the tip of its bar, the knob's rose (wider than the ball), the
+# bar's grip from end to end.
 SHAPES = {
-    "lever": HandleShape("lever", ("lever_rose", "lever_neck", "lever_bar"), 2 * (LEVER_HALF_LENGTH_M + LEVER_RADIUS_M),
-                         "x", 0.05 + 2 * LEVER_RADIUS_M),
-    "knob": HandleShape("knob", ("knob_rose", "knob_neck", "knob_ball"), 2 * KNOB_RADIUS_M, "x", 0.045 + 2 * KNOB_RADIUS_M),
+    "lever": HandleShape("lever", ("lever_rose", "lever_neck", "lever_bar"),
+                         LEVER_ROSE_RADIUS_M + 2 * LEVER_HALF_LENGTH_M + LEVER_RADIUS_M, "x", 0.05 + 2 * LEVER_RADIUS_M),
+    "knob": HandleShape("knob", ("knob_rose", "knob_neck", "knob_ball"), 2 * KNOB_ROSE_RADIUS_M, "x",
+                        0.045 + 2 * KNOB_RADIUS_M),
     "pull_bar": HandleShape("pull_bar", ("bar_post_top", "bar_post_bottom", "bar_grip"),
-                            2 * (BAR_HALF_LENGTH_M + BAR_RADIUS_M), "y", 0.05 + 2 * BAR_RADIUS_M),
+                            2 * BAR_HALF_LENGTH_M, "y", 0.05 + 2 * BAR_RADIUS_M),
 }
 
 
@@ -61,12 +66,12 @@ def build_spec() -> mujoco.MjSpec:
     # Each handle's body origin is the point of the door face it is mounted at; local -y is out
     # of the door. The grip (the last geom) is what positioning aims at.
     lever = wb.add_body(name="lever", mocap=True, pos=[0, 0, 1.0])
-    lever.add_geom(name="lever_rose", type=cyl, size=[0.03, 0.005, 0], pos=[0, -0.005, 0], euler=[90, 0, 0], rgba=metal)
+    lever.add_geom(name="lever_rose", type=cyl, size=[LEVER_ROSE_RADIUS_M, 0.005, 0], pos=[0, -0.005, 0], euler=[90, 0, 0], rgba=metal)
     lever.add_geom(name="lever_neck", type=cyl, size=[0.012, 0.025, 0], pos=[0, -0.025, 0], euler=[90, 0, 0], rgba=metal)
     lever.add_geom(name="lever_bar", type=cap, size=[LEVER_RADIUS_M, LEVER_HALF_LENGTH_M, 0],
                    pos=[LEVER_HALF_LENGTH_M, -0.05 - LEVER_RADIUS_M, 0], euler=[0, 90, 0], rgba=metal)
     knob = wb.add_body(name="knob", mocap=True, pos=[0, 0, 1.0])
-    knob.add_geom(name="knob_rose", type=cyl, size=[0.032, 0.005, 0], pos=[0, -0.005, 0], euler=[90, 0, 0], rgba=metal)
+    knob.add_geom(name="knob_rose", type=cyl, size=[KNOB_ROSE_RADIUS_M, 0.005, 0], pos=[0, -0.005, 0], euler=[90, 0, 0], rgba=metal)
     knob.add_geom(name="knob_neck", type=cyl, size=[0.01, 0.0225, 0], pos=[0, -0.0225, 0], euler=[90, 0, 0], rgba=metal)
     knob.add_geom(name="knob_ball", type=sph, size=[KNOB_RADIUS_M, 0, 0], pos=[0, -0.045 - KNOB_RADIUS_M, 0], rgba=metal)
     bar = wb.add_body(name="pull_bar", mocap=True, pos=[0, 0, 1.0])
