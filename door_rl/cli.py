@@ -6,6 +6,7 @@ Subcommands:
   train      train a policy (PPO) in the MJX environments, several seeds in one compile, with
              CSV / TensorBoard logs and checkpoints; `--resume` continues a run.
   eval       evaluate a run's deterministic policy on fresh randomized episodes.
+  detect     the handle detector: render a synthetic dataset, train, evaluate.
 
 The simulator (mujoco, MJX, brax) is imported inside the subcommands, so `door-rl --help` is
 quick and the OpenGL backend is chosen before MuJoCo loads.
@@ -149,6 +150,8 @@ def _add_dataclass_args(parser, cls, skip=(), renames=None) -> None:
         text = helps.get(f.name, "") + f" (default {default})"
         if isinstance(default, bool):
             parser.add_argument(flag, dest=f.name, type=_parse_bool, default=None, metavar="BOOL", help=text)
+        elif isinstance(default, tuple) and any(isinstance(v, float) for v in default):
+            parser.add_argument(flag, dest=f.name, type=_parse_float_tuple, default=None, metavar="X,X,...", help=text)
         elif isinstance(default, tuple):
             parser.add_argument(flag, dest=f.name, type=_parse_int_tuple, default=None, metavar="N,N,...", help=text)
         else:
@@ -168,6 +171,13 @@ def _parse_int_tuple(text: str) -> tuple:
         return tuple(int(v) for v in text.split(",") if v.strip())
     except ValueError as err:
         raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from err
+
+
+def _parse_float_tuple(text: str) -> tuple:
+    try:
+        return tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from err
 
 
 def _parse_env_set(items) -> dict:
@@ -232,6 +242,29 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_detect(args: argparse.Namespace) -> int:
+    from door_rl.perception import dataset, train_detector
+
+    if args.detect_command == "dataset":
+        renderer = dataset.Renderer(dataset.DatasetConfig(**_picked(args, dataset.DatasetConfig)))
+        out = dataset.write(args.out, renderer, seed=args.seed, count=args.images)
+        print(f"wrote {args.images} images ({renderer.config.width}x{renderer.config.height}) to {out}")
+        return 0
+    if args.detect_command == "train":
+        config = train_detector.DetectorTrainConfig(**_picked(args, train_detector.DetectorTrainConfig))
+        summary = train_detector.train(args.data, args.out, config)
+        print(f"done: {summary['steps']} steps in {summary['wall_s']:.0f} s ({summary['compile_s']:.0f} s compiling); "
+              f"run in {args.out}")
+        return 0
+    result = train_detector.evaluate(args.run, args.data, score_threshold=args.score_threshold)
+    out = Path(args.run) / f"eval_{Path(args.data).name}.json"
+    out.write_text(json.dumps(result, indent=2))
+    o = result["overall"]
+    print(f"precision {o['precision']:.3f}  recall {o['recall']:.3f}  mAP@0.5 {o['map50']:.3f}  "
+          f"mAP@0.5:0.95 {o['map50_95']:.3f} on {o['images']} images; written to {out}")
+    return 0
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -278,6 +311,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=_positive_int, default=1000, help="episodes per seed (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes (default 0)")
     p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("detect", help="the handle detector: dataset | train | eval")
+    dsub = p.add_subparsers(dest="detect_command", required=True)
+    from door_rl.perception.dataset import DatasetConfig
+    from door_rl.perception.train_detector import DetectorTrainConfig
+
+    q = dsub.add_parser("dataset", help="render a synthetic handle dataset")
+    q.add_argument("--out", required=True, help="dataset directory to write")
+    q.add_argument("--images", type=_positive_int, default=1000, help="number of images (default 1000)")
+    q.add_argument("--seed", type=int, default=0, help="dataset seed (use other seeds for held-out sets)")
+    _add_dataclass_args(q, DatasetConfig)
+    q = dsub.add_parser("train", help="train the detector on a dataset")
+    q.add_argument("--data", required=True, help="dataset directory")
+    q.add_argument("--out", required=True, help="run directory to create")
+    _add_dataclass_args(q, DetectorTrainConfig)
+    q = dsub.add_parser("eval", help="precision, recall and mAP of a detector run on a dataset")
+    q.add_argument("run", help="detector run directory")
+    q.add_argument("--data", required=True, help="dataset directory (a held-out seed)")
+    q.add_argument("--score-threshold", type=float, default=0.5, help="score above which a box counts (default 0.5)")
+    p.set_defaults(func=cmd_detect)
     return parser
 
 

@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import dataclasses
 
-import mujoco
 import numpy as np
+
+# mujoco is imported inside the functions that build the model, so that the constants here (and
+# the dataset's config) can be read without loading MuJoCo (the command line needs that).
 
 HANDLE_TYPES = ("lever", "knob", "pull_bar")
 PANEL_HALF_THICKNESS_M = 0.02
@@ -49,10 +51,12 @@ SHAPES = {
 }
 
 
-def build_spec() -> mujoco.MjSpec:
+def build_spec():
     """The scene. Handles, distractors, the key light and the camera sit on mocap bodies: their
     poses are per-world data (MuJoCo Warp precomputes the poses of geoms fixed to the world, so
     moving those through model fields would not show)."""
+    import mujoco
+
     spec = mujoco.MjSpec()
     spec.modelname = "handle_scene"
     wb = spec.worldbody
@@ -106,7 +110,7 @@ class SceneIds:
     camera_mocap: int
 
     @classmethod
-    def of(cls, m: mujoco.MjModel) -> "SceneIds":
+    def of(cls, m) -> "SceneIds":
         mocap = lambda body: int(m.body_mocapid[m.body(body).id])
         return cls(
             wall=m.geom("wall").id,
@@ -122,5 +126,5 @@ class SceneIds:
         )
 
 
-def build_model() -> mujoco.MjModel:
+def build_model():
     return build_spec().compile()

@@ -1,0 +1,204 @@
+"""Training and evaluating the handle detector on the synthetic dataset.
+
+    door-rl detect dataset --out data/handles_train --images 20000 --seed 0
+    door-rl detect dataset --out data/handles_test --images 2000 --seed 1
+    door-rl detect train --data data/handles_train --out runs/detector --steps 3000
+    door-rl detect eval runs/detector --data data/handles_test
+
+A run directory holds `config.json`, `metrics.csv` (loss terms per logging step) and
+`checkpoints/` (parameters and optimizer state, written by `door_rl.checkpoint`: atomic, with
+fallback to the last good one). Evaluation reports precision and recall at a score threshold,
+mAP@0.5 and mAP@0.5:0.95 (COCO), overall, per handle type and per distance band.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from door_rl import checkpoint
+from door_rl.perception import dataset
+from door_rl.perception import detector as det
+
+DISTANCE_BANDS_CM = ((10, 25), (25, 50), (50, 75), (75, 100.0001))
+
+
+@dataclasses.dataclass(frozen=True)
+class DetectorTrainConfig:
+    """Attributes:
+      steps: optimisation steps.
+      batch_size: images per step.
+      learning_rate: AdamW's peak step size (cosine decay after a short warm-up).
+      weight_decay: AdamW's decoupled weight decay.
+      width: channels of the detector's first stage.
+      seed: parameter initialisation and batch order.
+      log_every: steps between metric rows (and progress lines).
+      checkpoint_every: steps between checkpoints (and one at the end).
+    """
+
+    steps: int = 3000
+    batch_size: int = 32
+    learning_rate: float = 2e-3
+    weight_decay: float = 5e-4
+    width: int = 16
+    seed: int = 0
+    log_every: int = 100
+    checkpoint_every: int = 1000
+
+    def __post_init__(self):
+        for name, lo, hi in (("steps", 1, 10**7), ("batch_size", 1, 4096), ("width", 8, 512), ("seed", 0, 2**31 - 1),
+                             ("log_every", 1, 10**7), ("checkpoint_every", 1, 10**7)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ValueError(f"DetectorTrainConfig.{name} must be an integer in [{lo}, {hi}], got {v!r}")
+        if not 1e-7 <= self.learning_rate <= 1.0:
+            raise ValueError(f"DetectorTrainConfig.learning_rate must be in [1e-07, 1], got {self.learning_rate}")
+        if not 0.0 <= self.weight_decay <= 1.0:
+            raise ValueError(f"DetectorTrainConfig.weight_decay must be in [0, 1], got {self.weight_decay}")
+
+
+def _targets(arrays, idx):
+    boxes = jnp.asarray(arrays["boxes"][idx])[:, None, :]
+    classes = jnp.asarray(arrays["classes"][idx])[:, None]
+    valid = jnp.asarray(arrays["has_box"][idx])[:, None]
+    return boxes, classes, valid
+
+
+def make_step(model_config: det.DetectorConfig, tx, image_hw):
+    def loss_fn(params, images, boxes, classes, valid):
+        outs = det.apply(model_config, params, images)
+        return det.detection_loss(outs, boxes, classes, valid, image_hw, model_config.num_classes)
+
+    @jax.jit
+    def step(params, opt_state, images_u8, boxes, classes, valid):
+        images = images_u8.astype(jnp.float32) / 255.0
+        (loss, terms), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, images, boxes, classes, valid)
+        updates, opt_state = tx.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, {**terms, "total": loss}
+
+    return step
+
+
+def train(data_dir, out_dir, config: DetectorTrainConfig = DetectorTrainConfig(), log=print) -> dict:
+    """Trains a detector on a written dataset; returns a summary (also in summary.json)."""
+    arrays, index = dataset.read(data_dir)
+    out = Path(out_dir)
+    if (out / "config.json").exists():
+        raise ValueError(f"{out} already holds a detector run; choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    width, height = index["image_size"]
+    model_config = det.DetectorConfig(num_classes=len(index["classes"]), width=config.width)
+    (out / "config.json").write_text(json.dumps({"train": dataclasses.asdict(config),
+                                                 "model": dataclasses.asdict(model_config),
+                                                 "data": {"dir": str(data_dir), "index": index}}, indent=2))
+    schedule = optax.warmup_cosine_decay_schedule(0.0, config.learning_rate, min(200, config.steps // 10 + 1),
+                                                  config.steps)
+    tx = optax.chain(optax.clip_by_global_norm(10.0), optax.adamw(schedule, weight_decay=config.weight_decay))
+    key = jax.random.PRNGKey(config.seed)
+    params = det.init(model_config, key, (height, width))
+    opt_state = tx.init(params)
+    step = make_step(model_config, tx, (height, width))
+    rng = np.random.default_rng(config.seed)
+    n = arrays["images"].shape[0]
+    rows, t0 = [], time.perf_counter()
+    compile_s = None
+    with open(out / "metrics.csv", "w", newline="") as f:
+        writer = None
+        for i in range(1, config.steps + 1):
+            idx = rng.integers(0, n, config.batch_size)
+            images = jnp.asarray(arrays["images"][idx])
+            params, opt_state, terms = step(params, opt_state, images, *_targets(arrays, idx))
+            if compile_s is None:
+                jax.block_until_ready(terms["total"])
+                compile_s = time.perf_counter() - t0
+            if i % config.log_every == 0 or i == config.steps:
+                row = {"step": i, "wall_s": round(time.perf_counter() - t0, 2),
+                       **{f"loss/{k}": float(v) for k, v in terms.items()}}
+                if writer is None:
+                    writer = csv.DictWriter(f, fieldnames=list(row))
+                    writer.writeheader()
+                writer.writerow(row)
+                f.flush()
+                rows.append(row)
+                log(f"step {i:>7d}/{config.steps}  loss {row['loss/total']:.4f}  box {row['loss/box']:.4f}  "
+                    f"obj {row['loss/obj']:.4f}  cls {row['loss/cls']:.4f}  {row['wall_s']:.0f} s")
+            if i % config.checkpoint_every == 0 or i == config.steps:
+                checkpoint.save(out / "checkpoints", i, {"params": jax.device_get(params),
+                                                         "opt_state": jax.device_get(opt_state)}, keep=2)
+    summary = {"steps": config.steps, "wall_s": time.perf_counter() - t0, "compile_s": compile_s,
+               "device": jax.devices()[0].device_kind, "final": rows[-1] if rows else None}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def load(run_dir):
+    """(DetectorConfig, params) of a detector run's newest usable checkpoint."""
+    record = json.loads((Path(run_dir) / "config.json").read_text())
+    model_config = det.DetectorConfig(**record["model"])
+    width, height = record["data"]["index"]["image_size"]
+    template = jax.eval_shape(lambda k: det.init(model_config, k, (height, width)), jax.random.PRNGKey(0))
+    arrays, _, _ = checkpoint.restore_latest(Path(run_dir) / "checkpoints")
+    picked = {k: v for k, v in arrays.items() if k.startswith("params.")}
+    params = checkpoint.unflatten({"params": template}, picked)["params"]
+    return model_config, jax.tree_util.tree_map(jnp.asarray, params)
+
+
+def detect(model_config, params, images_u8, batch: int = 64, score_threshold: float = 0.05):
+    """Per image (boxes [k, 4], scores [k], classes [k]) after NMS."""
+    h, w = images_u8.shape[1:3]
+    fwd = jax.jit(lambda p, x: det.predictions(det.apply(model_config, p, x.astype(jnp.float32) / 255.0), (h, w)))
+    out = []
+    for s in range(0, images_u8.shape[0], batch):
+        boxes, scores, classes = jax.device_get(fwd(params, jnp.asarray(images_u8[s:s + batch])))
+        for b, sc, c in zip(boxes, scores, classes):
+            out.append(det.nms(b, sc, c, score_threshold=score_threshold))
+    return out
+
+
+def evaluate(run_dir, data_dir, score_threshold: float = 0.5) -> dict:
+    """Precision / recall at `score_threshold`, mAP@0.5 and mAP@0.5:0.95, overall, per class and per distance band."""
+    arrays, index = dataset.read(data_dir)
+    model_config, params = load(run_dir)
+    detections = detect(model_config, params, arrays["images"])
+    truth = [(arrays["boxes"][i][None] if arrays["has_box"][i] else np.zeros((0, 4)),
+              arrays["classes"][i][None] if arrays["has_box"][i] else np.zeros(0, int)) for i in range(len(detections))]
+
+    def summary(sel):
+        d = [detections[i] for i in sel]
+        g = [truth[i] for i in sel]
+        ap = det.average_precision(d, g, model_config.num_classes)
+        tp = fp = fn = 0
+        for (b, s, c), (gb, gc) in zip(d, g):
+            keep = s >= score_threshold
+            b, c = b[keep], c[keep]
+            matched = np.zeros(len(gb), bool)
+            for box, cls in zip(b, c):
+                if len(gb):
+                    iou = np.asarray(det.iou_and_giou(jnp.asarray(box[None]), jnp.asarray(gb))[0])
+                    j = int(np.argmax(np.where(matched | (gc != cls), -1, iou)))
+                    if iou[j] >= 0.5 and not matched[j] and gc[j] == cls:
+                        matched[j] = True
+                        tp += 1
+                        continue
+                fp += 1
+            fn += int((~matched).sum())
+        return {"images": len(sel), "precision": tp / max(tp + fp, 1), "recall": tp / max(tp + fn, 1),
+                "map50": ap["map50"], "map50_95": ap["map50_95"]}
+
+    all_idx = list(range(len(detections)))
+    result = {"score_threshold": score_threshold, "overall": summary(all_idx), "per_class": {}, "per_distance_cm": {}}
+    for c, name in enumerate(index["classes"]):
+        result["per_class"][name] = summary([i for i in all_idx if arrays["classes"][i] == c])
+    for lo, hi in DISTANCE_BANDS_CM:
+        sel = [i for i in all_idx if lo <= arrays["distance_cm"][i] < hi]
+        if sel:
+            result["per_distance_cm"][f"{lo:g}-{min(hi, 100):g}"] = summary(sel)
+    return result
