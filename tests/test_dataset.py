@@ -74,3 +74,4 @@ def test_bad_dataset_config_names_the_field():
         dataset.DatasetConfig(batch=0)
     with pytest.raises(ValueError, match="CameraIntrinsics.width"):
         dataset.DatasetConfig(width=0)
+

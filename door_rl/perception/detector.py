@@ -310,8 +310,9 @@ def average_precision(detections: Sequence, ground_truth: Sequence, num_classes:
             ap[c, ti] = float(np.mean(sampled))
             if abs(thr - 0.5) < 1e-9:
                 pr50[c] = (recall, precision)
-    return {"map50": float(np.nanmean(ap[:, 0])), "map50_95": float(np.nanmean(ap)),
-            "per_class": {c: {"ap50": float(ap[c, 0]), "ap50_95": float(np.nanmean(ap[c]))} for c in range(num_classes)},
+    mean = lambda a: float(np.mean(a[np.isfinite(a)])) if np.any(np.isfinite(a)) else float("nan")
+    return {"map50": mean(ap[:, 0]), "map50_95": mean(ap),
+            "per_class": {c: {"ap50": float(ap[c, 0]), "ap50_95": mean(ap[c])} for c in range(num_classes)},
             "pr50": pr50}
 
 
