@@ -150,10 +150,10 @@ def _add_dataclass_args(parser, cls, skip=(), renames=None) -> None:
         text = helps.get(f.name, "") + f" (default {default})"
         if isinstance(default, bool):
             parser.add_argument(flag, dest=f.name, type=_parse_bool, default=None, metavar="BOOL", help=text)
-        elif isinstance(default, tuple) and any(isinstance(v, float) for v in default):
-            parser.add_argument(flag, dest=f.name, type=_parse_float_tuple, default=None, metavar="X,X,...", help=text)
         elif isinstance(default, tuple):
-            parser.add_argument(flag, dest=f.name, type=_parse_int_tuple, default=None, metavar="N,N,...", help=text)
+            kind = float if any(isinstance(v, float) for v in default) else int
+            parser.add_argument(flag, dest=f.name, type=_tuple_parser(kind), default=None,
+                                metavar="X,X,..." if kind is float else "N,N,...", help=text)
         else:
             parser.add_argument(flag, dest=f.name, type=type(default), default=None, help=text)
 
@@ -166,18 +166,17 @@ def _parse_bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
-def _parse_int_tuple(text: str) -> tuple:
-    try:
-        return tuple(int(v) for v in text.split(",") if v.strip())
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from err
+def _tuple_parser(kind):
+    """argparse type: comma-separated values of `kind` (int or float) -> tuple."""
+    what = "integers" if kind is int else "numbers"
 
+    def parse(text: str) -> tuple:
+        try:
+            return tuple(kind(v) for v in text.split(",") if v.strip())
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(f"expected comma-separated {what}, got {text!r}") from err
 
-def _parse_float_tuple(text: str) -> tuple:
-    try:
-        return tuple(float(v) for v in text.split(",") if v.strip())
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from err
+    return parse
 
 
 def _parse_env_set(items) -> dict:

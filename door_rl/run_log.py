@@ -53,17 +53,19 @@ class RunLog:
         """Rows with `seed`, `iteration`, `env_steps` and metric columns."""
         if not self.enabled:
             return
-        existing = []
-        if self.path.exists():
+        header = []
+        if self.path.exists():  # only the header: appending is the common case
             with open(self.path, newline="") as f:
-                existing = list(csv.DictReader(f))
-        new_fields = set(_fields(rows)) - set(_fields(existing)) if existing else set()
-        if not existing or new_fields:
-            self._write_all(existing + rows)
-        else:
+                header = next(csv.reader(f), [])
+        if header and set(_fields(rows)) <= set(header):
             with open(self.path, "a", newline="") as f:
-                w = csv.DictWriter(f, fieldnames=_fields(existing), extrasaction="ignore")
-                w.writerows(rows)
+                csv.DictWriter(f, fieldnames=header, extrasaction="ignore").writerows(rows)
+        else:  # a new file, or new columns (e.g. the first evaluation): rewrite with the wider header
+            existing = []
+            if header:
+                with open(self.path, newline="") as f:
+                    existing = list(csv.DictReader(f))
+            self._write_all(existing + rows)
         if self._writers:
             for r in rows:
                 writer = self._writers[int(r["seed"])]

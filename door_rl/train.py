@@ -97,6 +97,15 @@ def _eval_key(run_config: RunConfig, s: int) -> jax.Array:
 
 
 # ----------------------------------------------------------------------------- the loop
+def _evaluate_seeds(evaluator, params_all, stats_all, keys) -> list[dict]:
+    """Per-seed evaluation summaries: seed s's policy (index s of the leading axis) with keys[s]."""
+    out = []
+    for s, key in enumerate(keys):
+        take = lambda tree: jax.tree_util.tree_map(lambda x: x[s], tree)
+        out.append(summarize(jax.device_get(evaluator(take(params_all), take(stats_all), key))))
+    return out
+
+
 class Trainer:
     """Compiled pieces of one run, reusable across chunks (and across runs with the same config).
 
@@ -128,14 +137,9 @@ class Trainer:
         return self._chunks[n]
 
     def evaluate(self, ts) -> list[dict]:
-        out = []
         params_all, stats_all = parallel.to_host((ts.params, ts.obs_stats))
-        for s in range(self.run_config.seeds):
-            params = jax.tree_util.tree_map(lambda x: x[s], params_all)
-            stats = jax.tree_util.tree_map(lambda x: x[s], stats_all)
-            per_episode = jax.device_get(self.evaluator(params, stats, _eval_key(self.run_config, s)))
-            out.append(summarize(per_episode))
-        return out
+        keys = [_eval_key(self.run_config, s) for s in range(self.run_config.seeds)]
+        return _evaluate_seeds(self.evaluator, params_all, stats_all, keys)
 
     def fresh_state(self):
         return parallel.shard_state(self.init(seed_keys(self.run_config)), self.mesh)
@@ -309,24 +313,25 @@ POLICY_PREFIXES = ("params.", "obs_stats.")  # the checkpoint entries a policy n
 
 
 def load_policy(out_dir):
-    """(config, run_config, learner, params [seeds, ...], obs_stats [seeds, ...], meta, path) of a run.
+    """(config, run_config, params [seeds, ...], obs_stats [seeds, ...], meta, path) of a run.
 
     Reads only the policy's entries of the newest usable checkpoint, so it works on a full
-    training checkpoint and on a policy-only one (`keep_policy`), without rebuilding the
-    training state.
+    training checkpoint and on a policy-only one (`keep_policy`), without building the
+    environment or the training state (the sizes come from config.json).
     """
     config, run_config = load_configs(out_dir)
-    env = ppo.make_env(config, num_seeds=0, extra_worlds=1)
-    learner = ppo.make_learner(config, env)
+    env_record = json.loads((Path(out_dir) / CONFIG_FILE).read_text())["env"]
+    obs_size, act_size = env_record["observation_size"], env_record["action_size"]
+    net = ppo.make_network(config, obs_size, act_size)
     keys = seed_keys(run_config)
     template = {
-        "params": jax.eval_shape(jax.vmap(lambda k: learner.net.init(k, env.observation_size)), keys),
-        "obs_stats": jax.eval_shape(jax.vmap(lambda k: normalizer.init(env.observation_size)), keys),
+        "params": jax.eval_shape(jax.vmap(lambda k: net.init(k, obs_size)), keys),
+        "obs_stats": jax.eval_shape(jax.vmap(lambda k: normalizer.init(obs_size)), keys),
     }
     arrays, meta, path = checkpoint.restore_latest(Path(out_dir) / "checkpoints")
     picked = {k: v for k, v in arrays.items() if k.startswith(POLICY_PREFIXES)}
     policy = jax.tree_util.tree_map(jnp.asarray, checkpoint.unflatten(template, picked))
-    return config, run_config, learner, policy["params"], policy["obs_stats"], meta, path
+    return config, run_config, policy["params"], policy["obs_stats"], meta, path
 
 
 def keep_policy(out_dir, dest) -> Path:
@@ -344,7 +349,7 @@ def keep_policy(out_dir, dest) -> Path:
     for name in [CONFIG_FILE, "metrics.csv", "summary.json", "eval.json"] + [p.name for p in src.glob("eval_*.json")]:
         if (src / name).is_file():
             shutil.copy2(src / name, dest / name)
-    _, _, _, params, stats, meta, path = load_policy(src)
+    _, _, params, stats, meta, path = load_policy(src)
     tree = {"params": jax.device_get(params), "obs_stats": jax.device_get(stats)}
     checkpoint.save(dest / "checkpoints", int(meta["iteration"]), tree,
                     meta={k: v for k, v in meta.items() if k not in ("step", "written_at", "num_leaves", "empty_leaves")}
@@ -354,17 +359,11 @@ def keep_policy(out_dir, dest) -> Path:
 
 def evaluate_run(out_dir, episodes: int = 1000, seed: int = 0, log: Callable[[str], None] = print) -> dict:
     """Deterministic-policy evaluation of a run's newest checkpoint on `episodes` fresh episodes per seed."""
-    config, run_config = load_configs(out_dir)
+    config, run_config, params_all, stats_all, meta, path = load_policy(out_dir)
     env = ppo.make_env(config, num_seeds=0, extra_worlds=episodes)
-    learner = ppo.make_learner(config, env)
-    _, _, _, params_all, stats_all, meta, path = load_policy(out_dir)
-    evaluator = make_evaluator(env, learner.policy, episodes)
-    results = []
-    for s in range(run_config.seeds):
-        params = jax.tree_util.tree_map(lambda x: x[s], params_all)
-        stats = jax.tree_util.tree_map(lambda x: x[s], stats_all)
-        key = jax.random.fold_in(jax.random.PRNGKey(10_000 + seed), s)
-        results.append(summarize(jax.device_get(evaluator(params, stats, key))))
+    evaluator = make_evaluator(env, ppo.make_learner(config, env).policy, episodes)
+    keys = [jax.random.fold_in(jax.random.PRNGKey(10_000 + seed), s) for s in range(run_config.seeds)]
+    results = _evaluate_seeds(evaluator, params_all, stats_all, keys)
     mean = {k: float(np.mean([r[k] for r in results])) for k in results[0]}
     record = {"checkpoint": str(path), "iteration": meta["iteration"], "episodes_per_seed": episodes, "seed": seed,
               "device": jax.devices()[0].device_kind, "mean_over_seeds": mean, "per_seed": results}

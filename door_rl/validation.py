@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 
+def check_int(name: str, value, lo: int, hi: int) -> None:
+    """Raises ValueError unless `value` is an int (not a bool) in [lo, hi]."""
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
+
+
 def check_range(name: str, value, lo: float, hi: float) -> None:
     """Raises ValueError unless `value` is a number in [lo, hi] (NaN fails)."""
     try:

@@ -4,7 +4,6 @@ hand-made detections, and a few optimisation steps that lower the loss on render
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 import pytest
 
 from door_rl.perception import detector as det

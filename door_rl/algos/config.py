@@ -13,7 +13,7 @@ import math
 
 from door_rl import envs
 from door_rl.algos import networks
-from door_rl.validation import check_range
+from door_rl.validation import check_int, check_range
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,7 +75,7 @@ class PPOConfig:
         object.__setattr__(self, "value_hidden", tuple(int(w) for w in self.value_hidden))
         for name, lo, hi in (("num_envs", 1, 1 << 20), ("unroll_length", 1, 10_000), ("num_minibatches", 1, 1 << 16),
                              ("update_epochs", 1, 1000), ("total_env_steps", 1, 1 << 50)):
-            _check_int(f"PPOConfig.{name}", getattr(self, name), lo, hi)
+            check_int(f"PPOConfig.{name}", getattr(self, name), lo, hi)
         batch = self.num_envs * self.unroll_length
         if batch % self.num_minibatches:
             raise ValueError(f"PPOConfig.num_minibatches ({self.num_minibatches}) must divide num_envs x unroll_length "
@@ -136,10 +136,6 @@ def _as_pairs(overrides) -> tuple:
     return tuple(sorted(pairs))
 
 
-def _check_int(name, value, lo, hi):
-    if isinstance(value, bool) or not isinstance(value, int) or not (lo <= value <= hi):
-        raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
-
 
 @dataclasses.dataclass(frozen=True)
 class RunConfig:
@@ -169,9 +165,7 @@ class RunConfig:
         for name, lo, hi in (("seeds", 1, 4096), ("seed", 0, 2**31 - 1), ("chunk_iterations", 0, 10**9),
                              ("checkpoint_every", 1, 10**9), ("keep_checkpoints", 1, 1000), ("eval_every", 0, 10**9),
                              ("eval_episodes", 1, 1 << 20)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-                raise ValueError(f"RunConfig.{name} must be an integer in [{lo}, {hi}], got {v!r}")
+            check_int(f"RunConfig.{name}", getattr(self, name), lo, hi)
 
     def chunk_size(self, num_iterations: int) -> int:
         if self.chunk_iterations:

@@ -94,6 +94,12 @@ def make_env(config: PPOConfig, num_seeds: int = 1, extra_worlds: int = 0):
     return envs.make(config.env_name, **overrides)
 
 
+def make_network(config: PPOConfig, observation_size: int, action_size: int) -> networks.ActorCritic:
+    """The policy and value networks a config describes."""
+    return networks.make_actor_critic(observation_size, action_size, config.policy_hidden, config.value_hidden,
+                                      config.activation, config.init_log_std)
+
+
 def make_learner(config: PPOConfig, env=None, axis_name: str | None = None, num_shards: int = 1) -> Learner:
     """Builds the learner.
 
@@ -114,8 +120,7 @@ def make_learner(config: PPOConfig, env=None, axis_name: str | None = None, num_
                          f"devices ({num_shards})")
     local_envs = config.num_envs // num_shards
     batched_reset, batched_step, _ = make_batched(env, config.num_envs)
-    net = networks.make_actor_critic(env.observation_size, env.action_size, config.policy_hidden,
-                                     config.value_hidden, config.activation, config.init_log_std)
+    net = make_network(config, env.observation_size, env.action_size)
     updates_per_run = config.num_iterations * config.update_epochs * config.num_minibatches
     if config.lr_schedule == "linear":
         lr = optax.linear_schedule(config.learning_rate, 0.0, max(updates_per_run, 1))
@@ -236,4 +241,4 @@ def env_steps(config: PPOConfig, iteration) -> int:
 
 
 __all__ = ["PPOConfig", "TrainState", "Learner", "make_learner", "make_train", "make_env", "ppo_loss", "ppo_loss_terms",
-           "env_steps"]
+           "env_steps", "make_network"]

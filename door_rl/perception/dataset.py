@@ -29,7 +29,7 @@ import numpy as np
 
 from door_rl.perception import scene as handle_scene
 from door_rl.perception.camera import CameraIntrinsics
-from door_rl.validation import check_range
+from door_rl.validation import check_int, check_range
 
 FORMAT_VERSION = 1
 CLASSES = handle_scene.HANDLE_TYPES
@@ -75,8 +75,7 @@ class DatasetConfig:
         check_range("DatasetConfig.noise_std", self.noise_std, 0.0, 0.5)
         check_range("DatasetConfig.gain_range[0]", self.gain_range[0], 0.1, 3.0)
         check_range("DatasetConfig.gain_range[1]", self.gain_range[1], self.gain_range[0], 3.0)
-        if not (isinstance(self.batch, int) and 1 <= self.batch <= 65536):
-            raise ValueError(f"DatasetConfig.batch must be an integer in [1, 65536], got {self.batch!r}")
+        check_int("DatasetConfig.batch", self.batch, 1, 65536)
 
 
 class Renderer:

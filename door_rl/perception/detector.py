@@ -26,6 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from door_rl.validation import check_int
+
 STRIDES = (8, 16, 32)
 SIZE_RANGES = ((0.0, 64.0), (48.0, 128.0), (96.0, 1e9))  # longer box side [px] handled by each stride
 CENTER_RADIUS = 2.5  # strides
@@ -47,9 +49,7 @@ class DetectorConfig:
 
     def __post_init__(self):
         for name, lo, hi in (("num_classes", 1, 1000), ("width", 8, 512), ("depth", 1, 8), ("groups", 1, 64)):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and lo <= v <= hi):
-                raise ValueError(f"DetectorConfig.{name} must be an integer in [{lo}, {hi}], got {v!r}")
+            check_int(f"DetectorConfig.{name}", getattr(self, name), lo, hi)
         if self.width % self.groups:
             raise ValueError(f"DetectorConfig.width ({self.width}) must be a multiple of groups ({self.groups})")
 
@@ -170,19 +170,19 @@ def decode_boxes(raw_box, centres, stride: int):
     return jnp.concatenate([centres - dist[..., :2], centres + dist[..., 2:]], axis=-1)
 
 
-def box_area(b):
-    return jnp.clip(b[..., 2] - b[..., 0], 0.0) * jnp.clip(b[..., 3] - b[..., 1], 0.0)
+def box_area(b, xp=jnp):
+    return xp.clip(b[..., 2] - b[..., 0], 0.0, None) * xp.clip(b[..., 3] - b[..., 1], 0.0, None)
 
 
-def iou_and_giou(a, b):
-    """IoU and generalised IoU of boxes a and b ([..., 4], broadcasting)."""
-    lt = jnp.maximum(a[..., :2], b[..., :2])
-    rb = jnp.minimum(a[..., 2:], b[..., 2:])
-    inter = jnp.prod(jnp.clip(rb - lt, 0.0), axis=-1)
-    union = box_area(a) + box_area(b) - inter
-    iou = inter / jnp.maximum(union, 1e-9)
-    hull = jnp.prod(jnp.clip(jnp.maximum(a[..., 2:], b[..., 2:]) - jnp.minimum(a[..., :2], b[..., :2]), 0.0), axis=-1)
-    return iou, iou - (hull - union) / jnp.maximum(hull, 1e-9)
+def iou_and_giou(a, b, xp=jnp):
+    """IoU and generalised IoU of boxes a and b ([..., 4], broadcasting). `xp=np` on the host."""
+    lt = xp.maximum(a[..., :2], b[..., :2])
+    rb = xp.minimum(a[..., 2:], b[..., 2:])
+    inter = xp.prod(xp.clip(rb - lt, 0.0, None), axis=-1)
+    union = box_area(a, xp) + box_area(b, xp) - inter
+    iou = inter / xp.maximum(union, 1e-9)
+    hull = xp.prod(xp.clip(xp.maximum(a[..., 2:], b[..., 2:]) - xp.minimum(a[..., :2], b[..., :2]), 0.0, None), axis=-1)
+    return iou, iou - (hull - union) / xp.maximum(hull, 1e-9)
 
 
 # ----------------------------------------------------------------------------- targets and loss
@@ -261,9 +261,9 @@ def nms(boxes, scores, classes, iou_threshold: float = 0.5, score_threshold: flo
         i = order[0]
         kept.append(i)
         rest = order[1:]
-        iou, _ = iou_and_giou(jnp.asarray(boxes[i][None]), jnp.asarray(boxes[rest]))
+        iou, _ = iou_and_giou(boxes[i][None], boxes[rest], xp=np)
         same = classes[rest] == classes[i]
-        order = rest[~(same & (np.asarray(iou) > iou_threshold))]
+        order = rest[~(same & (iou > iou_threshold))]
     kept = np.array(kept, dtype=int)
     return boxes[kept].reshape(-1, 4), scores[kept], classes[kept]
 
@@ -279,35 +279,39 @@ def average_precision(detections: Sequence, ground_truth: Sequence, num_classes:
     """
     ap = np.full((num_classes, len(iou_thresholds)), np.nan)
     pr50 = {}
+    points = np.linspace(0, 1, 101)
     for c in range(num_classes):
-        n_gt = sum(int(np.sum(np.asarray(g[1]) == c)) for g in ground_truth)
+        gt_c = [np.asarray(g[0]).reshape(-1, 4)[np.asarray(g[1]) == c] for g in ground_truth]
+        n_gt = sum(len(g) for g in gt_c)
+        if n_gt == 0:
+            continue
         dets = [(float(s), i, np.asarray(b)) for i, (bx, sc, cl) in enumerate(detections)
                 for b, s, k in zip(np.asarray(bx), np.asarray(sc), np.asarray(cl)) if k == c]
         dets.sort(key=lambda t: -t[0])
-        if n_gt == 0:
-            continue
+        # Each detection's IoU with its image's boxes of this class, once for all thresholds.
+        ious = [iou_and_giou(box[None], gt_c[img], xp=np)[0] for _, img, box in dets]
         for ti, thr in enumerate(iou_thresholds):
-            used = [np.zeros(int(np.sum(np.asarray(g[1]) == c)), bool) for g in ground_truth]
+            used = [np.zeros(len(g), bool) for g in gt_c]
             tp = np.zeros(len(dets))
-            for di, (_, img, box) in enumerate(dets):
-                gt_boxes = np.asarray(ground_truth[img][0])[np.asarray(ground_truth[img][1]) == c]
-                if gt_boxes.size == 0:
+            for di, (_, img, _) in enumerate(dets):
+                if not len(gt_c[img]):
                     continue
-                iou = np.asarray(iou_and_giou(jnp.asarray(box[None]), jnp.asarray(gt_boxes))[0])
-                iou = np.where(used[img], -1.0, iou)
+                iou = np.where(used[img], -1.0, ious[di])
                 j = int(np.argmax(iou))
                 if iou[j] >= thr:
                     used[img][j] = True
                     tp[di] = 1.0
             ctp = np.cumsum(tp)
             recall = ctp / n_gt
-            precision = ctp / np.arange(1, len(dets) + 1) if len(dets) else np.zeros(0)
-            # Precision envelope, sampled at 101 recall points.
-            env = np.maximum.accumulate(precision[::-1])[::-1] if len(dets) else precision
-            points = np.linspace(0, 1, 101)
-            idx = np.searchsorted(recall, points, side="left")
-            sampled = np.where(idx < len(env), env[np.minimum(idx, max(len(env) - 1, 0))] if len(env) else 0.0, 0.0)
-            ap[c, ti] = float(np.mean(sampled))
+            precision = ctp / np.arange(1, len(dets) + 1)
+            if len(dets):
+                # Precision envelope, sampled at 101 recall points (0 beyond the last recall reached).
+                env = np.maximum.accumulate(precision[::-1])[::-1]
+                idx = np.searchsorted(recall, points, side="left")
+                sampled = np.where(idx < len(env), env[np.minimum(idx, len(env) - 1)], 0.0)
+                ap[c, ti] = float(np.mean(sampled))
+            else:
+                ap[c, ti] = 0.0
             if abs(thr - 0.5) < 1e-9:
                 pr50[c] = (recall, precision)
     mean = lambda a: float(np.mean(a[np.isfinite(a)])) if np.any(np.isfinite(a)) else float("nan")

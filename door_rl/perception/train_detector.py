@@ -27,6 +27,7 @@ import optax
 from door_rl import checkpoint
 from door_rl.perception import dataset
 from door_rl.perception import detector as det
+from door_rl.validation import check_int, check_range
 
 DISTANCE_BANDS_CM = ((10, 25), (25, 50), (50, 75), (75, 100.0001))
 
@@ -56,13 +57,9 @@ class DetectorTrainConfig:
     def __post_init__(self):
         for name, lo, hi in (("steps", 1, 10**7), ("batch_size", 1, 4096), ("width", 8, 512), ("seed", 0, 2**31 - 1),
                              ("log_every", 1, 10**7), ("checkpoint_every", 1, 10**7)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-                raise ValueError(f"DetectorTrainConfig.{name} must be an integer in [{lo}, {hi}], got {v!r}")
-        if not 1e-7 <= self.learning_rate <= 1.0:
-            raise ValueError(f"DetectorTrainConfig.learning_rate must be in [1e-07, 1], got {self.learning_rate}")
-        if not 0.0 <= self.weight_decay <= 1.0:
-            raise ValueError(f"DetectorTrainConfig.weight_decay must be in [0, 1], got {self.weight_decay}")
+            check_int(f"DetectorTrainConfig.{name}", getattr(self, name), lo, hi)
+        check_range("DetectorTrainConfig.learning_rate", self.learning_rate, 1e-7, 1.0)
+        check_range("DetectorTrainConfig.weight_decay", self.weight_decay, 0.0, 1.0)
 
 
 def _targets(arrays, idx):
@@ -182,7 +179,7 @@ def evaluate(run_dir, data_dir, score_threshold: float = 0.5) -> dict:
             matched = np.zeros(len(gb), bool)
             for box, cls in zip(b, c):
                 if len(gb):
-                    iou = np.asarray(det.iou_and_giou(jnp.asarray(box[None]), jnp.asarray(gb))[0])
+                    iou = det.iou_and_giou(box[None], gb, xp=np)[0]
                     j = int(np.argmax(np.where(matched | (gc != cls), -1, iou)))
                     if iou[j] >= 0.5 and not matched[j] and gc[j] == cls:
                         matched[j] = True
