@@ -42,9 +42,20 @@ def make_mesh(devices) -> Mesh:
 
 
 def state_specs(ts):
-    """PartitionSpecs of a TrainState with a leading seed axis: env worlds split, the rest replicated."""
+    """PartitionSpecs of a TrainState with a leading seed axis: env worlds split, the rest replicated.
+
+    An env-state leaf is split when it is [seeds, worlds, ...]. MuJoCo Warp also keeps buffers
+    shared by the whole batch (the contact pool of contacts_per_world x max_worlds slots and its
+    counters), which have no worlds axis: they are scratch space rewritten every step, so each
+    device gets a whole copy.
+    """
+    seeds, worlds = ts.env_state.obs.shape[:2]
+
+    def env_spec(leaf):
+        return P(None, AXIS) if leaf.ndim >= 2 and tuple(leaf.shape[:2]) == (seeds, worlds) else P()
+
     replicated = jax.tree_util.tree_map(lambda _: P(), ts)
-    return replicated.replace(env_state=jax.tree_util.tree_map(lambda _: P(None, AXIS), ts.env_state))
+    return replicated.replace(env_state=jax.tree_util.tree_map(env_spec, ts.env_state))
 
 
 def shard_state(ts, mesh: Mesh):

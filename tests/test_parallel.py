@@ -53,3 +53,31 @@ def test_four_devices_equal_one_device_and_checkpoints_move_between_them(tmp_pat
     assert result["rows"][0] == result["rows"][1] > 0
     assert result["worst_rel"] < 1e-3, result
     assert result["param_diff"] < 1e-4, result
+
+
+def test_batch_shared_warp_buffers_are_replicated_and_worlds_split():
+    # MuJoCo Warp's contact pool (contacts_per_world x max_worlds slots) and its counters have no
+    # worlds axis; splitting them as if they had one failed on a real GPU run.
+    import jax
+    from jax.sharding import PartitionSpec as P
+
+    from door_rl import parallel
+    from door_rl.algos import ppo
+    from door_rl.algos.config import PPOConfig
+
+    config = PPOConfig(env_name="DoorReach", num_envs=8, unroll_length=4, num_minibatches=2, total_env_steps=64)
+    learner = ppo.make_learner(config)
+    ts = jax.eval_shape(jax.vmap(learner.init), jax.random.PRNGKey(0)[None])
+    specs = parallel.state_specs(ts)
+    leaves = jax.tree_util.tree_leaves_with_path(ts.env_state)
+    spec_leaves = jax.tree_util.tree_leaves(specs.env_state, is_leaf=lambda x: isinstance(x, P))
+    split = {jax.tree_util.keystr(k): s for (k, leaf), s in zip(leaves, spec_leaves)}
+    shapes = {jax.tree_util.keystr(k): leaf.shape for k, leaf in leaves}
+    assert split[".obs"] == P(None, parallel.AXIS)
+    shared = [k for k, shape in shapes.items() if shape[:2] != (1, 8)]
+    assert any("contact" in k for k in shared), "expected MuJoCo Warp's batch-shared contact pool in the state"
+    for k in shared:
+        assert split[k] == P(), k
+    for k, shape in shapes.items():
+        if shape[:2] == (1, 8):
+            assert split[k] == P(None, parallel.AXIS), k
