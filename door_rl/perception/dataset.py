@@ -2,7 +2,7 @@
 
 Each image draws: the handle type (lever, round knob, pull bar), its hinge side (which way a
 lever points) and height, the door's, wall's, handle's and distractors' colours, the distractor
-placement, the two lights' position and brightness, the camera's distance to the door face
+placement, the two lights' position and brightness, the camera's distance to the handle's front
 (10-100 cm, as in the paper's protocol), its offset from the handle and small yaw / pitch errors,
 and sensor noise (gain and Gaussian pixel noise). Labels are tight boxes of the handle's pixels in
 the segmentation image (so they are exact for what is visible) and the class; the ground truth
@@ -41,7 +41,10 @@ class DatasetConfig:
 
     Attributes:
       width, height: image size [px].
-      distance_cm: camera-to-door-face distance range [cm] (uniform).
+      distance_cm: range [cm] (uniform) of the distance from the camera to the handle's front
+        (the part nearest the camera), the distance a camera can range; the door face is the
+        handle's standoff (scene.SHAPES) further away. (Measured to the door face, a knob
+        standing 10.5 cm out would reach the camera at the protocol's 10 cm.)
       handle_height_m: handle height range above the floor [m].
       offset_fraction: the camera's lateral / vertical offset from the handle, as a fraction of
         the half field of view at that distance (keeps the handle in view).
@@ -155,9 +158,10 @@ class Renderer:
         light_diffuse = jnp.asarray(m.light_diffuse).at[ids.lights[0]].set(0.4 + 0.6 * p["light"][2]).at[
             ids.lights[1]].set(0.1 + 0.3 * p["light"][3])
         model = mx.replace(geom_rgba=rgba, light_diffuse=light_diffuse)
-        # Camera: in front of the handle at the drawn distance from the door face, offset and
+        # Camera: in front of the handle at the drawn distance from the handle's front, offset and
         # turned a little (yaw about z, pitch about x).
-        cam_pos = jnp.stack([hx + p["offset_m"][0], -p["distance_m"], hz + p["offset_m"][1]])
+        standoff = jnp.asarray([handle_scene.SHAPES[t].standoff_m for t in CLASSES])[p["handle_type"]]
+        cam_pos = jnp.stack([hx + p["offset_m"][0], -(p["distance_m"] + standoff), hz + p["offset_m"][1]])
         yaw, pitch = p["yaw_pitch_rad"]
         qz = jnp.stack([jnp.cos(yaw / 2), 0.0, 0.0, jnp.sin(yaw / 2)])
         qx = jnp.stack([jnp.cos(pitch / 2), jnp.sin(pitch / 2), 0.0, 0.0])
@@ -297,7 +301,7 @@ def write(out_dir, renderer: Renderer, seed: int, count: int, shard_size: int = 
             "boxes": "float32 [N, 4] u0, v0, u1, v1 in pixels (u right, v down; pixel j spans [j, j+1)); 0 if no box",
             "has_box": "bool [N] the handle is visible",
             "classes": "int32 [N] index into classes",
-            "distance_cm": "float32 [N] camera to door face",
+            "distance_cm": "float32 [N] camera to the handle's front (door face: + standoff)",
             "camera_pos": "float32 [N, 3] world frame [m] (door face y = 0, camera looks along +y)",
             "camera_quat": "float32 [N, 4] w, x, y, z of the camera body",
             "camera_mat": "float32 [N, 3, 3] camera frame in the world (columns: image right, image up, backwards)",
