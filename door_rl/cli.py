@@ -255,7 +255,17 @@ def cmd_detect(args: argparse.Namespace) -> int:
         print(f"done: {summary['steps']} steps in {summary['wall_s']:.0f} s ({summary['compile_s']:.0f} s compiling); "
               f"run in {args.out}")
         return 0
-    result = train_detector.evaluate(args.run, args.data, score_threshold=args.score_threshold)
+    if args.detect_command == "predict":
+        results = train_detector.predict(args.run, args.images, score_threshold=args.score_threshold, draw_dir=args.draw)
+        text = json.dumps(results, indent=1)
+        if args.out:
+            Path(args.out).write_text(text)
+        for r in results:
+            found = ", ".join(f"{c} {s:.2f} at ({', '.join(f'{v:.0f}' for v in b)})"
+                              for b, s, c in zip(r["boxes"], r["scores"], r["classes"])) or "no handle"
+            print(f"{r['image']}: {found}")
+        return 0
+    result = train_detector.evaluate(args.run, args.data, score_threshold=args.score_threshold, figures_dir=args.figures)
     out = Path(args.run) / f"eval_{Path(args.data).name}.json"
     out.write_text(json.dumps(result, indent=2))
     o = result["overall"]
@@ -311,7 +321,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes (default 0)")
     p.set_defaults(func=cmd_eval)
 
-    p = sub.add_parser("detect", help="the handle detector: dataset | train | eval")
+    p = sub.add_parser("detect", help="the handle detector: dataset | train | eval | predict")
     dsub = p.add_subparsers(dest="detect_command", required=True)
     from door_rl.perception.dataset import DatasetConfig
     from door_rl.perception.train_detector import DetectorTrainConfig
@@ -329,6 +339,13 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("run", help="detector run directory")
     q.add_argument("--data", required=True, help="dataset directory (a held-out seed)")
     q.add_argument("--score-threshold", type=float, default=0.5, help="score above which a box counts (default 0.5)")
+    q.add_argument("--figures", metavar="DIR", help="also write pr_curve.png and examples.png here")
+    q = dsub.add_parser("predict", help="detect handles in image files or dataset folders")
+    q.add_argument("run", help="detector run directory (or a kept one, e.g. trained/handle_detector)")
+    q.add_argument("images", nargs="+", help="image files (PNG, JPEG; the detector's training size) or dataset folders")
+    q.add_argument("--score-threshold", type=float, default=0.5, help="report boxes scoring above this (default 0.5)")
+    q.add_argument("--draw", metavar="DIR", help="write each image with its detections drawn here")
+    q.add_argument("--out", help="write the detections as JSON here")
     p.set_defaults(func=cmd_detect)
     return parser
 

@@ -33,6 +33,20 @@ def test_targets_go_to_cells_inside_the_box_near_its_centre_at_the_right_scale()
     assert np.all(np.asarray(idx8[0])[np.asarray(pos8[0])] == 0)
 
 
+def test_a_box_thinner_than_the_stride_still_gets_its_centre_cell():
+    # A 6 x 110 px pull bar between two stride-32 cell centres (u = 16 and 48) holds none of
+    # them; without the centre-cell rule it was never a target (all missed pull bars were such).
+    gt = jnp.array([[[25.0, 60.0, 31.0, 170.0]]])
+    valid = jnp.array([[True]])
+    pos32, idx32 = det.assign_targets(gt, valid, 240, 320, 32, 2)
+    assert int(pos32.sum()) >= 1
+    c = det.grid_centres(240, 320, 32)
+    u = np.asarray(c[..., 0])[np.asarray(pos32[0])]
+    assert np.all(np.abs(u - 28.0) <= 16.0)  # only the column holding the centre (u = 28)
+    pos8, _ = det.assign_targets(gt, valid, 240, 320, 8, 0)
+    assert int(pos8.sum()) == 0  # the size rule still sends a 110 px box to the coarse strides
+
+
 def test_nms_keeps_the_best_of_overlapping_boxes_per_class():
     boxes = np.array([[0, 0, 10, 10], [1, 1, 11, 11], [0, 0, 10, 10], [50, 50, 60, 60]], float)
     scores = np.array([0.9, 0.8, 0.7, 0.6])

@@ -10,8 +10,9 @@ Normalisation is GroupNorm rather than batch norm: nothing to carry between step
 same behaviour for any batch size, at training and at inference.
 
 Targets: a cell of a stride is positive for a ground-truth box when its centre lies inside the
-box and within `CENTER_RADIUS` strides of the box centre, and the box's longer side falls in that
-stride's size range (`SIZE_RANGES`); a cell claimed by several boxes takes the smallest.
+box and within `CENTER_RADIUS` strides of the box centre (the cell holding the box centre always
+is), and the box's longer side falls in that stride's size range (`SIZE_RANGES`); a cell claimed
+by several boxes takes the smallest.
 Losses: GIoU (the paper's §2.1) on positive cells, binary cross-entropy for objectness on all
 cells and for the classes on positive cells.
 """
@@ -196,6 +197,10 @@ def assign_targets(gt_boxes, gt_valid, height: int, width: int, stride: int, lev
     inside = jnp.all((c >= b[..., :2]) & (c <= b[..., 2:]), axis=-1)
     centre = 0.5 * (b[..., :2] + b[..., 2:])
     near = jnp.all(jnp.abs(c - centre) <= CENTER_RADIUS * stride, axis=-1)
+    # The cell holding the box centre is always positive: a box thinner than the stride (a pull
+    # bar seen from afar is ~10 px wide at stride 16 or 32) may hold no cell centre at all, and
+    # would otherwise never be a target.
+    inside = inside | jnp.all(jnp.abs(c - centre) <= 0.5 * stride, axis=-1)
     side = jnp.max(b[..., 2:] - b[..., :2], axis=-1)
     lo, hi = SIZE_RANGES[level]
     fits = (side >= lo) & (side <= hi)

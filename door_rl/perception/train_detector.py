@@ -149,7 +149,22 @@ def load(run_dir):
 
 
 def detect(model_config, params, images_u8, batch: int = 64, score_threshold: float = 0.05):
-    """Per image (boxes [k, 4], scores [k], classes [k]) after NMS."""
+    """Per image (boxes [k, 4], scores [k], classes [k]) after NMS of images uint8 [N, H, W, 3].
+
+    Raises ValueError, before anything is compiled, for images of another rank, channel count
+    or dtype (the network expects 0-255 RGB, as the dataset stores it).
+    """
+    if not (hasattr(images_u8, "shape") and hasattr(images_u8, "dtype")):
+        images_u8 = np.asarray(images_u8)
+    if images_u8.ndim != 4 or images_u8.shape[-1] != 3:
+        raise ValueError(f"detect: images must be [N, H, W, 3] RGB, got shape {tuple(images_u8.shape)}")
+    if images_u8.dtype != np.uint8:
+        raise ValueError(f"detect: images must be uint8 (0-255, as the dataset stores them), got {images_u8.dtype}; "
+                         "convert floats in [0, 1] with (x * 255).round().astype(np.uint8)")
+    if min(images_u8.shape[1:3]) < 1:
+        raise ValueError(f"detect: images must be at least 1 x 1 pixels, got shape {tuple(images_u8.shape)}")
+    check_int("detect batch", batch, 1, 1 << 20)
+    check_range("detect score_threshold", score_threshold, 0.0, 1.0)
     h, w = images_u8.shape[1:3]
     fwd = jax.jit(lambda p, x: det.predictions(det.apply(model_config, p, x.astype(jnp.float32) / 255.0), (h, w)))
     out = []
@@ -160,8 +175,23 @@ def detect(model_config, params, images_u8, batch: int = 64, score_threshold: fl
     return out
 
 
-def evaluate(run_dir, data_dir, score_threshold: float = 0.5) -> dict:
-    """Precision / recall at `score_threshold`, mAP@0.5 and mAP@0.5:0.95, overall, per class and per distance band."""
+def _missed(detection, truth, score_threshold: float) -> bool:
+    """Whether an image's handle has no detection of its class with IoU >= 0.5 above the threshold."""
+    (b, s, c), (gb, gc) = detection, truth
+    if not len(gb):
+        return False
+    keep = (s >= score_threshold) & (c == gc[0])
+    return not (keep.any() and det.iou_and_giou(gb[:1], b[keep], xp=np)[0].max() >= 0.5)
+
+
+def evaluate(run_dir, data_dir, score_threshold: float = 0.5, figures_dir=None, examples: int = 8) -> dict:
+    """Precision / recall at `score_threshold`, mAP@0.5 and mAP@0.5:0.95, overall, per class and per distance band.
+
+    With `figures_dir`: also `pr_curve.png` (precision against recall at IoU 0.5 per class) and
+    `examples.png` (the first `examples` images with detections and ground truth) and
+    `misses.png` (up to `examples` images whose handle was not found); the indices of all missed
+    images go into the result.
+    """
     arrays, index = dataset.read(data_dir)
     model_config, params = load(run_dir)
     detections = detect(model_config, params, arrays["images"])
@@ -198,4 +228,96 @@ def evaluate(run_dir, data_dir, score_threshold: float = 0.5) -> dict:
         sel = [i for i in all_idx if lo <= arrays["distance_cm"][i] < hi]
         if sel:
             result["per_distance_cm"][f"{lo:g}-{min(hi, 100):g}"] = summary(sel)
+    if figures_dir is not None:
+        from door_rl.perception import figures
+
+        out = Path(figures_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        ap = det.average_precision(detections, truth, model_config.num_classes)
+        o = result["overall"]
+        figures.pr_curves(ap["pr50"], index["classes"], out / "pr_curve.png",
+                          title=f"{o['images']} held-out images: mAP@0.5 {o['map50']:.3f}, mAP@0.5:0.95 {o['map50_95']:.3f}",
+                          ap50={c: v["ap50"] for c, v in ap["per_class"].items()})
+        n = min(examples, len(detections))
+        figures.examples_grid(arrays["images"][:n], detections[:n], truth[:n], index["classes"], out / "examples.png",
+                              score_threshold=score_threshold)
+        missed = [i for i in all_idx if _missed(detections[i], truth[i], score_threshold)][:examples]
+        if missed:
+            figures.examples_grid(arrays["images"][missed], [detections[i] for i in missed], [truth[i] for i in missed],
+                                  index["classes"], out / "misses.png", score_threshold=score_threshold)
+        result["missed_images"] = [int(i) for i in all_idx if _missed(detections[i], truth[i], score_threshold)]
     return result
+
+
+def keep(run_dir, dest) -> Path:
+    """Copies a detector run's config, logs, summaries and a parameters-only checkpoint to `dest`
+    (small enough to keep in a repository; `load` and `door-rl detect eval|predict` read it)."""
+    import shutil
+
+    src, dest = Path(run_dir), Path(dest)
+    if (dest / "config.json").exists():
+        raise ValueError(f"{dest} already holds a detector run")
+    dest.mkdir(parents=True, exist_ok=True)
+    for p in [src / "config.json", src / "metrics.csv", src / "summary.json", *src.glob("eval_*.json")]:
+        if p.is_file():
+            shutil.copy2(p, dest / p.name)
+    arrays, meta, path = checkpoint.restore_latest(src / "checkpoints")
+    step = int(path.name.split("_")[-1])
+    params = {k[len("params."):]: v for k, v in arrays.items() if k.startswith("params.")}
+    checkpoint.save(dest / "checkpoints", step, {"params": params}, meta={"params_only": True, "source": str(path)})
+    return dest
+
+
+def read_images(paths) -> tuple[np.ndarray, list[str]]:
+    """Images as uint8 [N, H, W, 3] with their names: image files (PNG, JPEG, ...) or dataset
+    folders (door-rl detect dataset). All must have one size."""
+    from PIL import Image
+
+    images, names = [], []
+    for p in map(Path, paths):
+        if p.is_dir():
+            arrays, _ = dataset.read(p)
+            images.extend(arrays["images"])
+            names.extend(f"{p.name}[{i}]" for i in range(len(arrays["images"])))
+        elif p.is_file():
+            try:
+                with Image.open(p) as im:
+                    images.append(np.asarray(im.convert("RGB")))
+            except OSError as err:
+                raise ValueError(f"{p}: not a readable image ({err})") from None
+            names.append(p.name)
+        else:
+            raise ValueError(f"{p}: no such image file or dataset folder")
+    if not images:
+        raise ValueError("no images given")
+    shapes = {im.shape for im in images}
+    if len(shapes) > 1:
+        raise ValueError(f"images must all have one size, got {sorted(shapes)}")
+    return np.stack(images).astype(np.uint8), names
+
+
+def predict(run_dir, paths, score_threshold: float = 0.5, draw_dir=None) -> list[dict]:
+    """Detections for image files or dataset folders: per image its name and boxes (u0, v0, u1,
+    v1 in pixels), scores and class names above `score_threshold`; optionally drawn to `draw_dir`."""
+    check_range("score_threshold", score_threshold, 0.0, 1.0)
+    record = json.loads((Path(run_dir) / "config.json").read_text())
+    width, height = record["data"]["index"]["image_size"]
+    class_names = record["data"]["index"]["classes"]
+    images, names = read_images(paths)
+    if images.shape[1:3] != (height, width):
+        raise ValueError(f"the detector was trained on {width}x{height} images; got {images.shape[2]}x{images.shape[1]}")
+    model_config, params = load(run_dir)
+    results = []
+    for name, (b, s, c) in zip(names, detect(model_config, params, images)):
+        keep_ = s >= score_threshold
+        results.append({"image": name, "boxes": np.round(b[keep_], 2).tolist(), "scores": np.round(s[keep_], 4).tolist(),
+                        "classes": [class_names[int(k)] for k in c[keep_]]})
+    if draw_dir is not None:
+        from door_rl.perception import figures
+
+        out = Path(draw_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        for image, r in zip(images, results):
+            stem = r["image"].replace("[", "_").replace("]", "").rsplit(".", 1)[0]
+            figures.draw_boxes(image, r["boxes"], r["classes"], r["scores"]).save(out / f"{stem}_detections.png")
+    return results
