@@ -255,6 +255,17 @@ def cmd_detect(args: argparse.Namespace) -> int:
         print(f"done: {summary['steps']} steps in {summary['wall_s']:.0f} s ({summary['compile_s']:.0f} s compiling); "
               f"run in {args.out}")
         return 0
+    if args.detect_command == "protocol":
+        from door_rl.perception import protocol
+
+        detect_fn = None
+        if args.detector:
+            model_config, params = train_detector.load(args.detector)
+            detect_fn = lambda images: train_detector.detect(model_config, params, images)  # noqa: E731
+        for text in args.resolution or ["320x240"]:
+            protocol.run(protocol.parse_resolution(text), args.handle, args.per_distance, args.seed, detect_fn=detect_fn,
+                         out_dir=args.out, log=print)
+        return 0
     if args.detect_command == "predict":
         results = train_detector.predict(args.run, args.images, score_threshold=args.score_threshold, draw_dir=args.draw)
         text = json.dumps(results, indent=1)
@@ -321,7 +332,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes (default 0)")
     p.set_defaults(func=cmd_eval)
 
-    p = sub.add_parser("detect", help="the handle detector: dataset | train | eval | predict")
+    p = sub.add_parser("detect", help="the handle detector: dataset | train | eval | predict | protocol")
     dsub = p.add_subparsers(dest="detect_command", required=True)
     from door_rl.perception.dataset import DatasetConfig
     from door_rl.perception.train_detector import DetectorTrainConfig
@@ -340,6 +351,13 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--data", required=True, help="dataset directory (a held-out seed)")
     q.add_argument("--score-threshold", type=float, default=0.5, help="score above which a box counts (default 0.5)")
     q.add_argument("--figures", metavar="DIR", help="also write pr_curve.png and examples.png here")
+    q = dsub.add_parser("protocol", help="the paper's positioning protocol: K = L/x against D, the fit, the errors")
+    q.add_argument("--detector", metavar="RUN", help="also use this detector's boxes (else segmentation boxes only)")
+    q.add_argument("--resolution", action="append", metavar="WxH", help="image size, repeatable (default 320x240)")
+    q.add_argument("--handle", default="lever", choices=("lever", "knob", "pull_bar"))
+    q.add_argument("--per-distance", type=_positive_int, default=10, help="measurements per distance (default 10)")
+    q.add_argument("--seed", type=int, default=0, help="seed of the fit set (check sets use the next two)")
+    q.add_argument("--out", help="folder for the figure (and data/ for the JSON summary)")
     q = dsub.add_parser("predict", help="detect handles in image files or dataset folders")
     q.add_argument("run", help="detector run directory (or a kept one, e.g. trained/handle_detector)")
     q.add_argument("images", nargs="+", help="image files (PNG, JPEG; the detector's training size) or dataset folders")
