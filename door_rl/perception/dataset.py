@@ -21,6 +21,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import zipfile
+import zlib
 from pathlib import Path
 
 import jax
@@ -316,18 +318,66 @@ def write(out_dir, renderer: Renderer, seed: int, count: int, shard_size: int = 
 
 
 def read(out_dir) -> tuple[dict, dict]:
-    """(arrays concatenated over shards, index) of a written dataset."""
+    """(arrays concatenated over shards, index) of a written dataset.
+
+    Raises ValueError naming the file and the field when the folder is not a dataset, index.json
+    is not valid JSON or lacks a field, or a shard is missing, unreadable or disagrees with the
+    index (arrays, counts, image size).
+    """
     out = Path(out_dir)
+    if not out.is_dir():
+        raise ValueError(f"{out} is not a dataset (no such folder)")
     index_path = out / "index.json"
     if not index_path.is_file():
         raise ValueError(f"{out} is not a dataset (no index.json)")
-    index = json.loads(index_path.read_text())
-    if index.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"{index_path}: format_version {index.get('format_version')} is not {FORMAT_VERSION}")
+    try:
+        index = json.loads(index_path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"{index_path}: not valid JSON ({err})") from err
+    if not isinstance(index, dict):
+        raise ValueError(f"{index_path}: expected a JSON object, got {type(index).__name__}")
+    missing = [k for k in ("format_version", "count", "classes", "image_size", "arrays", "shards") if k not in index]
+    if missing:
+        raise ValueError(f"{index_path}: missing field(s) {', '.join(missing)}")
+    if index["format_version"] != FORMAT_VERSION:
+        raise ValueError(f"{index_path}: format_version {index['format_version']!r} is not {FORMAT_VERSION}")
+    size = index["image_size"]
+    if not (isinstance(size, list) and len(size) == 2 and all(isinstance(x, int) and x > 0 for x in size)):
+        raise ValueError(f"{index_path}: image_size must be [width, height] in pixels, got {size!r}")
+    width, height = size
+    shards = index["shards"]
+    if not isinstance(shards, list) or not shards:
+        raise ValueError(f"{index_path}: shards must be a non-empty list, got {shards!r}")
+    if not isinstance(index["arrays"], dict):
+        raise ValueError(f"{index_path}: arrays must map array names to descriptions, got {index['arrays']!r}")
+    if not isinstance(index["count"], int):
+        raise ValueError(f"{index_path}: count must be an integer, got {index['count']!r}")
+    # Those that training and evaluation read, even where the index forgets to list them.
+    expected = sorted(set(index["arrays"]) | {"images", "boxes", "has_box", "classes"})
     parts = []
-    for s in index["shards"]:
-        with np.load(out / s["file"]) as z:
-            parts.append({k: z[k] for k in z.files})
+    for i, s in enumerate(shards):
+        if not (isinstance(s, dict) and isinstance(s.get("file"), str) and isinstance(s.get("count"), int)):
+            raise ValueError(f"{index_path}: shards[{i}] must have a file name and a count, got {s!r}")
+        path = out / s["file"]
+        if not path.is_file():
+            raise ValueError(f"{path}: shard listed in index.json is missing")
+        try:
+            with np.load(path) as z:
+                part = {k: z[k] for k in z.files}
+        except (OSError, EOFError, ValueError, zipfile.BadZipFile, zlib.error) as err:  # truncated or not an .npz
+            raise ValueError(f"{path}: cannot read the shard ({type(err).__name__}: {err})") from err
+        absent = [k for k in expected if k not in part]
+        if absent:
+            raise ValueError(f"{path}: missing array(s) {', '.join(absent)}")
+        for k in expected:
+            if part[k].ndim == 0 or part[k].shape[0] != s["count"]:
+                raise ValueError(f"{path}: array {k} has shape {part[k].shape}, index.json says {s['count']} images")
+        if part["images"].dtype != np.uint8 or part["images"].shape[1:] != (height, width, 3):
+            raise ValueError(f"{path}: images are {part['images'].dtype} {part['images'].shape}, index.json says "
+                             f"uint8 [N, {height}, {width}, 3]")
+        if parts and set(part) != set(parts[0]):
+            raise ValueError(f"{path}: arrays {sorted(part)} differ from the first shard's {sorted(parts[0])}")
+        parts.append(part)
     arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     if arrays["images"].shape[0] != index["count"]:
         raise ValueError(f"{out}: {arrays['images'].shape[0]} images on disk, index says {index['count']}")
