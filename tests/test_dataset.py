@@ -47,10 +47,13 @@ def test_boxes_agree_with_the_camera_model_and_the_geometry(renderer, images):
         u, v, depth = camera.project(intr, p_cam)
         # The grip's centre lies in the box (a pixel of slack for rasterisation).
         assert u0 - 1 <= u <= u1 + 1 and v0 - 1 <= v <= v1 + 1, (i, (u, v), images["boxes"][i])
-        # It is the drawn distance minus how far the grip stands out of the door (small angle errors).
+        # The drawn distance is to the handle's front, which stands `standoff_m` out of the door; the
+        # grip's centre stands `grip_out` out of it (small angle errors aside).
         shape = handle_scene.SHAPES[dataset.CLASSES[images["classes"][i]]]
         grip_out = -images["handle_pos"][i][1]
-        assert depth == pytest.approx(images["distance_cm"][i] / 100 - grip_out, abs=0.01 + 0.002 * depth)
+        expected = images["distance_cm"][i] / 100 + shape.standoff_m - grip_out
+        assert depth == pytest.approx(expected, abs=0.01 + 0.002 * depth)
+        assert 0.0 <= shape.standoff_m - grip_out < 0.05  # the grip's centre is just behind the front
         assert shape.extent_m > 0
         checked += 1
     assert checked >= 12
