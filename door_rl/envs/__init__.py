@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from door_rl.envs.config import EnvConfig, Randomization, RewardScales
+from door_rl.envs.config import EnvConfig, Randomization, RewardScales, StartCurriculum
 
 _DEFAULT_EPISODE_LENGTH = {"DoorReach": 200, "DoorOpen": 500, "PointReach": 50}
 # Defaults that differ from EnvConfig's per task (PointReach has no fingers to close: a looser target).
@@ -47,4 +47,4 @@ def make(name: str, config: EnvConfig | None = None, randomization: Randomizatio
     return _registry()[name](config, randomization, reward_scales)
 
 
-__all__ = ["EnvConfig", "Randomization", "RewardScales", "make", "default_config", "names"]
+__all__ = ["EnvConfig", "Randomization", "RewardScales", "StartCurriculum", "make", "default_config", "names"]

@@ -3,9 +3,10 @@
 Two kinds of settings:
 - `EnvConfig` (a frozen dataclass): structure that shapes the compiled program (physics
   implementation, control rate, episode length, which reward mode). Changing it recompiles.
-- `Randomization` and `RewardScales` (pytrees of arrays): quantities that can be changed between
-  calls of a jitted function without recompiling (pass them as arguments; the auto-reset wrapper
-  keeps the ranges in `state.info`, so a curriculum can edit them in place).
+- `Randomization`, `RewardScales` and `StartCurriculum` (pytrees of arrays): quantities that can
+  be changed between calls of a jitted function without recompiling (pass them as arguments; the
+  auto-reset wrapper keeps the ranges and the start curriculum in `state.info`, so a curriculum
+  can edit them in place).
 """
 
 from __future__ import annotations
@@ -43,6 +44,19 @@ class EnvConfig:
         Warp's contact buffer is shared by the whole batch and sized contacts_per_world x
         max_worlds (contacts beyond it are dropped with a printed warning).
       njmax: constraint rows per world for impl="warp".
+      expert_start_probability: DoorOpen only: the share of *training* episodes (those the
+        auto-reset wrapper starts) that begin part-way along the scripted expert's plan, with the
+        gripper at the handle, the handle turned or the door partly open (a start-state
+        curriculum, docs/rewards.md). 0 (the default) compiles none of it. It is the initial
+        value of `StartCurriculum.probability`, which the wrapper keeps in `state.info` (change it
+        there without recompiling). `reset` (evaluation) always starts normally.
+      expert_start_time_s: [lo, hi]: such a start is the expert's plan at a time drawn uniformly
+        from this range [s] of `expert.ExpertConfig()`'s default schedule (reach 0-2, approach
+        2-3.2, close 3.2-3.8, turn 3.8-5, swing 5-9 s; 7.6 s is the door at 52 deg).
+      stages_done_when_door_open: DoorOpen's progress potential counts the grasp and turn stages
+        as done once the panel is off the latch (opened past the latch's 3 deg catch zone), so
+        losing the grasp while the door swings costs nothing (docs/rewards.md). False keeps the
+        potential of the 2026-12-13 runs.
     """
 
     impl: str = "warp"
@@ -57,6 +71,9 @@ class EnvConfig:
     contacts_per_world: int = 24
     max_worlds: int = 1024
     njmax: int = 96
+    expert_start_probability: float = 0.0
+    expert_start_time_s: tuple[float, float] = (3.0, 7.6)
+    stages_done_when_door_open: bool = False
 
     def __post_init__(self):
         if self.impl not in IMPLS:
@@ -82,6 +99,11 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.base_speed must have 3 values, got {len(self.base_speed)}")
         for i, v in enumerate(self.base_speed):
             check_range(f"EnvConfig.base_speed[{i}]", v, 0.0, 2.0)
+        check_range("EnvConfig.expert_start_probability", self.expert_start_probability, 0.0, 1.0)
+        check_start_times("EnvConfig.expert_start_time_s", self.expert_start_time_s)
+        if not isinstance(self.stages_done_when_door_open, bool):
+            raise ValueError(f"EnvConfig.stages_done_when_door_open must be true or false, "
+                             f"got {self.stages_done_when_door_open!r}")
 
     @property
     def naconmax(self) -> int:
@@ -154,3 +176,34 @@ class RewardScales:
     motion: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.05))
     task: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(10.0))
     collision: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(1.0))
+
+
+# The expert's default schedule lasts 9.6 s (door_rl.expert.ExpertConfig); a start time is a point of it.
+EXPERT_PLAN_DURATION_S = 9.6
+
+
+def check_start_times(name: str, times) -> None:
+    """Raises ValueError naming `name` unless `times` is a [lo, hi] pair inside the expert's plan."""
+    import numpy as np
+
+    value = np.asarray(times, dtype=np.float64)
+    if value.shape != (2,):
+        raise ValueError(f"{name} must be a [lo, hi] pair of seconds, got shape {value.shape}")
+    lo, hi = value
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 <= lo <= hi <= EXPERT_PLAN_DURATION_S):
+        raise ValueError(f"{name} must satisfy 0 <= lo <= hi <= {EXPERT_PLAN_DURATION_S:g} s "
+                         f"(the expert's plan), got [{lo:g}, {hi:g}]")
+
+
+@struct.dataclass
+class StartCurriculum:
+    """Where DoorOpen's training episodes start (a pytree, changeable without recompiling).
+
+    With `probability` an episode starts on the scripted expert's plan at a time drawn uniformly
+    from `plan_time_s` [s] (see `EnvConfig.expert_start_time_s`), otherwise from the normal
+    reset. The auto-reset wrapper keeps it in `state.info["start_curriculum"]` (one copy per
+    world), so a schedule can lower the probability between jitted calls.
+    """
+
+    probability: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.0))
+    plan_time_s: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([3.0, 7.6]))

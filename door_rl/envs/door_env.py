@@ -6,6 +6,10 @@ rebuilt per world inside `step`), placed in front of the robot through the door'
 and stepped `n_substeps` physics steps per action with the latch torque recomputed every physics
 step. `reset` and `step` are pure functions of their inputs; vmap them over worlds.
 
+`reset` is the normal start (what evaluation uses). `reset_with(rng, randomization, curriculum)`
+is the training start: with a `StartCurriculum` (DoorOpen with `expert_start_probability` > 0)
+some episodes begin part-way along the scripted expert's plan (`door_rl.envs.curriculum`).
+
 The raw environment ends an episode only on termination (success or a non-finite physics
 state); episode length, truncation and auto-reset are `wrappers.EpisodeAutoReset`'s job, and
 Brax's own wrappers (`brax.envs.wrappers.training`) can be used instead.
@@ -23,8 +27,9 @@ from brax.envs.base import Env, State
 from mujoco import mjx
 
 from door_rl import assets, door
+from door_rl.envs import curriculum as start_states
 from door_rl.envs import observation
-from door_rl.envs.config import EnvConfig, Randomization, RewardScales, check_randomization
+from door_rl.envs.config import EnvConfig, Randomization, RewardScales, StartCurriculum, check_randomization
 from door_rl.kinematics import ARM_DH, JOINT_NAMES
 from door_rl.sim import BASE_JOINTS, Q_HOME, door_root_pose
 
@@ -68,6 +73,9 @@ class DoorEnv(Env):
         self.randomization = randomization if randomization is not None else Randomization()
         check_randomization(self.randomization)
         self.reward_scales = reward_scales if reward_scales is not None else RewardScales()
+        if config.expert_start_probability > 0 and not self.mobile_base:
+            raise ValueError(f"EnvConfig.expert_start_probability applies to DoorOpen only (the expert's plan opens the "
+                             f"door), got {config.expert_start_probability:g} for {type(self).__name__}")
         self.mj_model = build_model(self.mobile_base)
         self.door_layout = door.DoorLayout.from_model(self.mj_model)
         self.obs_layout = observation.ObservationLayout(self.layout_fields)
@@ -121,6 +129,7 @@ class DoorEnv(Env):
             self.base_qpos = np.array([m.jnt_qposadr[jid(n)] for n in BASE_JOINTS])
             self.base_dof = np.array([m.jnt_dofadr[jid(n)] for n in BASE_JOINTS])
             self.base_act = np.array([m.actuator(n).id for n in BASE_JOINTS])
+            self.base_yaw_jnt = jid(BASE_JOINTS[2])
 
     # ----------------------------------------------------------------- Brax Env interface
     @property
@@ -139,11 +148,30 @@ class DoorEnv(Env):
     def dt(self) -> float:
         return self.config.control_dt_s
 
+    @property
+    def start_curriculum(self) -> StartCurriculum | None:
+        """The training starts' curriculum the config asks for (None: every episode starts normally)."""
+        if self.config.expert_start_probability <= 0:
+            return None
+        return StartCurriculum(probability=jnp.asarray(self.config.expert_start_probability, jnp.float32),
+                               plan_time_s=jnp.asarray(self.config.expert_start_time_s, jnp.float32))
+
     def reset(self, rng: jax.Array) -> State:
+        """The normal start (a fresh door, the robot parked at home): never on the expert's path."""
         return self.reset_with(rng, self.randomization)
 
-    def reset_with(self, rng: jax.Array, randomization: Randomization) -> State:
-        """`reset` with the randomization ranges as an argument (traceable: no recompile to change them)."""
+    def reset_with(self, rng: jax.Array, randomization: Randomization,
+                   curriculum: StartCurriculum | None = None) -> State:
+        """`reset` with the randomization ranges as an argument (traceable: no recompile to change them).
+
+        With `curriculum` (DoorOpen only) the episode starts with probability
+        `curriculum.probability` at a random time of the expert's plan instead; the door and the
+        draws of the normal start are the same either way, and `info["expert_start"]` (1 or 0)
+        says which it was. `None` compiles none of it.
+        """
+        if curriculum is not None and not self.mobile_base:
+            raise ValueError(f"a start curriculum applies to DoorOpen only, not {type(self).__name__}")
+        key_in = rng
         rng, k_door, k_arm = jax.random.split(rng, 3)
         params = sample_door(k_door, randomization)
         fields = self._door_fields(params)
@@ -168,20 +196,41 @@ class DoorEnv(Env):
             mocap_quat=data.mocap_quat.at[self.door_mocap].set(root_quat),
         )
         data = mjx.forward(model, data)
+        q_target = q_arm
+        if curriculum is not None:
+            data, q_target, from_expert = self._expert_start(jax.random.fold_in(key_in, 1), data, model, q_arm,
+                                                             curriculum)
         info = {
             "rng": rng,
             "door": fields,
             "door_params": params,
-            "q_target": q_arm,
+            "q_target": q_target,
             "prev_action": jnp.zeros(self.action_size),
             "progress": jnp.zeros(()),
         }
+        if curriculum is not None:
+            info["expert_start"] = from_expert
         info.update(self._goal_info(data, info))
         obs = self._observe(data, info)
-        terms = self._reward_terms(data, info, jnp.zeros(self.action_size), q_arm)
+        terms = self._reward_terms(data, info, jnp.zeros(self.action_size), q_target)
         info["progress"] = terms.get("progress", info["progress"])  # staged tasks' potential
         metrics = self._metrics(terms, jnp.zeros(()), jnp.zeros(()))
         return State(data, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
+
+    def _expert_start(self, key, data, model, q_arm, curriculum: StartCurriculum):
+        """(data, arm targets, 1.0 or 0.0): the world placed on the expert's plan, or left as it is.
+
+        A coin with `curriculum.probability` and a plan time from `curriculum.plan_time_s`; a
+        world whose IK fails keeps its normal start.
+        """
+        k_coin, k_time = jax.random.split(key)
+        t_lo, t_hi = curriculum.plan_time_s[0], curriculum.plan_time_s[1]
+        t = jax.random.uniform(k_time, (), minval=t_lo, maxval=t_hi)
+        placed = start_states.expert_start(self, data, q_arm, t)
+        use = (jax.random.uniform(k_coin) < curriculum.probability) & placed.ok
+        data = data.replace(qpos=jnp.where(use, placed.qpos, data.qpos), ctrl=jnp.where(use, placed.ctrl, data.ctrl))
+        data = mjx.forward(model, data)
+        return data, jnp.where(use, placed.q_arm, q_arm), use.astype(jnp.float32)
 
     def step(self, state: State, action: jax.Array) -> State:
         if action.shape != (self.action_size,):

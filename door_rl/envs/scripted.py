@@ -13,11 +13,11 @@ import jax.numpy as jnp
 from door_rl import expert
 
 
-def plan(env, data, config: expert.ExpertConfig = expert.ExpertConfig()) -> expert.ExpertPlan:
-    """The expert's plan for one world at rest (data right after reset)."""
+def scene_state(env, data) -> dict:
+    """The world-frame quantities `expert.make_plan` needs, read from one world's physics state."""
     base_pose = data.qpos[env.base_qpos] if env.mobile_base else jnp.zeros(3)
     panel = env.door_layout.panel_body_id
-    state = {
+    return {
         "handle_grasp": data.site_xpos[env.handle_grasp_site],
         "handle_pivot": data.xanchor[env.door_layout.handle_jnt],
         "handle_axis": data.xaxis[env.door_layout.handle_jnt],
@@ -28,7 +28,11 @@ def plan(env, data, config: expert.ExpertConfig = expert.ExpertConfig()) -> expe
         "frame0_pos": data.site_xpos[env.frame0_site],
         "frame0_rot": data.site_xmat[env.frame0_site].reshape(3, 3),
     }
-    return expert.make_plan(state, data.qpos[env.arm_qpos], config)
+
+
+def plan(env, data, config: expert.ExpertConfig = expert.ExpertConfig()) -> expert.ExpertPlan:
+    """The expert's plan for one world at rest (data right after reset)."""
+    return expert.make_plan(scene_state(env, data), data.qpos[env.arm_qpos], config)
 
 
 def action(env, p: expert.ExpertPlan, t, state, config: expert.ExpertConfig = expert.ExpertConfig()):

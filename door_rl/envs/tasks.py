@@ -72,6 +72,8 @@ class DoorOpen(DoorEnv):
     (10, in [-1, 1]): the 7 of DoorReach, then the base's x, y and yaw velocities in its own
     frame (scaled by `base_speed`). Staged shaping (documented in docs/rewards.md): the task term
     pays the change of a progress potential (grasping, turning, swinging) and a bonus at success.
+    With `EnvConfig.expert_start_probability` > 0 some training episodes start part-way along the
+    scripted expert's plan (`door_rl.envs.curriculum`); `reset` never does.
     """
 
     mobile_base = True
@@ -100,7 +102,14 @@ class DoorOpen(DoorEnv):
         # Stages as a potential: grasp (0.2), turn while grasped (0.3), swing (0.5). The task term
         # pays its *change* each step, plus 1 at success (which ends the episode): paying the
         # level instead would make holding the door half open worth more than opening it.
-        progress = 0.2 * grasped + 0.3 * turned * grasped + 0.5 * swung
+        held = grasped
+        held_turned = turned * grasped
+        if self.config.stages_done_when_door_open:
+            # Off the latch (past its catch zone) the grasp and the turn have done their job: count
+            # them as done, so a grasp that slips while the door swings does not cost 0.5.
+            off_latch = jnp.clip(door_angle / self.latch.closed_tolerance_rad, 0.0, 1.0)
+            held, held_turned = jnp.maximum(held, off_latch), jnp.maximum(held_turned, off_latch)
+        progress = 0.2 * held + 0.3 * held_turned + 0.5 * swung
         task = progress - info["progress"] + success
         return {
             "distance": rewards.distance_term(info["achieved_goal"], info["desired_goal"]),

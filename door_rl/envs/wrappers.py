@@ -10,7 +10,9 @@ fresh reset and one after the selection, since MuJoCo Warp's derived buffers can
 a finished episode). `info["truncation"]` is 1 when the episode hit the time limit without terminating, so a learner
 can bootstrap there; `state.done` is 1 for either. The ranges of the randomization live in
 `info["randomization"]` and can be edited between jitted calls (a curriculum) without
-recompiling.
+recompiling; so does the start curriculum of an env that has one (`env.start_curriculum`, DoorOpen
+with `expert_start_probability` > 0), in `info["start_curriculum"]`: the wrapper's resets (the
+training starts) pass it to `env.reset_with`, while `env.reset` (evaluation) never uses it.
 """
 
 from __future__ import annotations
@@ -27,13 +29,19 @@ class EpisodeAutoReset(Wrapper):
         self.episode_length = int(episode_length if episode_length is not None else env.config.episode_length)
         if self.episode_length < 1:
             raise ValueError(f"episode_length must be >= 1, got {self.episode_length}")
+        self.start_curriculum = getattr(env, "start_curriculum", None)
+        self._kept = ("reset_rng", "randomization", "steps", "episode_return", "truncation", "final_obs") + (
+            ("start_curriculum",) if self.start_curriculum is not None else ())
 
     def reset(self, rng: jax.Array) -> State:
-        return self._fresh(rng, self.env.randomization)
+        return self._fresh(rng, self.env.randomization, self.start_curriculum)
 
-    def _fresh(self, rng, randomization) -> State:
+    def _fresh(self, rng, randomization, curriculum=None) -> State:
         rng, k = jax.random.split(rng)
-        state = self.env.reset_with(k, randomization)
+        if curriculum is None:
+            state = self.env.reset_with(k, randomization)
+        else:
+            state = self.env.reset_with(k, randomization, curriculum)
         info = dict(state.info)
         info.update(
             reset_rng=rng,
@@ -43,14 +51,15 @@ class EpisodeAutoReset(Wrapper):
             episode_return=jnp.zeros(()),
             final_obs=state.obs,
         )
+        if curriculum is not None:
+            info["start_curriculum"] = curriculum
         metrics = dict(state.metrics)
         metrics.update(episode_return=jnp.zeros(()), episode_length=jnp.zeros(()), episode_done=jnp.zeros(()),
                        episode_success=jnp.zeros(()))
         return state.replace(info=info, metrics=metrics)
 
     def step(self, state: State, action: jax.Array) -> State:
-        keep = {k: state.info[k] for k in ("reset_rng", "randomization", "steps", "episode_return", "truncation",
-                                           "final_obs")}
+        keep = {k: state.info[k] for k in self._kept}
         inner = state.replace(info={k: v for k, v in state.info.items() if k not in keep},
                               metrics={k: v for k, v in state.metrics.items() if not k.startswith("episode_")})
         nxt = self.env.step(inner, action)
@@ -61,10 +70,13 @@ class EpisodeAutoReset(Wrapper):
         ep_return = keep["episode_return"] + nxt.reward
         success = nxt.metrics.get("reward/success", nxt.metrics.get("reward/task", jnp.zeros(())))
 
-        fresh = self._fresh(keep["reset_rng"], keep["randomization"])
+        curriculum = keep.get("start_curriculum")
+        fresh = self._fresh(keep["reset_rng"], keep["randomization"], curriculum)
         info = dict(nxt.info)
         info.update(reset_rng=keep["reset_rng"], randomization=keep["randomization"], steps=steps,
                     truncation=truncated.astype(jnp.float32), episode_return=ep_return, final_obs=nxt.obs)
+        if curriculum is not None:
+            info["start_curriculum"] = curriculum
         metrics = dict(nxt.metrics)
         metrics.update(episode_return=ep_return, episode_length=steps.astype(jnp.float32), episode_done=done,
                        episode_success=(success > 0.5).astype(jnp.float32) * done)
@@ -77,6 +89,8 @@ class EpisodeAutoReset(Wrapper):
 
         carried = {k: v for k, v in fresh.info.items()}
         carried.update(randomization=keep["randomization"])
+        if curriculum is not None:
+            carried["start_curriculum"] = curriculum
         new_info = jax.tree_util.tree_map(pick, carried, {**info})
         new_info.update(truncation=info["truncation"], steps=jnp.where(done > 0.5, 0, steps),
                         episode_return=jnp.where(done > 0.5, 0.0, ep_return))

@@ -1,0 +1,210 @@
+"""What a policy (or the scripted expert) does in DoorOpen episodes: stages reached and reward by term.
+
+    python -m door_rl.envs.episode_stats runs/door_open_ppo_200M_h200 --worlds 16
+    python -m door_rl.envs.episode_stats --expert-only --worlds 16 --start-time 5.0
+
+Every world plays one episode from the normal reset (`env.reset`, never a curriculum start), for
+the full episode length or until it succeeds; with `--start-time T` every world starts instead
+where the expert's plan is at T seconds (`door_rl.envs.curriculum`), and the expert continues
+its plan from T. Reported per mode (the run's deterministic policy,
+its stochastic policy, the expert with `expert.ExpertConfig()`'s schedule), as means over worlds:
+success, the return and each weighted reward term summed over the episode, the smallest
+gripper-to-grasp-point distance, the share of steps with the fingers closed on the lever, the
+largest handle and door angles, the first step with the fingers closed and the first with the
+handle past the unlatch angle, and the return before and after that step. Comparing the expert's
+return with the policy's says whether the reward or the exploration is at fault: a policy that
+stops where the expert goes on, with the expert's rest of the episode worth more than the
+policy's, is stuck in exploration, not at the reward's optimum.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from door_rl import envs, expert
+from door_rl.envs import scripted
+from door_rl.envs.config import StartCurriculum, check_start_times
+
+TERMS = ("distance", "action", "motion", "task", "collision")
+
+
+def start_states(env, key, num_worlds: int, start_time_s: float | None = None):
+    """The worlds' first states: the normal reset, or placed at `start_time_s` of the expert's plan."""
+    keys = jax.random.split(key, num_worlds)
+    if start_time_s is None:
+        return jax.vmap(env.reset)(keys)
+    c = StartCurriculum(probability=jnp.asarray(1.0), plan_time_s=jnp.asarray([start_time_s, start_time_s]))
+    return jax.vmap(lambda k: env.reset_with(k, env.randomization, c))(keys)
+
+
+def rollout(env, action_fn, key, num_worlds: int, num_steps: int | None = None,
+            start_time_s: float | None = None) -> dict:
+    """Per-step records [T, worlds] of one episode per world; `action_fn(state, t, key) -> [worlds, act]`.
+
+    Also `start/progress` and `start/expert_start` [worlds]: the potential and the kind of start.
+    """
+    num_steps = int(num_steps or env.config.episode_length)
+    state = start_states(env, key, num_worlds, start_time_s)
+
+    def body(carry, t):
+        st, alive, k = carry
+        k, k_act = jax.random.split(k)
+        action = jnp.clip(action_fn(st, t, k_act), -1.0, 1.0)
+        nxt = jax.vmap(env.step)(st, action)
+        rec = {"alive": alive, "reward": nxt.reward, "distance_m": nxt.metrics["reward/distance"],
+               "fingers_closed": nxt.info["fingers_closed"], "handle_rad": nxt.pipeline_state.qpos[:, env.handle_qpos],
+               "door_rad": nxt.pipeline_state.qpos[:, env.door_qpos], "success": nxt.metrics["reward/success"],
+               "progress": nxt.metrics["reward/progress"],
+               **{f"term/{name}": nxt.metrics[f"reward/{name}"] for name in TERMS}}
+        return (nxt, alive & (nxt.done < 0.5), k), rec
+
+    _, recs = jax.lax.scan(body, (state, jnp.ones(num_worlds, bool), key), jnp.arange(num_steps))
+    recs["start/progress"] = state.info["progress"]
+    recs["start/expert_start"] = state.info.get("expert_start", jnp.zeros(num_worlds))
+    recs["start/door_rad"] = state.pipeline_state.qpos[:, env.door_qpos]
+    recs["start/handle_rad"] = state.pipeline_state.qpos[:, env.handle_qpos]
+    return recs
+
+
+def summarize(env, recs: dict) -> dict:
+    """Means over worlds of the quantities in the module docstring (angles in degrees, distances in cm)."""
+    r = {k: np.asarray(v, np.float64) for k, v in jax.device_get(recs).items()}
+    alive = r["alive"]
+    steps = alive.sum(0)
+    sc = env.reward_scales
+    weight = {"distance": float(sc.distance), "action": float(sc.action), "motion": float(sc.motion),
+              "task": float(sc.task), "collision": -float(sc.collision)}
+    ret = (r["reward"] * alive).sum(0)
+    closed = r["fingers_closed"] > 0.5
+    first_closed = np.where(closed.any(0), np.argmax(closed, 0), -1)
+    unlatched = r["handle_rad"] > env.latch.unlatch_angle_rad
+    first_unlatched = np.where(unlatched.any(0), np.argmax(unlatched, 0), -1)
+    cum = np.cumsum(r["reward"] * alive, 0)
+    cols = np.arange(alive.shape[1])
+    before = np.where(first_unlatched >= 0, cum[np.maximum(first_unlatched, 0), cols], ret)
+    reached = first_unlatched >= 0
+    out = {
+        "worlds": int(alive.shape[1]),
+        "placed_starts": float(r["start/expert_start"].mean()),
+        "start_progress": float(r["start/progress"].mean()),
+        "start_handle_deg": float(np.degrees(r["start/handle_rad"]).mean()),
+        "start_door_deg": float(np.degrees(r["start/door_rad"]).mean()),
+        "success_rate": float(((r["success"] * alive).sum(0) > 0).mean()),
+        "episode_length": float(steps.mean()),
+        "return": float(ret.mean()),
+        **{f"return/{k}": float(((r[f"term/{k}"] * alive).sum(0) * w).mean()) for k, w in weight.items()},
+        "min_distance_cm": float(np.where(alive, r["distance_m"], np.inf).min(0).mean() * 100),
+        "fingers_closed_fraction": float(((closed * alive).sum(0) / steps).mean()),
+        "worlds_ever_grasped": float((first_closed >= 0).mean()),
+        "max_handle_deg": float(np.degrees(np.where(alive, r["handle_rad"], -np.inf).max(0)).mean()),
+        "max_door_deg": float(np.degrees(np.where(alive, r["door_rad"], -np.inf).max(0)).mean()),
+        "max_door_deg_worst_world": float(np.degrees(np.where(alive, r["door_rad"], -np.inf).max(0)).min()),
+        "max_door_deg_best_world": float(np.degrees(np.where(alive, r["door_rad"], -np.inf).max(0)).max()),
+        "final_progress": float(r["progress"][np.maximum(steps.astype(int) - 1, 0), cols].mean()),
+        "worlds_unlatched": float(reached.mean()),
+        "first_grasp_step": float(first_closed[first_closed >= 0].mean()) if (first_closed >= 0).any() else -1.0,
+        "first_unlatch_step": float(first_unlatched[reached].mean()) if reached.any() else -1.0,
+        "return_until_unlatch": float(before[reached].mean()) if reached.any() else float("nan"),
+        "return_after_unlatch": float((ret - before)[reached].mean()) if reached.any() else float("nan"),
+        "steps_after_unlatch": float((steps - first_unlatched - 1)[reached].mean()) if reached.any() else float("nan"),
+    }
+    return out
+
+
+def policy_modes(run_dir, env):
+    """{name: action_fn} for a run's first seed: deterministic (`clip(mean)`) and stochastic policy."""
+    from door_rl import train
+    from door_rl.algos import networks, normalizer, ppo
+
+    config, _, params, stats, meta, path = train.load_policy(run_dir)
+    first = lambda tree: jax.tree_util.tree_map(lambda x: x[0], tree)
+    params, stats = first(params), first(stats)
+    net = ppo.make_network(config, env.observation_size, env.action_size)
+    norm = (lambda o: normalizer.normalize(stats, o)) if config.normalize_observations else (lambda o: o)
+
+    def deterministic(st, t, k):
+        return networks.deterministic_action(net.distribution(params, norm(st.obs))[0])
+
+    def stochastic(st, t, k):
+        mean, log_std = net.distribution(params, norm(st.obs))
+        return networks.sample_action(k, mean, log_std)[0]
+
+    info = {"checkpoint": str(path), "iteration": int(meta["iteration"]), "env_steps": int(meta.get("env_steps", -1)),
+            "action_std": [float(v) for v in np.exp(np.asarray(params["policy"]["log_std"]))]}
+    return {"policy_deterministic": deterministic, "policy_stochastic": stochastic}, info
+
+
+def expert_mode(env, num_worlds: int, key, schedule: expert.ExpertConfig = expert.ExpertConfig(),
+                start_time_s: float | None = None):
+    """The expert's action_fn for the worlds that `rollout(env, ..., key, num_worlds)` resets.
+
+    Its plan is read from the normal reset of the same door (the door at rest); with
+    `start_time_s` it continues from that time of its plan.
+    """
+    start = jax.vmap(env.reset)(jax.random.split(key, num_worlds))
+    plans = jax.vmap(lambda d: scripted.plan(env, d, schedule))(start.pipeline_state)
+    t0 = 0.0 if start_time_s is None else float(start_time_s)
+
+    def act(st, t, k):
+        return jax.vmap(lambda p, s: scripted.action(env, p, t0 + t * env.dt, s, schedule))(plans, st)
+
+    return act
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("run_dir", nargs="?", help="a DoorOpen run directory (config.json + checkpoints)")
+    p.add_argument("--worlds", type=int, default=16)
+    p.add_argument("--seed", type=int, default=123)
+    p.add_argument("--expert-only", action="store_true", help="only the scripted expert")
+    p.add_argument("--no-expert", action="store_true")
+    p.add_argument("--start-time", type=float, metavar="T",
+                   help="start every world at T seconds of the expert's plan (a curriculum start) instead of the "
+                        "normal reset")
+    p.add_argument("--env-set", action="append", default=[], metavar="NAME=VALUE",
+                   help="EnvConfig override (JSON values), e.g. stages_done_when_door_open=true")
+    p.add_argument("--json", help="write the summaries to this file")
+    a = p.parse_args(argv)
+    overrides = {}
+    for item in a.env_set:
+        name, _, value = item.partition("=")
+        try:
+            overrides[name] = json.loads(value)
+        except json.JSONDecodeError:
+            overrides[name] = value
+    if a.start_time is not None:
+        check_start_times("--start-time", (a.start_time, a.start_time))
+        overrides.setdefault("expert_start_probability", 1.0)
+    env = envs.make("DoorOpen", max_worlds=a.worlds, **overrides)
+    key = jax.random.PRNGKey(a.seed)
+    modes, record = {}, {"worlds": a.worlds, "seed": a.seed, "env_overrides": overrides, "start_time_s": a.start_time}
+    if not a.expert_only:
+        if not a.run_dir:
+            p.error("give a run directory, or --expert-only")
+        policies, record["policy"] = policy_modes(a.run_dir, env)
+        modes.update(policies)
+    if not a.no_expert:
+        modes["expert"] = expert_mode(env, a.worlds, key, start_time_s=a.start_time)
+    record["modes"] = {}
+    for name, fn in modes.items():
+        t0 = time.perf_counter()
+        recs = jax.jit(lambda k, fn=fn: rollout(env, fn, k, a.worlds, start_time_s=a.start_time))(key)
+        s = summarize(env, recs)
+        record["modes"][name] = s
+        print(f"\n{name} ({time.perf_counter() - t0:.0f} s)")
+        for k, v in s.items():
+            print(f"  {k:28s} {v:10.3f}" if isinstance(v, float) else f"  {k:28s} {v}")
+    if a.json:
+        Path(a.json).write_text(json.dumps(record, indent=2))
+    return record
+
+
+if __name__ == "__main__":
+    main()
