@@ -85,3 +85,11 @@ def world_to_camera(p_world, cam_pos, cam_mat) -> np.ndarray:
 def camera_to_world(p_cam, cam_pos, cam_mat) -> np.ndarray:
     R = np.asarray(cam_mat, dtype=np.float64).reshape(3, 3)
     return np.asarray(p_cam, dtype=np.float64) @ R.T + np.asarray(cam_pos)
+
+
+def quat_to_mat(q) -> np.ndarray:
+    """Rotation matrix [3, 3] of a unit quaternion (w, x, y, z), MuJoCo's convention."""
+    w, x, y, z = (float(c) for c in q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])

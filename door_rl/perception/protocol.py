@@ -78,7 +78,7 @@ import numpy as np
 
 from door_rl.perception import positioning
 from door_rl.perception import scene as handle_scene
-from door_rl.perception.camera import CameraIntrinsics, camera_to_world
+from door_rl.perception.camera import CameraIntrinsics, camera_to_world, quat_to_mat
 from door_rl.validation import check_int, check_range
 
 PAPER_DISTANCES_CM = tuple(float(d) for d in range(10, 101, 5))
@@ -165,11 +165,6 @@ def grip_behind_front_m(mj_model, handle: str) -> float:
     return float(handle_scene.SHAPES[handle].standoff_m + grip_local_m(mj_model, handle)[1])
 
 
-def _quat_to_mat(q) -> np.ndarray:
-    w, x, y, z = (float(c) for c in q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
 def _handle_primitives(mj_model, handle: str, rim_points: int = 180):
@@ -185,7 +180,7 @@ def _handle_primitives(mj_model, handle: str, rim_points: int = 180):
     for name in handle_scene.SHAPES[handle].geoms:
         g = mj_model.geom(name).id
         kind, size = int(mj_model.geom_type[g]), mj_model.geom_size[g]
-        pos, R = np.asarray(mj_model.geom_pos[g], dtype=np.float64), _quat_to_mat(mj_model.geom_quat[g])
+        pos, R = np.asarray(mj_model.geom_pos[g], dtype=np.float64), quat_to_mat(mj_model.geom_quat[g])
         if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
             centres.append(pos)
             radii.append(size[0])

@@ -19,16 +19,11 @@ import numpy as np
 
 from door_rl import kinematics
 from door_rl.perception import positioning
-from door_rl.perception.camera import CameraIntrinsics, camera_to_world
+from door_rl.perception.camera import CameraIntrinsics, camera_to_world, quat_to_mat
 
 CAMERAS = ("wrist_camera", "base_camera")
 
 
-def _quat_to_mat(q) -> np.ndarray:
-    w, x, y, z = (float(v) for v in q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
 def wrist_camera_mount(mj_model) -> tuple[np.ndarray, np.ndarray]:
@@ -44,7 +39,7 @@ def wrist_camera_mount(mj_model) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError("wrist_camera must be on the gripper body, which sits at the grasp site (frame 6)")
     if not (np.allclose(body.pos, site.pos) and np.allclose(body.quat, site.quat)):
         raise ValueError("the gripper body must share the grasp site's pose (D-H frame 6)")
-    return np.asarray(mj_model.cam_pos[cam.id], np.float64), _quat_to_mat(mj_model.cam_quat[cam.id])
+    return np.asarray(mj_model.cam_pos[cam.id], np.float64), quat_to_mat(mj_model.cam_quat[cam.id])
 
 
 def wrist_camera_pose(q, mj_model) -> tuple[jnp.ndarray, jnp.ndarray]:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import json
 import time
 from pathlib import Path
@@ -148,6 +149,13 @@ def load(run_dir):
     return model_config, jax.tree_util.tree_map(jnp.asarray, params)
 
 
+@functools.partial(jax.jit, static_argnums=0)
+def _forward(model_config, params, images_u8):
+    """Scored candidate boxes of a batch; one compile per model and image shape, shared by every
+    `detect` call (evaluation, prediction and the protocol call it repeatedly)."""
+    return det.predictions(det.apply(model_config, params, images_u8.astype(jnp.float32) / 255.0), images_u8.shape[1:3])
+
+
 def detect(model_config, params, images_u8, batch: int = 64, score_threshold: float = 0.05):
     """Per image (boxes [k, 4], scores [k], classes [k]) after NMS of images uint8 [N, H, W, 3].
 
@@ -165,11 +173,9 @@ def detect(model_config, params, images_u8, batch: int = 64, score_threshold: fl
         raise ValueError(f"detect: images must be at least 1 x 1 pixels, got shape {tuple(images_u8.shape)}")
     check_int("detect batch", batch, 1, 1 << 20)
     check_range("detect score_threshold", score_threshold, 0.0, 1.0)
-    h, w = images_u8.shape[1:3]
-    fwd = jax.jit(lambda p, x: det.predictions(det.apply(model_config, p, x.astype(jnp.float32) / 255.0), (h, w)))
     out = []
     for s in range(0, images_u8.shape[0], batch):
-        boxes, scores, classes = jax.device_get(fwd(params, jnp.asarray(images_u8[s:s + batch])))
+        boxes, scores, classes = jax.device_get(_forward(model_config, params, jnp.asarray(images_u8[s:s + batch])))
         for b, sc, c in zip(boxes, scores, classes):
             out.append(det.nms(b, sc, c, score_threshold=score_threshold))
     return out
@@ -228,6 +234,8 @@ def evaluate(run_dir, data_dir, score_threshold: float = 0.5, figures_dir=None, 
         sel = [i for i in all_idx if lo <= arrays["distance_cm"][i] < hi]
         if sel:
             result["per_distance_cm"][f"{lo:g}-{min(hi, 100):g}"] = summary(sel)
+    all_missed = [i for i in all_idx if _missed(detections[i], truth[i], score_threshold)]
+    result["missed_images"] = [int(i) for i in all_missed]
     if figures_dir is not None:
         from door_rl.perception import figures
 
@@ -241,11 +249,10 @@ def evaluate(run_dir, data_dir, score_threshold: float = 0.5, figures_dir=None, 
         n = min(examples, len(detections))
         figures.examples_grid(arrays["images"][:n], detections[:n], truth[:n], index["classes"], out / "examples.png",
                               score_threshold=score_threshold)
-        missed = [i for i in all_idx if _missed(detections[i], truth[i], score_threshold)][:examples]
+        missed = all_missed[:examples]
         if missed:
             figures.examples_grid(arrays["images"][missed], [detections[i] for i in missed], [truth[i] for i in missed],
                                   index["classes"], out / "misses.png", score_threshold=score_threshold)
-        result["missed_images"] = [int(i) for i in all_idx if _missed(detections[i], truth[i], score_threshold)]
     return result
 
 
@@ -261,7 +268,7 @@ def keep(run_dir, dest) -> Path:
     for p in [src / "config.json", src / "metrics.csv", src / "summary.json", *src.glob("eval_*.json")]:
         if p.is_file():
             shutil.copy2(p, dest / p.name)
-    arrays, meta, path = checkpoint.restore_latest(src / "checkpoints")
+    arrays, _, path = checkpoint.restore_latest(src / "checkpoints")
     step = int(path.name.split("_")[-1])
     params = {k[len("params."):]: v for k, v in arrays.items() if k.startswith("params.")}
     checkpoint.save(dest / "checkpoints", step, {"params": params}, meta={"params_only": True, "source": str(path)})
