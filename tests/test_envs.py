@@ -67,6 +67,14 @@ def test_observation_layout_is_named_with_units(task):
         assert "door_angle" in names and "handle_angle" in names
 
 
+def test_warp_overflow_prints_are_off_and_the_options_otherwise_kept(reach):
+    # The print is per world and step from inside the kernels; it flooded training logs.
+    opt = reach.env.mjx_model.opt
+    assert opt._impl.warn_overflow == 0
+    assert opt.iterations == reach.env.mj_model.opt.iterations
+    assert float(opt.timestep) == pytest.approx(reach.env.mj_model.opt.timestep)
+
+
 def test_reward_terms_hand_computed(reach):
     env = reach.env
     achieved = jnp.array([0.5, 0.1, 0.9])

@@ -82,7 +82,11 @@ class DoorEnv(Env):
         self.latch = door.LatchParams()
         m = self.mj_model
         if config.impl == "warp":
-            self.mjx_model = mjx.put_model(m, impl="warp")
+            model = mjx.put_model(m, impl="warp")
+            # MuJoCo Warp prints a line from inside its kernels, per world and step, whenever a
+            # solver or line search stops at its iteration limit. In a 4096-world training run
+            # that was gigabytes of log per hour; the physics is the same without the print.
+            self.mjx_model = model.replace(opt=model.opt.replace(_impl=model.opt._impl.replace(warn_overflow=0)))
         else:
             self.mjx_model = mjx.put_model(m, impl="jax")
         self._ids(m)
