@@ -87,6 +87,28 @@ def test_gaussian_log_prob_and_entropy_match_the_formulas():
                                                                      abs=1e-5)
 
 
+def test_entropy_bonus_stops_pushing_the_std_past_its_cap():
+    config = PPOConfig(**TINY, entropy_coef=0.01, entropy_max_log_std=0.0)
+    net = ppo.make_network(config, 3, 2)
+    params = net.init(jax.random.PRNGKey(0), 3)
+    batch = {"obs": jnp.ones((4, 3)), "action": jnp.zeros((4, 2)), "log_prob": jnp.zeros(4),
+             "advantage": jnp.array([1.0, -1.0, 0.5, -0.5]), "target": jnp.zeros(4)}
+
+    def bonus_grad(log_std):
+        p = jax.tree_util.tree_map(lambda x: x, params)
+        p["policy"]["log_std"] = jnp.asarray(log_std)
+        g = lambda c: jax.grad(lambda q: ppo.ppo_loss(net, q, batch, c)[0])(p)["policy"]["log_std"]
+        return np.asarray(g(config)) - np.asarray(g(config.replace(entropy_coef=0.0)))
+
+    # below the cap the bonus lowers the loss by entropy_coef per unit of each log std; above it, not at all
+    np.testing.assert_allclose(bonus_grad([-0.5, 1.5]), [-0.01, 0.0], atol=1e-6)
+    # the logged entropy is the policy's own, uncapped
+    p = jax.tree_util.tree_map(lambda x: x, params)
+    p["policy"]["log_std"] = jnp.array([-0.5, 1.5])
+    logged = float(ppo.ppo_loss(net, p, batch, config)[1]["entropy"])
+    assert logged == pytest.approx(float(networks.gaussian_entropy(jnp.array([-0.5, 1.5]))), abs=1e-5)
+
+
 def test_running_normalizer_equals_numpy_over_all_batches():
     rng = np.random.default_rng(1)
     batches = [rng.normal(3.0, 2.0, size=(n, 4)) for n in (7, 50, 3)]

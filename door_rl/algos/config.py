@@ -36,6 +36,11 @@ class PPOConfig:
       clip_eps: the surrogate's ratio clip epsilon (eq. 6).
       value_coef: weight of the value loss.
       entropy_coef: weight of the entropy bonus.
+      entropy_max_log_std: the bonus counts each action's log std only up to this value. The env
+        clips actions to [-1, 1]; past a std of about 1 most samples sit on the bounds, so more
+        Gaussian entropy buys no exploration, and with nothing pulling back the bonus would grow
+        the std without limit (a DoorOpen run's rose from 0.6 to 6.4). The policy's std itself is
+        not bounded; only the bonus stops pushing it.
       normalize_observations: keep running mean/std of observations and feed the networks z-scores.
       normalize_advantages: z-score advantages per minibatch.
       reward_scaling: rewards are multiplied by this before GAE.
@@ -59,6 +64,7 @@ class PPOConfig:
     clip_eps: float = 0.2
     value_coef: float = 0.5
     entropy_coef: float = 0.0
+    entropy_max_log_std: float = 0.0
     normalize_observations: bool = True
     normalize_advantages: bool = True
     reward_scaling: float = 1.0
@@ -92,6 +98,7 @@ class PPOConfig:
         check_range("PPOConfig.clip_eps", self.clip_eps, 1e-4, 1.0)
         check_range("PPOConfig.value_coef", self.value_coef, 0.0, 1e3)
         check_range("PPOConfig.entropy_coef", self.entropy_coef, 0.0, 10.0)
+        check_range("PPOConfig.entropy_max_log_std", self.entropy_max_log_std, -10.0, 2.0)
         check_range("PPOConfig.reward_scaling", self.reward_scaling, 1e-6, 1e6)
         check_range("PPOConfig.init_log_std", self.init_log_std, -10.0, 2.0)
         if self.activation not in networks.ACTIVATIONS:

@@ -70,7 +70,9 @@ def ppo_loss(net: networks.ActorCritic, params, batch: dict, config: PPOConfig, 
         adv = (adv - adv_mean) / (adv_std + 1e-8)
     entropy = jnp.broadcast_to(networks.gaussian_entropy(log_std), new_log_prob.shape)
     terms = ppo_loss_terms(new_log_prob, batch["log_prob"], adv, values, batch["target"], entropy, config.clip_eps)
-    total = terms["policy"] + config.value_coef * terms["value"] - config.entropy_coef * terms["entropy"]
+    # The bonus sees the log std capped (PPOConfig.entropy_max_log_std); the logged entropy is the policy's.
+    bonus = jnp.mean(networks.gaussian_entropy(jnp.minimum(log_std, config.entropy_max_log_std)))
+    total = terms["policy"] + config.value_coef * terms["value"] - config.entropy_coef * bonus
     return total, {**terms, "total": total}
 
 

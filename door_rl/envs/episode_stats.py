@@ -70,6 +70,7 @@ def rollout(env, action_fn, key, num_worlds: int, num_steps: int | None = None,
     recs["start/expert_start"] = state.info.get("expert_start", jnp.zeros(num_worlds))
     recs["start/door_rad"] = state.pipeline_state.qpos[:, env.door_qpos]
     recs["start/handle_rad"] = state.pipeline_state.qpos[:, env.handle_qpos]
+    recs["start/right_hinge"] = state.info["door_params"]["mirror"]
     return recs
 
 
@@ -90,8 +91,14 @@ def summarize(env, recs: dict) -> dict:
     cols = np.arange(alive.shape[1])
     before = np.where(first_unlatched >= 0, cum[np.maximum(first_unlatched, 0), cols], ret)
     reached = first_unlatched >= 0
+    succeeded = (r["success"] * alive).sum(0) > 0
+    right = r["start/right_hinge"] > 0.5
+    side_rate = lambda mask: float(succeeded[mask].mean()) if mask.any() else float("nan")
     out = {
         "worlds": int(alive.shape[1]),
+        "right_hinged_worlds": int(right.sum()),
+        "success_rate_left_hinge": side_rate(~right),
+        "success_rate_right_hinge": side_rate(right),
         "placed_starts": float(r["start/expert_start"].mean()),
         "start_progress": float(r["start/progress"].mean()),
         "start_handle_deg": float(np.degrees(r["start/handle_rad"]).mean()),
