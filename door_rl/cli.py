@@ -232,8 +232,10 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_eval(args: argparse.Namespace) -> int:
     from door_rl import train
 
-    record = train.evaluate_run(args.run, episodes=args.episodes, seed=args.seed)
-    out = Path(args.run) / f"eval_{args.episodes}x_seed{args.seed}.json"
+    overrides = _parse_env_set(args.env_set)
+    record = train.evaluate_run(args.run, episodes=args.episodes, seed=args.seed, env_overrides=overrides)
+    tag = "".join(f"_{k}={json.dumps(v)}" for k, v in sorted(overrides.items()))
+    out = Path(args.run) / f"eval_{args.episodes}x_seed{args.seed}{tag}.json"
     out.write_text(json.dumps(record, indent=2))
     m = record["mean_over_seeds"]
     print(f"success {m['eval/success_rate']:.3f}, final distance {m['eval/final_distance_mean_m'] * 100:.2f} "
@@ -330,6 +332,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run", help="run directory")
     p.add_argument("--episodes", type=_positive_int, default=1000, help="episodes per seed (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes (default 0)")
+    p.add_argument("--env-set", action="append", metavar="NAME=VALUE",
+                   help="change an EnvConfig field for this evaluation only, e.g. --env-set "
+                        "observe_as_right_hinged=true (repeatable; recorded in the result)")
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("detect", help="the handle detector: dataset | train | eval | predict | protocol")

@@ -334,21 +334,35 @@ def load_policy(out_dir):
     return config, run_config, policy["params"], policy["obs_stats"], meta, path
 
 
-def keep_policy(out_dir, dest) -> Path:
+def keep_policy(out_dir, dest, deploy_env_overrides: dict | None = None) -> Path:
     """Copies a run's configuration, logs and summaries and a policy-only checkpoint to `dest`.
 
     The result is small enough to keep in a repository and is read by `load_policy` and
-    `door-rl eval` like the run itself.
+    `door-rl eval` like the run itself. `deploy_env_overrides`: EnvConfig fields the kept policy
+    is to be run with that differ from its training (say, `observe_as_right_hinged`); they are
+    written into the kept config and listed under "changed_after_training" in it.
     """
     import shutil
 
     src, dest = Path(out_dir), Path(dest)
     if (dest / CONFIG_FILE).exists():
         raise ValueError(f"{dest} already holds a run")
+    if deploy_env_overrides:
+        config, _ = load_configs(src)
+        config.replace(env_overrides=dict(config.env_overrides) | dict(deploy_env_overrides))  # validates the fields
     dest.mkdir(parents=True, exist_ok=True)
     for name in [CONFIG_FILE, "metrics.csv", "summary.json", "eval.json"] + [p.name for p in src.glob("eval_*.json")]:
         if (src / name).is_file():
             shutil.copy2(src / name, dest / name)
+    if deploy_env_overrides:
+        cfg_path = dest / CONFIG_FILE
+        record = json.loads(cfg_path.read_text())
+        record["ppo"]["env_overrides"] = dict(record["ppo"].get("env_overrides", {})) | dict(deploy_env_overrides)
+        record["env"]["config"] = dict(record["env"]["config"]) | dict(deploy_env_overrides)
+        record["changed_after_training"] = {"env_overrides": dict(deploy_env_overrides)}
+        tmp = cfg_path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(record, indent=2))
+        tmp.replace(cfg_path)
     _, _, params, stats, meta, path = load_policy(src)
     tree = {"params": jax.device_get(params), "obs_stats": jax.device_get(stats)}
     checkpoint.save(dest / "checkpoints", int(meta["iteration"]), tree,
@@ -357,16 +371,24 @@ def keep_policy(out_dir, dest) -> Path:
     return dest
 
 
-def evaluate_run(out_dir, episodes: int = 1000, seed: int = 0, log: Callable[[str], None] = print) -> dict:
-    """Deterministic-policy evaluation of a run's newest checkpoint on `episodes` fresh episodes per seed."""
+def evaluate_run(out_dir, episodes: int = 1000, seed: int = 0, log: Callable[[str], None] = print,
+                 env_overrides: dict | None = None) -> dict:
+    """Deterministic-policy evaluation of a run's newest checkpoint on `episodes` fresh episodes per seed.
+
+    `env_overrides`: EnvConfig fields to change from the run's for this evaluation only (say,
+    `observe_as_right_hinged`); they are recorded with the result.
+    """
     config, run_config, params_all, stats_all, meta, path = load_policy(out_dir)
+    if env_overrides:
+        config = config.replace(env_overrides=dict(config.env_overrides) | dict(env_overrides))
     env = ppo.make_env(config, num_seeds=0, extra_worlds=episodes)
     evaluator = make_evaluator(env, ppo.make_learner(config, env).policy, episodes)
     keys = [jax.random.fold_in(jax.random.PRNGKey(10_000 + seed), s) for s in range(run_config.seeds)]
     results = _evaluate_seeds(evaluator, params_all, stats_all, keys)
     mean = {k: float(np.mean([r[k] for r in results])) for k in results[0]}
     record = {"checkpoint": str(path), "iteration": meta["iteration"], "episodes_per_seed": episodes, "seed": seed,
-              "device": jax.devices()[0].device_kind, "mean_over_seeds": mean, "per_seed": results}
+              "device": jax.devices()[0].device_kind, "env_overrides_at_eval": dict(env_overrides or {}),
+              "mean_over_seeds": mean, "per_seed": results}
     log(f"{config.env_name}: {episodes} episodes x {run_config.seeds} seed(s) from {path.name}")
     for s, r in enumerate(results):
         log(f"  seed {s}: success {r['eval/success_rate']:.3f}  final distance {r['eval/final_distance_mean_m']*100:.2f}"

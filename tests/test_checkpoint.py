@@ -8,6 +8,7 @@ import subprocess
 import sys
 import textwrap
 
+import jax
 import numpy as np
 import pytest
 
@@ -168,6 +169,25 @@ def test_eval_command(uninterrupted):
     record = json.loads((out / "eval_20x_seed0.json").read_text())
     assert record["episodes_per_seed"] == 20 and len(record["per_seed"]) == 2
     assert 0.0 <= record["mean_over_seeds"]["eval/success_rate"] <= 1.0
+
+
+def test_keep_policy_copies_the_policy_and_records_what_changed_after_training(uninterrupted, tmp_path):
+    from door_rl import train
+
+    out, _ = uninterrupted
+    with pytest.raises(ValueError, match="no_such_field"):
+        train.keep_policy(out, tmp_path / "bad", deploy_env_overrides={"no_such_field": 1})
+    assert not (tmp_path / "bad").exists()
+    kept = train.keep_policy(out, tmp_path / "kept", deploy_env_overrides={"episode_length": 30})
+    record = json.loads((kept / "config.json").read_text())
+    assert record["changed_after_training"] == {"env_overrides": {"episode_length": 30}}
+    assert record["env"]["config"]["episode_length"] == 30
+    config, _ = train.load_configs(kept)
+    assert dict(config.env_overrides)["episode_length"] == 30
+    original, copy = train.load_policy(out), train.load_policy(kept)
+    for a, b in zip(jax.tree_util.tree_leaves(original[2:4]), jax.tree_util.tree_leaves(copy[2:4])):
+        np.testing.assert_array_equal(a, b)
+    assert copy[4]["policy_only"]
 
 
 def test_bad_cli_input_is_one_clear_line(uninterrupted, tmp_path, capsys):

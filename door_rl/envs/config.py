@@ -57,6 +57,11 @@ class EnvConfig:
         as done once the panel is off the latch (opened past the latch's 3 deg catch zone), so
         losing the grasp while the door swings costs nothing (docs/rewards.md). False keeps the
         potential of the 2026-12-13 runs.
+      observe_as_right_hinged: show the policy every door as a right-hinged one: for a
+        left-hinged door the observation and the action are those of its mirror-image twin
+        (`door_rl.envs.symmetry`), so one behaviour serves both sides. Rewards, metrics and
+        `info` stay in the world's own frame. False: the raw observation, with hinge_sign
+        telling the sides apart.
     """
 
     impl: str = "warp"
@@ -74,6 +79,7 @@ class EnvConfig:
     expert_start_probability: float = 0.0
     expert_start_time_s: tuple[float, float] = (3.0, 7.6)
     stages_done_when_door_open: bool = False
+    observe_as_right_hinged: bool = False
 
     def __post_init__(self):
         if self.impl not in IMPLS:
@@ -101,9 +107,9 @@ class EnvConfig:
             check_range(f"EnvConfig.base_speed[{i}]", v, 0.0, 2.0)
         check_range("EnvConfig.expert_start_probability", self.expert_start_probability, 0.0, 1.0)
         check_start_times("EnvConfig.expert_start_time_s", self.expert_start_time_s)
-        if not isinstance(self.stages_done_when_door_open, bool):
-            raise ValueError(f"EnvConfig.stages_done_when_door_open must be true or false, "
-                             f"got {self.stages_done_when_door_open!r}")
+        for name in ("stages_done_when_door_open", "observe_as_right_hinged"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"EnvConfig.{name} must be true or false, got {getattr(self, name)!r}")
 
     @property
     def naconmax(self) -> int:
@@ -130,6 +136,8 @@ class Randomization:
     door_damping: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([1.0, 6.0]))
     handle_stiffness: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([1.0, 2.5]))
     grasp_friction: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([1.0, 1.8]))
+    # Half-width [rad] of the uniform noise on each arm joint's start angle about the home pose.
+    arm_start_noise_rad: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.05))
 
 
 # Limits each range must stay inside (what the models and the placement geometry support).
@@ -151,6 +159,7 @@ def check_randomization(r: Randomization) -> None:
 
     p = float(np.asarray(r.right_hinge_probability))
     check_range("Randomization.right_hinge_probability", p, 0.0, 1.0)
+    check_range("Randomization.arm_start_noise_rad", float(np.asarray(r.arm_start_noise_rad)), 0.0, 0.3)
     for name, (lo_lim, hi_lim) in RANDOMIZATION_LIMITS.items():
         value = np.asarray(getattr(r, name), dtype=np.float64)
         if value.shape != (2,):

@@ -28,7 +28,7 @@ from mujoco import mjx
 
 from door_rl import assets, door
 from door_rl.envs import curriculum as start_states
-from door_rl.envs import observation
+from door_rl.envs import observation, symmetry
 from door_rl.envs.config import EnvConfig, Randomization, RewardScales, StartCurriculum, check_randomization
 from door_rl.kinematics import ARM_DH, JOINT_NAMES
 from door_rl.sim import BASE_JOINTS, Q_HOME, door_root_pose
@@ -180,7 +180,7 @@ class DoorEnv(Env):
         params = sample_door(k_door, randomization)
         fields = self._door_fields(params)
         mj = self.mj_model
-        q_arm = jnp.asarray(Q_HOME) + jax.random.uniform(k_arm, (6,), minval=-0.05, maxval=0.05)
+        q_arm = jnp.asarray(Q_HOME) + randomization.arm_start_noise_rad * jax.random.uniform(k_arm, (6,), minval=-1.0, maxval=1.0)
         data = self._data0
         qpos = jnp.asarray(mj.qpos0).at[self.arm_qpos].set(q_arm)
         qpos = qpos.at[self.finger_qpos].set(self.finger_travel_m)
@@ -215,7 +215,7 @@ class DoorEnv(Env):
         if curriculum is not None:
             info["expert_start"] = from_expert
         info.update(self._goal_info(data, info))
-        obs = self._observe(data, info)
+        obs = self._observe_for_policy(data, info)
         terms = self._reward_terms(data, info, jnp.zeros(self.action_size), q_target)
         info["progress"] = terms.get("progress", info["progress"])  # staged tasks' potential
         metrics = self._metrics(terms, jnp.zeros(()), jnp.zeros(()))
@@ -244,6 +244,8 @@ class DoorEnv(Env):
         # Documented clip: non-finite entries count as 0 (no motion), the rest is clipped to [-1, 1].
         bad_action = jnp.any(~jnp.isfinite(action))
         action = jnp.clip(jnp.where(jnp.isfinite(action), action, 0.0), -1.0, 1.0)
+        if self.config.observe_as_right_hinged:  # the policy acted for the door's right-hinged twin
+            action = jnp.where(self._left_hinged(state.info), symmetry.mirror_action(action), action)
         info = dict(state.info)
         model = self._world_model(info["door"])
         data = state.pipeline_state
@@ -272,7 +274,7 @@ class DoorEnv(Env):
         info["prev_action"] = action
         info["progress"] = terms.get("progress", info["progress"])
         reward, success = self._reward(terms, info)
-        obs = self._observe(data, info)
+        obs = self._observe_for_policy(data, info)
         obs = jnp.where(finite, jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0), jnp.zeros_like(obs))
         reward = jnp.where(finite, reward, 0.0)
         done = jnp.where(finite, success * self.config.terminate_on_success, 1.0).astype(jnp.float32)
@@ -394,6 +396,18 @@ class DoorEnv(Env):
 
     def _observe(self, data, info):
         raise NotImplementedError
+
+    def _observe_for_policy(self, data, info):
+        """The observation in the world's frame, or as the right-hinged twin's (EnvConfig.observe_as_right_hinged)."""
+        obs = self._observe(data, info)
+        if not self.config.observe_as_right_hinged:
+            return obs
+        mirrored = symmetry.mirror_observation(obs, self.obs_layout, self.q_lo, self.q_hi)
+        return jnp.where(self._left_hinged(info), mirrored, obs)
+
+    @staticmethod
+    def _left_hinged(info):
+        return info["door_params"]["mirror"] < 0.5
 
     def _reward_terms(self, data, info, action, prev_q_target) -> dict:
         raise NotImplementedError

@@ -59,6 +59,9 @@ class DoorReach(DoorEnv):
         Only the gripper-to-target entry depends on the goal; the base is welded, so frame 0 is
         a fixed translation of the world frame and the achieved goal is in the observation.
         """
+        if self.config.observe_as_right_hinged:
+            raise ValueError("goal_observation needs the world-frame observation: "
+                             "EnvConfig.observe_as_right_hinged must be false for goal relabelling")
         s = self.obs_layout.slices
         achieved_world = obs[..., s["ee_pos"]] + self.frame0_pos
         return obs.at[..., s["gripper_to_target"]].set(desired_goal - achieved_world)
