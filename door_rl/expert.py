@@ -179,23 +179,33 @@ def make_plan(scene_state: dict, q_start, config: ExpertConfig = ExpertConfig(),
     `door_normal` [3] (the panel's outward normal), `base_pose` [3], `frame0_pos` [3],
     `frame0_rot` [3, 3] (the arm's frame 0 at the start).
     """
+    plan = plan_without_pregrasp(scene_state, q_start)
     s = {k: jnp.asarray(v, dtype=jnp.float32) for k, v in scene_state.items()}
-    grasp_rot = grasp_orientation(s["door_normal"])
-    pre_pos = s["handle_grasp"] - config.pregrasp_backoff_m * grasp_rot[:, 2]
-    p0, r0 = world_to_frame0(pre_pos, grasp_rot, s["frame0_pos"], s["frame0_rot"])
+    pre_pos = plan.grasp_pos - config.pregrasp_backoff_m * plan.grasp_rot[:, 2]
+    p0, r0 = world_to_frame0(pre_pos, plan.grasp_rot, s["frame0_pos"], s["frame0_rot"])
+    result = _multi_start_ik(p0, r0, plan.q_start, ik)
+    return plan._replace(q_pregrasp=result.q, pregrasp_ok=result.success)
+
+
+def plan_without_pregrasp(scene_state: dict, q_start) -> ExpertPlan:
+    """`make_plan` without the pre-grasp IK: the pre-grasp pose is left at `q_start` (flagged ok).
+
+    Enough for whatever reads only the handle, hinge and grasp geometry of the plan (placing a
+    world on the plan after the reach, `door_rl.envs.curriculum`).
+    """
+    s = {k: jnp.asarray(v, dtype=jnp.float32) for k, v in scene_state.items()}
     q_start = jnp.asarray(q_start, dtype=jnp.float32)
-    result = _multi_start_ik(p0, r0, q_start, ik)
     return ExpertPlan(
         grasp_pos=s["handle_grasp"],
-        grasp_rot=grasp_rot,
+        grasp_rot=grasp_orientation(s["door_normal"]),
         handle_pivot=s["handle_pivot"],
         handle_axis=s["handle_axis"] / jnp.linalg.norm(s["handle_axis"]),
         hinge_point=s["hinge_point"],
         hinge_axis=s["hinge_axis"] / jnp.linalg.norm(s["hinge_axis"]),
         base_pose=s["base_pose"],
         q_start=q_start,
-        q_pregrasp=result.q,
-        pregrasp_ok=result.success,
+        q_pregrasp=q_start,
+        pregrasp_ok=jnp.asarray(True),
     )
 
 

@@ -74,19 +74,7 @@ def plan_angles(t, schedule: expert.ExpertConfig = SCHEDULE):
 
 def plan_at_rest(env, data, q_arm) -> expert.ExpertPlan:
     """The expert's plan read from a world at rest, without the pre-grasp IK (not needed to place)."""
-    s = {k: jnp.asarray(v, jnp.float32) for k, v in scripted.scene_state(env, data).items()}
-    return expert.ExpertPlan(
-        grasp_pos=s["handle_grasp"],
-        grasp_rot=expert.grasp_orientation(s["door_normal"]),
-        handle_pivot=s["handle_pivot"],
-        handle_axis=s["handle_axis"] / jnp.linalg.norm(s["handle_axis"]),
-        hinge_point=s["hinge_point"],
-        hinge_axis=s["hinge_axis"] / jnp.linalg.norm(s["hinge_axis"]),
-        base_pose=s["base_pose"],
-        q_start=q_arm,
-        q_pregrasp=q_arm,
-        pregrasp_ok=jnp.asarray(True),
-    )
+    return expert.plan_without_pregrasp(scripted.scene_state(env, data), q_arm)
 
 
 def _frame0_at(data, env, base_pose, rest_base_pose):

@@ -244,8 +244,7 @@ class DoorEnv(Env):
         # Documented clip: non-finite entries count as 0 (no motion), the rest is clipped to [-1, 1].
         bad_action = jnp.any(~jnp.isfinite(action))
         action = jnp.clip(jnp.where(jnp.isfinite(action), action, 0.0), -1.0, 1.0)
-        if self.config.observe_as_right_hinged:  # the policy acted for the door's right-hinged twin
-            action = jnp.where(self._left_hinged(state.info), symmetry.mirror_action(action), action)
+        action = self.swap_action_frame(state.info, action)  # the policy may have acted for the door's twin
         info = dict(state.info)
         model = self._world_model(info["door"])
         data = state.pipeline_state
@@ -404,6 +403,13 @@ class DoorEnv(Env):
             return obs
         mirrored = symmetry.mirror_observation(obs, self.obs_layout, self.q_lo, self.q_hi)
         return jnp.where(self._left_hinged(info), mirrored, obs)
+
+    def swap_action_frame(self, info, action):
+        """An action between the policy's frame and the world's (the same map both ways: the
+        mirror is an involution); the identity unless EnvConfig.observe_as_right_hinged."""
+        if not self.config.observe_as_right_hinged:
+            return action
+        return jnp.where(self._left_hinged(info), symmetry.mirror_action(action), action)
 
     @staticmethod
     def _left_hinged(info):

@@ -103,7 +103,7 @@ def summarize(env, recs: dict) -> dict:
         "start_progress": float(r["start/progress"].mean()),
         "start_handle_deg": float(np.degrees(r["start/handle_rad"]).mean()),
         "start_door_deg": float(np.degrees(r["start/door_rad"]).mean()),
-        "success_rate": float(((r["success"] * alive).sum(0) > 0).mean()),
+        "success_rate": float(succeeded.mean()),
         "episode_length": float(steps.mean()),
         "return": float(ret.mean()),
         **{f"return/{k}": float(((r[f"term/{k}"] * alive).sum(0) * w).mean()) for k, w in weight.items()},

@@ -11,7 +11,6 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from door_rl import expert
-from door_rl.envs import symmetry
 
 
 def scene_state(env, data) -> dict:
@@ -54,7 +53,4 @@ def action(env, p: expert.ExpertPlan, t, state, config: expert.ExpertConfig = ex
         v = cmd.base_velocity
         v_body = jnp.stack([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]])
         parts.append(jnp.clip(v_body / jnp.asarray(env.config.base_speed), -1.0, 1.0))
-    a = jnp.concatenate(parts)
-    if env.config.observe_as_right_hinged:  # the env reads a left door's action as its twin's
-        a = jnp.where(state.info["door_params"]["mirror"] < 0.5, symmetry.mirror_action(a), a)
-    return a
+    return env.swap_action_frame(state.info, jnp.concatenate(parts))  # in the frame the env reads actions in
