@@ -133,6 +133,9 @@ class DoorLayout:
     site_quat: np.ndarray
     jnt_axis: np.ndarray
     geom_size: np.ndarray
+    geom_box: np.ndarray  # [n_geoms] 1.0 for a box, else 0.0
+    geom_rbound: np.ndarray  # [n_geoms] bounding-sphere radii
+    geom_aabb: np.ndarray  # [n_geoms, 6] bounding boxes in MuJoCo's layout: centre (geom frame), half-sizes
     geom_shift_dw: np.ndarray  # [n_geoms] y shift per metre of extra width
     geom_grow_dw: np.ndarray  # [n_geoms] y half-size growth per metre of extra width
     body_shift_dw: np.ndarray  # [n_bodies]
@@ -154,6 +157,12 @@ class DoorLayout:
         handle_jnt = model.joint(HANDLE_HINGE).id
         geom_names = [model.geom(int(g)).name for g in geom_ids]
         body_names = [model.body(int(b)).name for b in inner]
+        geom_box = (model.geom_type[geom_ids] == mujoco.mjtGeom.mjGEOM_BOX).astype(np.float64)
+        geom_grow_dw = np.array([_WIDTH_GROW_GEOMS.get(n, 0.0) for n in geom_names])
+        not_boxes = [n for n, grow, box in zip(geom_names, geom_grow_dw, geom_box) if grow and not box]
+        if not_boxes:
+            raise ValueError(f"door geoms {not_boxes} change size with the width but are not boxes: "
+                             f"geom_bounds recomputes a box's bounds only")
         panel = model.body(PANEL_BODY).id
         return cls(
             body_ids=inner,
@@ -176,8 +185,11 @@ class DoorLayout:
             site_quat=model.site_quat[site_ids].copy(),
             jnt_axis=model.jnt_axis[joint_ids].copy(),
             geom_size=model.geom_size[geom_ids].copy(),
+            geom_box=geom_box,
+            geom_rbound=model.geom_rbound[geom_ids].copy(),
+            geom_aabb=model.geom_aabb[geom_ids].copy(),
             geom_shift_dw=np.array([_WIDTH_SHIFT_GEOMS.get(n, 0.0) for n in geom_names]),
-            geom_grow_dw=np.array([_WIDTH_GROW_GEOMS.get(n, 0.0) for n in geom_names]),
+            geom_grow_dw=geom_grow_dw,
             body_shift_dw=np.array([_WIDTH_SHIFT_BODIES.get(n, 0.0) for n in body_names]),
             panel_row=int(np.nonzero(inner == panel)[0][0]),
         )
@@ -233,6 +245,36 @@ def door_model_fields(layout: DoorLayout, mirror, handle_height_m, door_width_m,
     }
 
 
+# Puts half-sizes [n, 3] into the half-size columns of MuJoCo's aabb layout [n, 6] (a product,
+# not a concatenation, so traced jax inputs work too).
+_TO_AABB_HALF = np.concatenate([np.zeros((3, 3)), np.eye(3)], axis=1)
+
+
+def geom_bounds(layout: DoorLayout, geom_size) -> dict:
+    """Bounding radii and boxes of the door's geoms for the sizes `geom_size` (rows as `layout.geom_ids`).
+
+    Collision culling reads these, not the sizes: C MuJoCo's bounding-sphere filter reads
+    `geom_rbound`, and MuJoCo Warp's broadphase (impl="warp") also drops any pair, explicit
+    pairs included, whose oriented boxes from `geom_aabb` do not overlap. Left at the nominal
+    0.85 m panel's while the panel is widened (about its centre), MuJoCo Warp misses contacts
+    with anything lying wholly in a strip of half the extra width along either vertical edge,
+    and the arm passes through the door there. So every model that gets new door sizes gets
+    these with them: the CPU model (`apply_door_params`) and the MJX model of each world
+    (`DoorEnv._world_model`, which derives them from the sizes kept per world).
+
+    A box's bounds follow from its half-sizes (sphere radius ‖size‖, box = the half-sizes about
+    the geom's origin); the door's other geoms never change size (`DoorLayout.from_model` checks)
+    and keep theirs. `geom_aabb` is in MuJoCo's layout [n, 6] (centre in the geom's frame, then
+    half-sizes). Plain arithmetic, so numpy and traced jax inputs both work.
+    """
+    box = layout.geom_box
+    box_rbound = (geom_size[:, 0] ** 2 + geom_size[:, 1] ** 2 + geom_size[:, 2] ** 2) ** 0.5
+    rbound = layout.geom_rbound + box * (box_rbound - layout.geom_rbound)
+    box_half = box[:, None] * _TO_AABB_HALF.sum(axis=0)  # 1 in a box's half-size columns
+    aabb = layout.geom_aabb + box_half * (geom_size @ _TO_AABB_HALF - layout.geom_aabb)
+    return {"geom_rbound": rbound, "geom_aabb": aabb}
+
+
 def apply_door_params(model: mujoco.MjModel, layout: DoorLayout, params: DoorParams) -> None:
     """Writes `params` into a CPU `MjModel` in place (from the nominal values in `layout`)."""
     f = door_model_fields(
@@ -250,12 +292,9 @@ def apply_door_params(model: mujoco.MjModel, layout: DoorLayout, params: DoorPar
     model.geom_pos[layout.geom_ids] = f["geom_pos"]
     model.geom_quat[layout.geom_ids] = f["geom_quat"]
     model.geom_size[layout.geom_ids] = f["geom_size"]
-    # Bounding radii of the boxes (used by collision culling) follow their sizes.
-    model.geom_rbound[layout.geom_ids] = np.linalg.norm(f["geom_size"], axis=-1) * (
-        model.geom_type[layout.geom_ids] == mujoco.mjtGeom.mjGEOM_BOX
-    ) + model.geom_rbound[layout.geom_ids] * (model.geom_type[layout.geom_ids] != mujoco.mjtGeom.mjGEOM_BOX)
-    boxes = layout.geom_ids[model.geom_type[layout.geom_ids] == mujoco.mjtGeom.mjGEOM_BOX]
-    model.geom_aabb[boxes, 3:] = model.geom_size[boxes]
+    bounds = geom_bounds(layout, f["geom_size"])  # what collision culling reads follows the sizes
+    model.geom_rbound[layout.geom_ids] = bounds["geom_rbound"]
+    model.geom_aabb[layout.geom_ids] = bounds["geom_aabb"]
     model.body_inertia[layout.panel_body_id] = f["panel_inertia"]
     model.site_pos[layout.site_ids] = f["site_pos"]
     model.site_quat[layout.site_ids] = f["site_quat"]

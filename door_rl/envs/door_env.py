@@ -28,7 +28,7 @@ from mujoco import mjx
 
 from door_rl import assets, door
 from door_rl.envs import curriculum as start_states
-from door_rl.envs import observation, symmetry
+from door_rl.envs import observation, rewards, symmetry
 from door_rl.envs.config import EnvConfig, Randomization, RewardScales, StartCurriculum, check_randomization
 from door_rl.kinematics import ARM_DH, JOINT_NAMES
 from door_rl.sim import BASE_JOINTS, Q_HOME, door_root_pose
@@ -36,12 +36,6 @@ from door_rl.sim import BASE_JOINTS, Q_HOME, door_root_pose
 # The fields of mjx.Data that make up the physics state (everything else is derived by forward).
 PHYSICS_STATE_FIELDS = ("qpos", "qvel", "act", "ctrl", "mocap_pos", "mocap_quat", "qacc_warmstart", "qfrc_applied",
                         "xfrc_applied", "time")
-
-# Points on the arm (body origins, or a point between two) checked against the panel for the
-# collision penalty, with the radius of the link around them [m].
-_ARM_PROBE_BODIES = ("link3", "link5", "gripper")
-_ARM_PROBE_RADIUS_M = 0.05
-_GRIPPER_PALM_OFFSET_M = np.array([0.0, 0.0, -0.06])
 
 
 def build_model(mobile_base: bool) -> mujoco.MjModel:
@@ -120,8 +114,9 @@ class DoorEnv(Env):
         self.door_root_body = m.body("door_root").id
         self.door_mocap = int(m.body_mocapid[self.door_root_body])
         self.grasp_pairs = np.array([m.pair(n).id for n in ("grasp_left", "grasp_right")])
-        self.probe_bodies = np.array([m.body(n).id for n in _ARM_PROBE_BODIES])
-        self.gripper_body = m.body("gripper").id
+        # The collision term's probe points (rewards.ARM_PROBES): their bodies and offsets in them.
+        self.probe_bodies = np.array([m.body(body).id for _, body, _ in rewards.ARM_PROBES])
+        self.probe_offsets = np.array([offset for _, _, offset in rewards.ARM_PROBES], np.float32)
         self.q_lo = jnp.asarray(ARM_DH.q_min_rad)
         self.q_hi = jnp.asarray(ARM_DH.q_max_rad)
         self.finger_travel_m = float(m.actuator_ctrlrange[self.gripper_act, 1])
@@ -332,6 +327,10 @@ class DoorEnv(Env):
         mu = f["grasp_friction"]
         friction = jnp.stack([mu, mu, 0.005, 1e-4, 1e-4])
         root = self.door_root_body
+        # The bounds collision culling reads follow this door's sizes (door.geom_bounds says why);
+        # derived here rather than kept in info["door"], so the per-world state stays as it was.
+        bounds = door.geom_bounds(L, f["geom_size"])
+        aabb = bounds["geom_aabb"].reshape(-1, *mx.geom_aabb.shape[1:])  # warp: [n, 2, 3], jax: [n, 6]
         return mx.replace(
             body_pos=mx.body_pos.at[L.body_ids].set(f["body_pos"]).at[root].set(f["root_pos"]),
             body_quat=mx.body_quat.at[L.body_ids].set(f["body_quat"]).at[root].set(f["root_quat"]),
@@ -341,6 +340,8 @@ class DoorEnv(Env):
             geom_pos=mx.geom_pos.at[L.geom_ids].set(f["geom_pos"]),
             geom_quat=mx.geom_quat.at[L.geom_ids].set(f["geom_quat"]),
             geom_size=mx.geom_size.at[L.geom_ids].set(f["geom_size"]),
+            geom_rbound=mx.geom_rbound.at[L.geom_ids].set(bounds["geom_rbound"]),
+            geom_aabb=mx.geom_aabb.at[L.geom_ids].set(aabb),
             site_pos=mx.site_pos.at[L.site_ids].set(f["site_pos"]),
             site_quat=mx.site_quat.at[L.site_ids].set(f["site_quat"]),
             jnt_axis=mx.jnt_axis.at[L.joint_ids].set(f["jnt_axis"]),
@@ -375,19 +376,15 @@ class DoorEnv(Env):
         return commanded_closed & stopped_by_bar & on_axis
 
     def _arm_probe_points(self, data):
-        pts = data.xpos[self.probe_bodies]
-        palm = data.xpos[self.gripper_body] + data.xmat[self.gripper_body].reshape(3, 3) @ _GRIPPER_PALM_OFFSET_M
-        forearm_mid = 0.5 * (pts[0] + pts[1])
-        return jnp.concatenate([pts, palm[None], forearm_mid[None]], axis=0)
+        """World positions [P, 3] of the collision term's probe points (rewards.ARM_PROBES)."""
+        rot = data.xmat[self.probe_bodies].reshape(-1, 3, 3)
+        return data.xpos[self.probe_bodies] + jnp.einsum("pij,pj->pi", rot, self.probe_offsets)
 
     def _arm_touches_panel(self, data, info):
-        """Whether a probe point on the arm is within its link radius of the panel box."""
-        c = data.geom_xpos[self.panel_geom]
-        R = data.geom_xmat[self.panel_geom].reshape(3, 3)
-        half = info["door"]["geom_size"][self._panel_geom_row]
-        local = (self._arm_probe_points(data) - c) @ R
-        inside = jnp.all(jnp.abs(local) < half + _ARM_PROBE_RADIUS_M, axis=-1)
-        return jnp.any(inside)
+        """R_c's test (rewards.arm_touches_panel) against this world's panel."""
+        return rewards.arm_touches_panel(self._arm_probe_points(data), data.geom_xpos[self.panel_geom],
+                                         data.geom_xmat[self.panel_geom].reshape(3, 3),
+                                         info["door"]["geom_size"][self._panel_geom_row])
 
     @functools.cached_property
     def _panel_geom_row(self) -> int:

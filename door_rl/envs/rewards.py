@@ -9,11 +9,30 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from door_rl.arm_mjcf import PALM_CENTER_Z_M
+from door_rl.kinematics import ARM_DH
+
 # Eq. (8), R_a = S + E0 + E1 + E2 + W: one term per joint group, in the order of Table 2's
 # groups: S the waist (base rotation), E0 the boom, E1 the jib, E2 wrist roll and bend,
 # W the wrist rotation. Each penalizes a joint for leaving the middle of its range.
 ACTION_GROUPS = {"S": (0,), "E0": (1,), "E1": (2,), "E2": (3, 4), "W": (5,)}
 LIMIT_MARGIN = 0.9  # fraction of the half-range inside which the joint-limit penalty is zero
+
+
+# R_c probes the arm against the panel at these points, each a point fixed in a body's frame
+# (name, body, offset in the body's frame [m]) and each standing for the axis of a link of radius
+# ARM_PROBE_RADIUS_M. The grasp point (frame 6, the gripper body's origin, between the
+# fingertips) is deliberately not one: the task puts it on the lever, whose axis is 6 cm from the
+# panel, and a grasp the task accepts (grasp point within 17 mm of that axis) brings it as close
+# as 4.3 cm, inside the 5 cm radius: a probe there would penalise the task itself. The hand is
+# probed at its palm, 6 cm behind the grasp point (the fingers have no contact with the panel).
+ARM_PROBES = (
+    ("elbow", "link3", (0.0, 0.0, 0.0)),  # on joint 3's axis
+    ("forearm_mid", "link4", (0.0, 0.0, 0.5 * ARM_DH.d_m[3])),  # halfway from the elbow to the wrist centre
+    ("wrist_centre", "link5", (0.0, 0.0, 0.0)),  # where the wrist's axes meet
+    ("palm", "gripper", (0.0, 0.0, PALM_CENTER_Z_M)),  # the palm box's centre
+)
+ARM_PROBE_RADIUS_M = 0.05
 
 
 def distance_term(achieved_goal, desired_goal):
@@ -39,6 +58,16 @@ def action_term(q_normalized):
 def motion_term(q_target, prev_q_target):
     """R_m: minus the joint rotation commanded this step, Σ|Δq| [rad] (<= 0; penalizes jitter)."""
     return -jnp.sum(jnp.abs(q_target - prev_q_target), axis=-1)
+
+
+def arm_touches_panel(probe_points, panel_pos, panel_rot, panel_half_size, radius=ARM_PROBE_RADIUS_M):
+    """R_c's test: whether any probe point lies inside the panel's box grown by `radius` on every side.
+
+    probe_points: [P, 3] world positions; panel_pos [3], panel_rot [3, 3] (columns: the box's
+    axes), panel_half_size [3]: the panel's box (the door's own size: it varies per world).
+    """
+    local = (probe_points - panel_pos) @ panel_rot
+    return jnp.any(jnp.all(jnp.abs(local) < panel_half_size + radius, axis=-1))
 
 
 def combine(terms: dict, scales, sparse: bool):
