@@ -9,8 +9,8 @@ Three numbers at one setting (env, worlds, unroll length, minibatches, epochs, n
   length, minibatches, epochs and network widths; its own `training/sps` (evaluation excluded),
   and its wall time including compilation.
 
-brax 0.14.2's trainer calls `jax.device_put_replicated`, which jax 0.11 no longer has; a
-stand-in that stacks the value once per local device is installed here, in the benchmark only.
+brax 0.14.2's trainer calls `jax.device_put_replicated`, which jax >= 0.10 no longer has;
+`door_rl.compat.ensure_brax_compat()` installs a stand-in with the old semantics before it runs.
 
     python benchmarks/train_throughput.py --env DoorReach --num-envs 4096 --out train_throughput.json
 """
@@ -26,20 +26,12 @@ import time
 import jax
 import jax.numpy as jnp
 
+from door_rl import compat
 from door_rl.algos import networks, normalizer, ppo, rollout
 from door_rl.algos.config import PPOConfig
 
 
 BRAX_EPOCHS = 4
-
-
-def _install_device_put_replicated_stand_in() -> None:
-    try:
-        jax.device_put_replicated  # noqa: B018 - reading it raises on jax >= 0.11
-        return
-    except AttributeError:
-        pass
-    jax.device_put_replicated = lambda x, devices: jax.tree.map(lambda a: jnp.stack([jnp.asarray(a)] * len(devices)), x)
 
 
 def _timed(fn, *args):
@@ -107,7 +99,7 @@ def measure_rollout_only(config: PPOConfig, learner, ts, iterations: int) -> dic
 
 
 def measure_brax(config: PPOConfig, iterations: int) -> dict:
-    _install_device_put_replicated_stand_in()
+    compat.ensure_brax_compat()
     from brax.training.agents.ppo import networks as brax_networks
     from brax.training.agents.ppo import train as brax_ppo
 

@@ -5,31 +5,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from door_rl import envs
+from door_rl import compat, envs
 
 
-@pytest.fixture
-def brax_device_put_replicated(monkeypatch):
-    # brax 0.14's PPO trainer calls jax.device_put_replicated, which newer jax no longer has;
-    # this stand-in stacks the value once per local device. It lives here, not in the package.
-    if not hasattr(jax, "device_put_replicated") or _raises(lambda: jax.device_put_replicated):
-        monkeypatch.setattr(
-            jax, "device_put_replicated",
-            lambda x, devices: jax.tree.map(lambda a: jnp.stack([jnp.asarray(a)] * len(devices)), x),
-            raising=False,
-        )
-
-
-def _raises(fn):
-    try:
-        fn()
-        return False
-    except AttributeError:
-        return True
-
-
-def test_brax_ppo_trainer_runs_on_door_reach(brax_device_put_replicated):
+def test_brax_ppo_trainer_runs_on_door_reach():
     from brax.training.agents.ppo import train as ppo
+
+    # brax 0.14's PPO trainer calls jax.device_put_replicated, which jax >= 0.10 lacks.
+    compat.ensure_brax_compat()
 
     env = envs.make("DoorReach", impl="warp", max_worlds=8)
     make_inference, params, metrics = ppo.train(
