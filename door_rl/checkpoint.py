@@ -25,6 +25,7 @@ import json
 import os
 import re
 import shutil
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -187,6 +188,17 @@ def list_steps(directory) -> list[int]:
     return sorted(int(m.group(1)) for p in directory.iterdir() if (m := STEP_DIR.match(p.name)) and p.is_dir())
 
 
+def latest_meta(directory) -> dict | None:
+    """meta.json of the newest committed checkpoint under `directory` (not verified), or None."""
+    steps = list_steps(directory)
+    if not steps:
+        return None
+    try:
+        return json.loads((Path(directory) / step_dir_name(steps[-1]) / "meta.json").read_text())
+    except (OSError, ValueError):
+        return None
+
+
 def verify(path) -> str | None:
     """None if the checkpoint at `path` is complete and intact, else what is wrong."""
     path = Path(path)
@@ -220,7 +232,10 @@ def read(path) -> tuple[dict[str, np.ndarray], dict]:
     try:
         arrays = checkpointer.restore((path / "state").absolute())
     except Exception as err:  # orbax raises many types for damaged data
-        raise CheckpointError(f"checkpoint {path} could not be read by orbax: {type(err).__name__}: {err}") from err
+        _ignore_reads_orphaned_by_a_failed_restore()
+        # tensorstore's messages carry its whole JSON spec; the first part says what is wrong.
+        text = str(err).split(" [tensorstore_spec=", 1)[0].splitlines()[0] if str(err) else ""
+        raise CheckpointError(f"checkpoint {path} could not be read by orbax: {type(err).__name__}: {text}") from None
     finally:
         checkpointer.close()
     meta = json.loads((path / "meta.json").read_text())
@@ -228,6 +243,26 @@ def read(path) -> tuple[dict[str, np.ndarray], dict]:
     for k, (shape, dtype) in meta.get("empty_leaves", {}).items():
         arrays[k] = np.zeros(shape, np.dtype(dtype))
     return arrays, meta
+
+
+def _ignore_reads_orphaned_by_a_failed_restore() -> None:
+    """When one array of a restore fails, orbax closes its event loop while tensorstore's other
+    reads of the same checkpoint are still in flight; as each finishes, its callback hits the
+    closed loop and Python prints "RuntimeError: Event loop is closed" through
+    `sys.unraisablehook`, long after the error was reported. Those reads belong to a checkpoint
+    already declared unusable, so exactly that message is dropped; every other unraisable error
+    still reaches the previous hook."""
+    previous = sys.unraisablehook
+    if getattr(previous, "_door_rl_filter", False):
+        return
+
+    def hook(unraisable):
+        if unraisable.exc_type is RuntimeError and str(unraisable.exc_value) == "Event loop is closed":
+            return
+        previous(unraisable)
+
+    hook._door_rl_filter = True
+    sys.unraisablehook = hook
 
 
 def restore_latest(directory, template=None) -> tuple[Any, dict, Path]:
@@ -241,13 +276,15 @@ def restore_latest(directory, template=None) -> tuple[Any, dict, Path]:
     if not steps:
         raise CheckpointError(f"no checkpoint found in {directory}")
     problems = []
-    for s in reversed(steps):
+    for i, s in enumerate(reversed(steps)):
         path = directory / step_dir_name(s)
         try:
             arrays, meta = read(path)
             state = unflatten(template, arrays) if template is not None else arrays
             return state, meta, path
         except CheckpointError as err:
-            problems.append(str(err))
-            warnings.warn(f"{err}; trying the previous checkpoint", RuntimeWarning, stacklevel=2)
+            text = str(err) if str(path) in str(err) else f"checkpoint {path}: {err}"
+            problems.append(text)
+            if i + 1 < len(steps):  # the last one's problem is in the error below
+                warnings.warn(f"{text}; trying the previous checkpoint", RuntimeWarning, stacklevel=2)
     raise CheckpointError(f"no usable checkpoint in {directory}: " + "; ".join(problems))

@@ -53,6 +53,11 @@ def cmd_scripted(args: argparse.Namespace) -> int:
     from door_rl.expert import ExpertConfig, run_scripted_opening
     from door_rl.sim import DoorScene, EpisodeRanges, Placement
 
+    # The fixed values are checked (by their own constructors) before anything is created.
+    if args.handle_height is not None:
+        DoorParams(hinge_side="left", handle_height_m=args.handle_height)
+    if args.distance is not None:
+        Placement(args.distance, 0.0, 0.0)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     scene = DoorScene()
@@ -200,42 +205,87 @@ def _picked(args, cls) -> dict:
             if getattr(args, f.name, None) is not None}
 
 
-def cmd_train(args: argparse.Namespace) -> int:
-    from door_rl import train
-    from door_rl.algos.config import PPOConfig
+def _config_file(path) -> tuple[dict, dict]:
+    """(PPOConfig fields, RunConfig fields) of a --config file: {"ppo": {...}, "run": {...}} (a
+    run's config.json or experiments/*.json), or PPOConfig fields at the top level."""
+    from door_rl.validation import read_json
 
+    record = read_json(path, "--config file")
+    if not isinstance(record, dict):
+        raise ValueError(f"--config file {path}: expected a JSON object, got {type(record).__name__}")
+    if "ppo" in record:
+        base = record["ppo"]
+    else:
+        base = {k: v for k, v in record.items() if k != "run"}
+    run_base = record.get("run", {})
+    for name, section in (("ppo", base), ("run", run_base)):
+        if not isinstance(section, dict):
+            raise ValueError(f"--config file {path}: {name!r} must be an object of fields, got {type(section).__name__}")
+    return base, run_base
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from door_rl import parallel, train
+    from door_rl.algos.config import PPOConfig, RunConfig
+
+    # Everything is checked before anything is created: a rejected command leaves no folder behind.
+    if args.algo != "ppo":
+        raise ValueError(f"--algo must be 'ppo' (the only learner so far), got {args.algo!r}")
     if args.distributed:
         import jax
 
         jax.distributed.initialize()  # reads JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID
-    if args.algo != "ppo":
-        raise ValueError(f"--algo must be 'ppo' (the only learner so far), got {args.algo!r}")
+    parallel.select_devices(args.devices)
     if args.resume:
+        if args.out or args.config:
+            raise ValueError("--resume continues a run with its own config.json: give no --out or --config with it")
         summary = train.resume(args.resume, stop_after_chunks=args.stop_after_chunks, devices=args.devices)
         return 0 if summary is not None else 1
     if not args.out:
         raise ValueError("--out is required (the run directory), or --resume RUN_DIR")
-    base, run_base = {}, {}
-    if args.config:
-        record = json.loads(Path(args.config).read_text())
-        base = record.get("ppo", record)
-        run_base = record.get("run", {})
+    base, run_base = _config_file(args.config) if args.config else ({}, {})
+    where = f" in --config file {args.config}" if args.config else ""
     fields = {**base, **_picked(args, PPOConfig)}
-    env_overrides = {**dict(base.get("env_overrides", {})), **_parse_env_set(args.env_set)}
+    env_overrides = {**dict(base.get("env_overrides", {}) or {}), **_parse_env_set(args.env_set)}
     fields["env_overrides"] = env_overrides
-    config = PPOConfig.from_dict(fields)
-    run_config = train.RunConfig(**{**run_base, **_picked(args, train.RunConfig)})
+    try:
+        config = PPOConfig.from_dict(fields)
+        run_config = RunConfig.from_dict({**run_base, **_picked(args, RunConfig)})
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{err}{where}") from None
+    if (Path(args.out) / train.CONFIG_FILE).exists():
+        raise ValueError(f"{args.out} already holds a run; pass --resume to continue it or choose another --out")
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise ValueError(f"--out {args.out} exists and is not a directory")
     train.run(config, run_config, args.out, stop_after_chunks=args.stop_after_chunks, devices=args.devices)
     return 0
+
+
+def _results_dir(run_dir, out) -> Path:
+    """Where an evaluation of `run_dir` writes: `out` if given; else the run directory itself,
+    except for a kept model (its newest checkpoint is policy- or parameters-only, as `keep_policy`
+    and the detector's `keep` write them), whose folder stays as it is in the repository: its
+    results go to runs/eval/<name>/ instead."""
+    from door_rl import checkpoint
+
+    if out:
+        return Path(out)
+    meta = checkpoint.latest_meta(Path(run_dir) / "checkpoints")
+    if meta and (meta.get("policy_only") or meta.get("params_only")):
+        return Path("runs") / "eval" / Path(run_dir).resolve().name
+    return Path(run_dir)
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from door_rl import train
 
     overrides = _parse_env_set(args.env_set)
+    train.load_configs(args.run)  # a missing or damaged config.json is named before anything runs
+    out_dir = _results_dir(args.run, args.out)
     record = train.evaluate_run(args.run, episodes=args.episodes, seed=args.seed, env_overrides=overrides)
     tag = "".join(f"_{k}={json.dumps(v)}" for k, v in sorted(overrides.items()))
-    out = Path(args.run) / f"eval_{args.episodes}x_seed{args.seed}{tag}.json"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    out = out_dir / f"eval_{args.episodes}x_seed{args.seed}{tag}.json"
     out.write_text(json.dumps(record, indent=2))
     m = record["mean_over_seeds"]
     print(f"success {m['eval/success_rate']:.3f}, final distance {m['eval/final_distance_mean_m'] * 100:.2f} "
@@ -278,8 +328,10 @@ def cmd_detect(args: argparse.Namespace) -> int:
                               for b, s, c in zip(r["boxes"], r["scores"], r["classes"])) or "no handle"
             print(f"{r['image']}: {found}")
         return 0
+    out_dir = _results_dir(args.run, args.out)
     result = train_detector.evaluate(args.run, args.data, score_threshold=args.score_threshold, figures_dir=args.figures)
-    out = Path(args.run) / f"eval_{Path(args.data).name}.json"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    out = out_dir / f"eval_{Path(args.data).name}.json"
     out.write_text(json.dumps(result, indent=2))
     o = result["overall"]
     print(f"precision {o['precision']:.3f}  recall {o['recall']:.3f}  mAP@0.5 {o['map50']:.3f}  "
@@ -335,6 +387,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env-set", action="append", metavar="NAME=VALUE",
                    help="change an EnvConfig field for this evaluation only, e.g. --env-set "
                         "observe_as_right_hinged=true (repeatable; recorded in the result)")
+    p.add_argument("--out", metavar="DIR", help="folder for the result JSON (default: the run directory; "
+                                                "runs/eval/NAME for a kept policy, whose folder is left as it is)")
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("detect", help="the handle detector: dataset | train | eval | predict | protocol")
@@ -356,6 +410,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--data", required=True, help="dataset directory (a held-out seed)")
     q.add_argument("--score-threshold", type=float, default=0.5, help="score above which a box counts (default 0.5)")
     q.add_argument("--figures", metavar="DIR", help="also write pr_curve.png and examples.png here")
+    q.add_argument("--out", metavar="DIR", help="folder for the result JSON (default: the run directory; "
+                                                "runs/eval/NAME for a kept detector, whose folder is left as it is)")
     q = dsub.add_parser("protocol", help="the paper's positioning protocol: K = L/x against D, the fit, the errors")
     q.add_argument("--detector", metavar="RUN", help="also use this detector's boxes (else segmentation boxes only)")
     q.add_argument("--resolution", action="append", metavar="WxH", help="image size, repeatable (default 320x240)")
@@ -379,14 +435,44 @@ def _checkpoint_error():
     return CheckpointError
 
 
+def _quiet_libraries() -> None:
+    """MuJoCo Warp's kernel loads ("Module ... load on device 'cpu' took 0.20 ms (cached)") and
+    Warp's banner go to stdout by the hundred; the command's own progress is what a user reads.
+    DOOR_RL_VERBOSE=1 keeps them."""
+    if os.environ.get("DOOR_RL_VERBOSE"):
+        return
+    try:
+        import warp
+
+        warp.config.quiet = True
+    except ImportError:
+        pass
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> str:
+    return f"door-rl: warning: {message}\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command != "scripted":
+        _quiet_libraries()
+    import warnings
+
+    saved_format, warnings.formatwarning = warnings.formatwarning, _one_line_warning  # one line, like an error
     try:
         return args.func(args)
     except (ValueError, _checkpoint_error()) as err:
         # Bad input (a parameter out of range, a broken MJCF file): one clear line, no traceback.
         print(f"door-rl: error: {err}", file=sys.stderr)
         return 2
+    except OSError as err:
+        # A file or folder that is missing, unreadable or in the way; the message names it.
+        where = f" {err.filename}" if err.filename else ""
+        print(f"door-rl: error:{where} {err.strerror or err}", file=sys.stderr)
+        return 2
+    finally:
+        warnings.formatwarning = saved_format
 
 
 if __name__ == "__main__":

@@ -59,7 +59,13 @@ def state_specs(ts):
 
 
 def shard_state(ts, mesh: Mesh):
-    """Places a TrainState on the mesh (worlds split over devices)."""
+    """Places a TrainState on the mesh (worlds split over devices).
+
+    Called before every chunk, not only once: a compiled chunk returns zero-size leaves
+    (MuJoCo's `act`, `history`, `userdata` in a model without actuator state, [seeds, worlds, 0])
+    replicated whatever their out_spec, and the next call wants them split. Leaves already
+    placed as wanted are not copied, so this costs nothing per chunk.
+    """
     shardings = jax.tree_util.tree_map(lambda spec: NamedSharding(mesh, spec), state_specs(ts))
     return jax.device_put(ts, shardings)
 

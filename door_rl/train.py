@@ -32,6 +32,7 @@ from door_rl.algos import normalizer, ppo
 from door_rl.algos.config import RunConfig
 from door_rl.evaluate import make_evaluator, summarize
 from door_rl.run_log import RunLog
+from door_rl.validation import read_json
 
 CONFIG_FILE = "config.json"
 FORMAT_VERSION = 1
@@ -70,10 +71,28 @@ def load_configs(out_dir) -> tuple[ppo.PPOConfig, RunConfig]:
     path = Path(out_dir) / CONFIG_FILE
     if not path.is_file():
         raise ValueError(f"{out_dir} is not a run directory (no {CONFIG_FILE})")
-    record = json.loads(path.read_text())
-    if record.get("algo") != "ppo":
-        raise ValueError(f"{path}: algo {record.get('algo')!r} is not supported by this version")
-    return ppo.PPOConfig.from_dict(record["ppo"]), RunConfig(**record["run"])
+    record = read_json(path, "run config")
+    if not isinstance(record, dict) or record.get("algo") != "ppo":
+        algo = record.get("algo") if isinstance(record, dict) else None
+        raise ValueError(f"{path}: algo {algo!r} is not supported by this version")
+    for key in ("ppo", "run"):
+        if not isinstance(record.get(key), dict):
+            raise ValueError(f"{path}: no {key!r} section (not a run's config.json?)")
+    try:
+        return ppo.PPOConfig.from_dict(record["ppo"]), RunConfig.from_dict(record["run"])
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from None
+
+
+def run_env_fields(out_dir, overrides: dict | None = None) -> tuple[str, dict]:
+    """(env name, EnvConfig overrides) a run's policy is to be run with: the run's own env fields
+    (config.json, including what `keep_policy` changed after training) with `overrides` on top.
+    Every tool that loads a run builds its environment from these, so a kept policy is never
+    rolled out in another frame or task variant than its config names."""
+    config, _ = load_configs(out_dir)
+    fields = dict(config.env_overrides) | dict(overrides or {})
+    config.replace(env_overrides=fields)  # validates names and ranges of the overrides
+    return config.env_name, fields
 
 
 # ----------------------------------------------------------------------------- state <-> checkpoint
@@ -198,6 +217,10 @@ def run(config: ppo.PPOConfig, run_config: RunConfig, out_dir, resume: bool = Fa
 
     `stop_after_chunks`: stop (with a checkpoint) after this many chunks of this call, to continue
     later with `resume` (a job on a time-limited queue); the summary then says `"finished": False`.
+
+    metrics.csv and TensorBoard get a chunk's rows only once the checkpoint that covers the chunk
+    is committed, so the log never holds rows past the state a resume starts from (a run killed
+    between checkpoints, or before its first, resumes without duplicate rows).
     """
     out = Path(out_dir)
     cfg_path = out / CONFIG_FILE
@@ -208,10 +231,11 @@ def run(config: ppo.PPOConfig, run_config: RunConfig, out_dir, resume: bool = Fa
             raise ValueError(f"{out} was started with another configuration; resume it with `train.resume({str(out)!r})`")
     elif cfg_path.exists() and lead:
         raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
+    # Built before anything is written: a rejected device count or env field leaves no folder behind.
     trainer = trainer if trainer is not None else Trainer(config, run_config, devices)
     env = trainer.env
+    out.mkdir(parents=True, exist_ok=True)
     if not resume and lead:
         tmp = cfg_path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(_config_record(config, run_config, env), indent=2, default=str))
@@ -227,8 +251,9 @@ def run(config: ppo.PPOConfig, run_config: RunConfig, out_dir, resume: bool = Fa
         if meta.get("config_hash") != meta_common["config_hash"]:
             raise ValueError(f"checkpoint {path} belongs to another configuration")
         iteration = int(meta["iteration"])
-        runlog.truncate_after(iteration)
         log(f"resumed from {path} (iteration {iteration}, {ppo.env_steps(config, iteration):,} env steps per seed)")
+    if resume:
+        runlog.truncate_after(iteration)  # rows of a log written by an older version past the checkpoint
     if ts is None:
         ts = trainer.fresh_state()
 
@@ -239,7 +264,14 @@ def run(config: ppo.PPOConfig, run_config: RunConfig, out_dir, resume: bool = Fa
         f"{config.batch_size:,} steps ({ppo.env_steps(config, total):,} env steps per seed), chunks of {trainer.chunk}")
     wall_train = 0.0
     eval_rows = []
+    pending: list[dict] = []  # rows of chunks not yet covered by a committed checkpoint
     chunks_this_call = 0
+
+    def save():
+        trainer.save(ck_dir, ts, {**meta_common, "iteration": iteration, "env_steps": ppo.env_steps(config, iteration)})
+        runlog.write(pending)
+        pending.clear()
+
     try:
         while iteration < total:
             if stop_after_chunks is not None and chunks_this_call >= stop_after_chunks:
@@ -247,7 +279,7 @@ def run(config: ppo.PPOConfig, run_config: RunConfig, out_dir, resume: bool = Fa
             n = min(trainer.chunk, total - iteration)
             fn = trainer.chunk_fn(ts, n)
             t0 = time.perf_counter()
-            ts, m = fn(ts)
+            ts, m = fn(parallel.shard_state(ts, trainer.mesh))
             m = jax.device_get(m)
             dt = time.perf_counter() - t0
             wall_train += dt
@@ -259,15 +291,14 @@ def run(config: ppo.PPOConfig, run_config: RunConfig, out_dir, resume: bool = Fa
             if run_config.eval_every and chunk_index % run_config.eval_every == 0 and iteration < total:
                 for r, e in zip(rows, trainer.evaluate(ts)):
                     r.update(e)
-            runlog.write(rows)
+            pending.extend(rows)
             log(_progress(iteration, total, rows, sps))
             stopping = stop_after_chunks is not None and chunks_this_call >= stop_after_chunks
             if chunk_index % run_config.checkpoint_every == 0 or iteration >= total or stopping:
-                trainer.save(ck_dir, ts, {**meta_common, "iteration": iteration,
-                                          "env_steps": ppo.env_steps(config, iteration)})
+                save()
     except KeyboardInterrupt:
         log("interrupted: saving a checkpoint of the last finished chunk before stopping")
-        trainer.save(ck_dir, ts, {**meta_common, "iteration": iteration, "env_steps": ppo.env_steps(config, iteration)})
+        save()
         runlog.close()
         raise
 
@@ -320,7 +351,9 @@ def load_policy(out_dir):
     environment or the training state (the sizes come from config.json).
     """
     config, run_config = load_configs(out_dir)
-    env_record = json.loads((Path(out_dir) / CONFIG_FILE).read_text())["env"]
+    env_record = read_json(Path(out_dir) / CONFIG_FILE, "run config").get("env")
+    if not isinstance(env_record, dict) or not {"observation_size", "action_size"} <= set(env_record):
+        raise ValueError(f"{Path(out_dir) / CONFIG_FILE}: no 'env' section with the observation and action sizes")
     obs_size, act_size = env_record["observation_size"], env_record["action_size"]
     net = ppo.make_network(config, obs_size, act_size)
     keys = seed_keys(run_config)

@@ -17,3 +17,30 @@ def check_range(name: str, value, lo: float, hi: float) -> None:
         raise ValueError(f"{name} must be a number in [{lo:g}, {hi:g}], got {value!r}") from err
     if not (lo <= v <= hi):
         raise ValueError(f"{name} must be in [{lo:g}, {hi:g}], got {v:g}")
+
+
+def read_json(path, what: str = "file"):
+    """The parsed JSON of `path`; a missing, unreadable or invalid file is a ValueError naming it."""
+    import json
+    from pathlib import Path
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{what} {path}: no such file")
+    try:
+        return json.loads(path.read_text())
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{what} {path}: not a text file ({err.reason})") from None
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{what} {path}: invalid JSON at line {err.lineno}, column {err.colno} ({err.msg})") from None
+    except OSError as err:
+        raise ValueError(f"{what} {path}: cannot be read ({err.strerror})") from None
+
+
+def check_known_fields(owner: str, given, known) -> None:
+    """Raises ValueError naming the fields of `given` (a mapping) that `owner` does not have."""
+    if not isinstance(given, dict):
+        raise ValueError(f"{owner} must be a mapping of field names to values, got {type(given).__name__}")
+    unknown = sorted(set(given) - set(known))
+    if unknown:
+        raise ValueError(f"unknown {owner} field(s) {unknown}; known: {sorted(known)}")

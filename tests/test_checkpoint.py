@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import warnings
 
 import jax
 import numpy as np
@@ -88,8 +89,15 @@ def test_a_corrupt_or_partial_checkpoint_is_detected_and_skipped(tmp_path):
 def test_restoring_into_another_structure_names_the_mismatch(tmp_path):
     checkpoint.save(tmp_path, 1, TREE)
     other = {**TREE, "params": {**TREE["params"], "w": np.zeros((3, 3), np.float32)}}
-    with pytest.warns(RuntimeWarning, match=r"params\.w"), pytest.raises(checkpoint.CheckpointError):
-        checkpoint.restore_latest(tmp_path, other)
+    # The only checkpoint: its problem is the error (no "trying the previous" warning before it).
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(checkpoint.CheckpointError, match=r"params\.w.*float32\[2, 3\].*float32\[3, 3\]"):
+            checkpoint.restore_latest(tmp_path, other)
+    checkpoint.save(tmp_path, 2, other)  # a newer one of the other structure: skipped with a warning
+    with pytest.warns(RuntimeWarning, match=r"step_000000002.*params\.w.*trying the previous"):
+        state, _, path = checkpoint.restore_latest(tmp_path, TREE)
+    assert path.name == "step_000000001"
     with pytest.raises(checkpoint.CheckpointError, match="no checkpoint found"):
         checkpoint.restore_latest(tmp_path / "nothing", TREE)
 
@@ -104,7 +112,7 @@ TIMING = {"wall_s", "perf/sps"}
 _COMPILE_CACHE = None
 
 
-def _cli(*args, timeout=600):
+def _python(*args, timeout=600):
     # The processes compile the same functions: JAX's persistent compilation cache lets the later
     # ones reuse them (it changes no result, only the time spent compiling).
     global _COMPILE_CACHE
@@ -114,8 +122,11 @@ def _cli(*args, timeout=600):
         _COMPILE_CACHE = tempfile.mkdtemp(prefix="door_rl_jax_cache_")
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": _COMPILE_CACHE,
            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0", "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"}
-    return subprocess.run([sys.executable, "-m", "door_rl.cli", *args], capture_output=True, text=True,
-                          timeout=timeout, env=env)
+    return subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def _cli(*args, timeout=600):
+    return _python("-m", "door_rl.cli", *args, timeout=timeout)
 
 
 def _rows(path):
@@ -162,6 +173,30 @@ def test_resume_in_a_new_process_equals_the_uninterrupted_run(uninterrupted, tmp
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
+KILLED_AT_FIRST_SAVE = textwrap.dedent("""
+    import os, signal, sys
+    from door_rl import cli, train
+
+    def killed(self, *args, **kwargs):  # the process dies before its first checkpoint commits
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    train.Trainer.save = killed
+    cli.main(["train", *sys.argv[2:], "--out", sys.argv[1]])
+""")
+
+
+def test_a_run_killed_before_its_first_checkpoint_resumes_without_duplicate_rows(uninterrupted, tmp_path):
+    full, _ = uninterrupted
+    out = tmp_path / "killed"
+    proc = _python("-c", KILLED_AT_FIRST_SAVE, str(out), *TRAIN)
+    assert proc.returncode == -9, proc.stderr[-3000:]
+    # Nothing past the state a resume can start from (here: nothing at all) is in the log.
+    assert not (out / "metrics.csv").exists() or _rows(out / "metrics.csv") == []
+    second = _cli("train", "--resume", str(out))
+    assert second.returncode == 0, second.stderr[-3000:]
+    assert _rows(out / "metrics.csv") == _rows(full / "metrics.csv")
+
+
 def test_eval_command(uninterrupted):
     out, _ = uninterrupted
     proc = _cli("eval", str(out), "--episodes", "20")
@@ -171,7 +206,7 @@ def test_eval_command(uninterrupted):
     assert 0.0 <= record["mean_over_seeds"]["eval/success_rate"] <= 1.0
 
 
-def test_keep_policy_copies_the_policy_and_records_what_changed_after_training(uninterrupted, tmp_path):
+def test_keep_policy_copies_the_policy_and_records_what_changed_after_training(uninterrupted, tmp_path, monkeypatch):
     from door_rl import train
 
     out, _ = uninterrupted
@@ -188,6 +223,16 @@ def test_keep_policy_copies_the_policy_and_records_what_changed_after_training(u
     for a, b in zip(jax.tree_util.tree_leaves(original[2:4]), jax.tree_util.tree_leaves(copy[2:4])):
         np.testing.assert_array_equal(a, b)
     assert copy[4]["policy_only"]
+    # Evaluating the kept policy leaves its folder as it is: the result goes under runs/eval/.
+    from door_rl import cli
+
+    before = {str(p): (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(kept.rglob("*")) if p.is_file()}
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["eval", str(kept), "--episodes", "4"]) == 0
+    after = {str(p): (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(kept.rglob("*")) if p.is_file()}
+    assert after == before
+    record = json.loads((tmp_path / "runs" / "eval" / "kept" / "eval_4x_seed0.json").read_text())
+    assert record["episodes_per_seed"] == 4
 
 
 def test_bad_cli_input_is_one_clear_line(uninterrupted, tmp_path, capsys):

@@ -43,6 +43,20 @@ def trained_run(tmp_path_factory):
     return train_dir, test_dir, root / "run", summary
 
 
+def test_evaluating_a_kept_detector_leaves_its_folder_as_it_is(trained_run, tmp_path, monkeypatch):
+    from door_rl import cli
+
+    _, test_dir, run, _ = trained_run
+    kept = td.keep(run, tmp_path / "kept")
+    before = {str(p): (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(kept.rglob("*")) if p.is_file()}
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["detect", "eval", str(kept), "--data", str(test_dir)]) == 0
+    after = {str(p): (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(kept.rglob("*")) if p.is_file()}
+    assert after == before
+    result = json.loads((tmp_path / "runs" / "eval" / "kept" / f"eval_{test_dir.name}.json").read_text())
+    assert result["overall"]["images"] == TEST_IMAGES
+
+
 def _mean_box_map50(train_dir, test_dir):
     """mAP@0.5 of a detector that ignores the image: every image gets the training set's mean box
     with its most common class (what the labels' statistics alone give)."""

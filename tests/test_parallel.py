@@ -81,3 +81,38 @@ def test_batch_shared_warp_buffers_are_replicated_and_worlds_split():
     for k, shape in shapes.items():
         if shape[:2] == (1, 8):
             assert split[k] == P(None, parallel.AXIS), k
+
+
+CLI_SCRIPT = textwrap.dedent("""
+    import json, sys
+    import jax
+    assert len(jax.devices()) == 4, jax.devices()
+    from door_rl import checkpoint, cli
+    from door_rl.run_log import read_csv
+
+    out = sys.argv[1]
+    # DoorReach's MuJoCo state has zero-size leaves ([seeds, worlds, 0]) that a compiled chunk
+    # returns replicated: the second chunk used to be refused for their sharding.
+    args = ["train", "--env", "DoorReach", "--num-envs", "8", "--unroll-length", "4", "--num-minibatches", "2",
+            "--update-epochs", "1", "--total-steps", str(8 * 4 * 3), "--policy-hidden", "16", "--value-hidden", "16",
+            "--chunk-iterations", "1", "--checkpoint-every", "1", "--eval-episodes", "4", "--tensorboard", "false",
+            "--env-set", "episode_length=6", "--devices", "all"]
+    assert cli.main(args + ["--out", out, "--stop-after-chunks", "2"]) == 0
+    first = checkpoint.list_steps(out + "/checkpoints")
+    assert cli.main(["train", "--resume", out, "--devices", "all"]) == 0
+    rows = read_csv(out + "/metrics.csv")
+    print(json.dumps({"first": first, "steps": checkpoint.list_steps(out + "/checkpoints"),
+                      "iterations": [int(r["iteration"]) for r in rows],
+                      "finished": json.load(open(out + "/summary.json"))["finished"]}))
+""")
+
+
+def test_the_command_line_trains_checkpoints_and_resumes_on_four_devices(tmp_path):
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
+    proc = subprocess.run([sys.executable, "-c", CLI_SCRIPT, str(tmp_path / "run")], capture_output=True, text=True,
+                          env=env, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-4000:] + proc.stdout[-2000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["first"] == [1, 2]
+    assert result["steps"][-1] == 3 and result["finished"]
+    assert result["iterations"] == [1, 2, 3, 3], result  # three chunks, then the final evaluation's row

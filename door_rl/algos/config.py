@@ -13,7 +13,7 @@ import math
 
 from door_rl import envs
 from door_rl.algos import networks
-from door_rl.validation import check_int, check_range
+from door_rl.validation import check_int, check_known_fields, check_range
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,10 +124,7 @@ class PPOConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "PPOConfig":
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ValueError(f"unknown PPOConfig field(s) {unknown}; known: {sorted(known)}")
+        check_known_fields("PPOConfig", d, {f.name for f in dataclasses.fields(cls)})
         return cls(**d)
 
     def replace(self, **changes) -> "PPOConfig":
@@ -173,6 +170,13 @@ class RunConfig:
                              ("checkpoint_every", 1, 10**9), ("keep_checkpoints", 1, 1000), ("eval_every", 0, 10**9),
                              ("eval_episodes", 1, 1 << 20)):
             check_int(f"RunConfig.{name}", getattr(self, name), lo, hi)
+        if not isinstance(self.tensorboard, bool):
+            raise ValueError(f"RunConfig.tensorboard must be true or false, got {self.tensorboard!r}")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RunConfig":
+        check_known_fields("RunConfig", d, {f.name for f in dataclasses.fields(cls)})
+        return cls(**d)
 
     def chunk_size(self, num_iterations: int) -> int:
         if self.chunk_iterations:

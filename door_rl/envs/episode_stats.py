@@ -4,7 +4,8 @@
     python -m door_rl.envs.episode_stats --expert-only --worlds 16 --start-time 5.0
 
 Every world plays one episode from the normal reset (`env.reset`, never a curriculum start), for
-the full episode length or until it succeeds; with `--start-time T` every world starts instead
+the full episode length (or `--steps`) or until it succeeds; a run's policy plays in the env its
+config names (its own env fields, e.g. the mirror frame of a kept policy), `--env-set` on top; with `--start-time T` every world starts instead
 where the expert's plan is at T seconds (`door_rl.envs.curriculum`), and the expert continues
 its plan from T. Reported per mode (the run's deterministic policy,
 its stochastic policy, the expert with `expert.ExpertConfig()`'s schedule), as means over worlds:
@@ -178,6 +179,8 @@ def main(argv=None):
     p.add_argument("--env-set", action="append", default=[], metavar="NAME=VALUE",
                    help="EnvConfig override (JSON values), e.g. stages_done_when_door_open=true")
     p.add_argument("--json", help="write the summaries to this file")
+    p.add_argument("--steps", type=int, default=None, help="control steps per episode (default: the env's episode "
+                                                            "length)")
     a = p.parse_args(argv)
     overrides = {}
     for item in a.env_set:
@@ -189,12 +192,21 @@ def main(argv=None):
     if a.start_time is not None:
         check_start_times("--start-time", (a.start_time, a.start_time))
         overrides.setdefault("expert_start_probability", 1.0)
-    env = envs.make("DoorOpen", max_worlds=a.worlds, **overrides)
+    if not a.expert_only and not a.run_dir:
+        p.error("give a run directory, or --expert-only")
+    fields = dict(overrides)
+    if a.run_dir:
+        from door_rl import train
+
+        # The run's own env fields (say, the mirror frame a kept policy runs in), --env-set on top.
+        env_name, fields = train.run_env_fields(a.run_dir, overrides)
+        if env_name != "DoorOpen":
+            p.error(f"{a.run_dir} is a {env_name} run; this tool reports DoorOpen's stages")
+    env = envs.make("DoorOpen", max_worlds=a.worlds, **fields)
     key = jax.random.PRNGKey(a.seed)
-    modes, record = {}, {"worlds": a.worlds, "seed": a.seed, "env_overrides": overrides, "start_time_s": a.start_time}
+    modes, record = {}, {"worlds": a.worlds, "seed": a.seed, "env_overrides": overrides, "env_fields": fields,
+                         "start_time_s": a.start_time}
     if not a.expert_only:
-        if not a.run_dir:
-            p.error("give a run directory, or --expert-only")
         policies, record["policy"] = policy_modes(a.run_dir, env)
         modes.update(policies)
     if not a.no_expert:
@@ -202,7 +214,8 @@ def main(argv=None):
     record["modes"] = {}
     for name, fn in modes.items():
         t0 = time.perf_counter()
-        recs = jax.jit(lambda k, fn=fn: rollout(env, fn, k, a.worlds, start_time_s=a.start_time))(key)
+        recs = jax.jit(lambda k, fn=fn: rollout(env, fn, k, a.worlds, num_steps=a.steps,
+                                                start_time_s=a.start_time))(key)
         s = summarize(env, recs)
         record["modes"][name] = s
         print(f"\n{name} ({time.perf_counter() - t0:.0f} s)")

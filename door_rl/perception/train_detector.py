@@ -28,7 +28,7 @@ import optax
 from door_rl import checkpoint
 from door_rl.perception import dataset
 from door_rl.perception import detector as det
-from door_rl.validation import check_int, check_range
+from door_rl.validation import check_int, check_range, read_json
 
 DISTANCE_BANDS_CM = ((10, 25), (25, 50), (50, 75), (75, 100.0001))
 
@@ -137,9 +137,22 @@ def train(data_dir, out_dir, config: DetectorTrainConfig = DetectorTrainConfig()
     return summary
 
 
+def _run_record(run_dir) -> dict:
+    """A detector run's config.json, checked for the sections `load` and `predict` read."""
+    path = Path(run_dir) / "config.json"
+    if not Path(run_dir).is_dir():
+        raise ValueError(f"{run_dir}: no such detector run directory")
+    record = read_json(path, "detector config")
+    try:
+        record["model"], record["data"]["index"]["image_size"], record["data"]["index"]["classes"]
+    except (KeyError, TypeError) as err:
+        raise ValueError(f"{path}: not a detector run's config (missing {err})") from None
+    return record
+
+
 def load(run_dir):
     """(DetectorConfig, params) of a detector run's newest usable checkpoint."""
-    record = json.loads((Path(run_dir) / "config.json").read_text())
+    record = _run_record(run_dir)
     model_config = det.DetectorConfig(**record["model"])
     width, height = record["data"]["index"]["image_size"]
     template = jax.eval_shape(lambda k: det.init(model_config, k, (height, width)), jax.random.PRNGKey(0))
@@ -307,7 +320,7 @@ def predict(run_dir, paths, score_threshold: float = 0.5, draw_dir=None) -> list
     """Detections for image files or dataset folders: per image its name and boxes (u0, v0, u1,
     v1 in pixels), scores and class names above `score_threshold`; optionally drawn to `draw_dir`."""
     check_range("score_threshold", score_threshold, 0.0, 1.0)
-    record = json.loads((Path(run_dir) / "config.json").read_text())
+    record = _run_record(run_dir)
     width, height = record["data"]["index"]["image_size"]
     class_names = record["data"]["index"]["classes"]
     images, names = read_images(paths)

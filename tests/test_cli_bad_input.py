@@ -1,0 +1,177 @@
+"""Bad input to every `door-rl` subcommand: one line on stderr naming the file, field or option
+and what is allowed, exit code 2, no traceback, and nothing created by a rejected command.
+
+The cases run in this process (`cli.main`), before any environment is built or compiled; the
+one case whose damage only orbax notices runs in a subprocess, because the stray messages it
+used to print came from background threads at interpreter exit.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from door_rl import checkpoint, cli
+
+ROOT = Path(__file__).resolve().parent.parent
+KEPT_REACH = ROOT / "trained" / "door_reach_ppo"
+KEPT_DETECTOR = ROOT / "trained" / "handle_detector"
+SMALL_TRAIN = ["--env", "PointReach", "--num-envs", "32", "--unroll-length", "8", "--num-minibatches", "4",
+               "--total-steps", "2048", "--tensorboard", "false"]
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory) -> dict:
+    """Broken inputs, written once: {placeholder: path}."""
+    root = tmp_path_factory.mktemp("bad_input")
+    (root / "invalid.json").write_text('{"ppo": {"gamma": 0.9,}')
+    (root / "list.json").write_text("[1, 2]")
+    (root / "unknown_run_field.json").write_text(json.dumps({"ppo": {"env_name": "PointReach"},
+                                                             "run": {"seeds": 1, "bogus_field": 3}}))
+    (root / "unknown_ppo_field.json").write_text(json.dumps({"ppo": {"env_name": "PointReach", "gama": 0.9}}))
+    (root / "run_not_object.json").write_text(json.dumps({"ppo": {"env_name": "PointReach"}, "run": 5}))
+    (root / "binary.json").write_bytes(b"\xff\xfe\x00garbage")
+    (root / "a_file").write_text("in the way")
+    (root / "empty_dir").mkdir()
+    # A run whose config.json is corrupt.
+    shutil.copytree(KEPT_REACH, root / "corrupt_config")
+    (root / "corrupt_config" / "config.json").write_text('{"format_version": 1, "algo": "ppo", "ppo": {')
+    # A run whose config.json lacks its sections.
+    shutil.copytree(KEPT_REACH, root / "sectionless")
+    (root / "sectionless" / "config.json").write_text(json.dumps({"format_version": 1, "algo": "ppo"}))
+    # A run whose checkpoint fails its manifest (a truncated file).
+    shutil.copytree(KEPT_REACH, root / "truncated_checkpoint")
+    step = next((root / "truncated_checkpoint" / "checkpoints").glob("step_*"))
+    victim = max((p for p in (step / "state").rglob("*") if p.is_file()), key=lambda p: p.stat().st_size)
+    victim.write_bytes(victim.read_bytes()[:10])
+    # A detector folder without a config.
+    (root / "no_config_detector").mkdir()
+    return {"{tmp}": root, **{"{" + p.name + "}": p for p in root.iterdir()}}
+
+
+# (argv with placeholders, text the one stderr line must contain). `{new}` is a path that does not
+# exist before the command and must not exist after it.
+CASES = [
+    # scripted
+    (["scripted", "--handle-height", "2.0", "--no-render", "--out", "{new}"], "handle_height_m must be in [0.7, 1.3]"),
+    (["scripted", "--distance", "5", "--no-render", "--out", "{new}"], "platform_distance_m must be in"),
+    (["scripted", "--no-render", "--out", "{a_file}"], "a_file"),
+    # train: the config file
+    (["train", "--config", "{tmp}/missing.json", "--out", "{new}"], "missing.json: no such file"),
+    (["train", "--config", "{invalid.json}", "--out", "{new}"], "invalid.json: invalid JSON at line 1"),
+    (["train", "--config", "{binary.json}", "--out", "{new}"], "binary.json: not a text file"),
+    (["train", "--config", "{list.json}", "--out", "{new}"], "list.json: expected a JSON object"),
+    (["train", "--config", "{unknown_run_field.json}", "--out", "{new}"], "unknown RunConfig field(s) ['bogus_field']"),
+    (["train", "--config", "{unknown_ppo_field.json}", "--out", "{new}"], "unknown PPOConfig field(s) ['gama']"),
+    (["train", "--config", "{run_not_object.json}", "--out", "{new}"], "'run' must be an object of fields"),
+    # train: fields and options
+    (["train", *SMALL_TRAIN, "--gamma", "2", "--out", "{new}"], "PPOConfig.gamma must be in [0, 1]"),
+    (["train", *SMALL_TRAIN, "--devices", "99", "--out", "{new}"], "devices must be 'all' or a number in [1,"),
+    (["train", *SMALL_TRAIN, "--devices", "two", "--out", "{new}"], "devices must be 'all' or a number in [1,"),
+    (["train", *SMALL_TRAIN, "--seeds", "0", "--out", "{new}"], "RunConfig.seeds must be an integer in [1, 4096]"),
+    (["train", *SMALL_TRAIN, "--num-minibatches", "3", "--out", "{new}"], "PPOConfig.num_minibatches (3) must divide"),
+    (["train", *SMALL_TRAIN, "--env", "NoSuchTask", "--out", "{new}"], "PPOConfig.env_name must be one of"),
+    (["train", *SMALL_TRAIN, "--env-set", "no_such_field=1", "--out", "{new}"], "no_such_field"),
+    (["train", *SMALL_TRAIN, "--env-set", "episode_length", "--out", "{new}"], "--env-set expects name=value"),
+    (["train", *SMALL_TRAIN, "--algo", "sac", "--out", "{new}"], "--algo must be 'ppo'"),
+    (["train", *SMALL_TRAIN], "--out is required"),
+    (["train", *SMALL_TRAIN, "--out", "{a_file}"], "exists and is not a directory"),
+    (["train", "--resume", "{tmp}/nowhere"], "not a run directory (no config.json)"),
+    (["train", "--resume", "{corrupt_config}"], "corrupt_config/config.json: invalid JSON"),
+    (["train", "--resume", "{sectionless}"], "sectionless/config.json: no 'ppo' section"),
+    (["train", "--resume", "{corrupt_config}", "--out", "{new}"], "--resume continues a run with its own config.json"),
+    # eval
+    (["eval", "{tmp}/nowhere"], "not a run directory (no config.json)"),
+    (["eval", "{corrupt_config}"], "corrupt_config/config.json: invalid JSON"),
+    (["eval", "{empty_dir}"], "not a run directory"),
+    (["eval", "{truncated_checkpoint}", "--episodes", "2", "--out", "{new}"], "no usable checkpoint"),
+    (["eval", str(KEPT_REACH), "--env-set", "no_such_field=1", "--out", "{new}"], "no_such_field"),
+    # detect
+    (["detect", "predict", "{tmp}/no_detector", str(KEPT_DETECTOR / "samples" / "seed1_0000_lever.png")],
+     "no_detector: no such detector run directory"),
+    (["detect", "predict", "{no_config_detector}", "{tmp}/x.png"], "no_config_detector/config.json: no such file"),
+    (["detect", "predict", str(KEPT_DETECTOR), "{tmp}/missing.png"], "missing.png: no such image file"),
+    (["detect", "predict", str(KEPT_DETECTOR), "{a_file}"], "a_file: not a readable image"),
+    (["detect", "predict", str(KEPT_DETECTOR), "{a_file}", "--score-threshold", "2"], "score_threshold must be in [0, 1]"),
+    (["detect", "eval", "{tmp}/no_detector", "--data", "{empty_dir}"], "empty_dir"),
+    (["detect", "eval", str(KEPT_DETECTOR), "--data", "{tmp}/no_data"], "no_data"),
+    (["detect", "train", "--data", "{empty_dir}", "--out", "{new}"], "not a dataset"),
+    (["detect", "dataset", "--out", "{new}", "--distance-cm", "1,50"], "DatasetConfig.distance_cm[0] must be in [5, 300]"),
+    (["detect", "protocol", "--resolution", "12", "--out", "{new}"], "12"),
+    (["detect", "protocol", "--detector", "{tmp}/no_detector", "--out", "{new}"], "no_detector"),
+]
+
+
+def _fill(argv, files, new):
+    out = []
+    for a in argv:
+        if a == "{new}":
+            out.append(str(new))
+            continue
+        for key, path in files.items():
+            a = a.replace(key, str(path))
+        out.append(a)
+    return out
+
+
+def test_there_are_cases_for_every_subcommand():
+    commands = {tuple(a for a in argv[:2] if not a.startswith("-") and "{" not in a) for argv, _ in CASES}
+    firsts = {c[0] for c in commands}
+    assert firsts == {"scripted", "train", "eval", "detect"}
+    assert {c[1] for c in commands if c[0] == "detect"} == {"predict", "eval", "train", "dataset", "protocol"}
+    assert len(CASES) >= 30
+
+
+@pytest.mark.parametrize("argv, message", CASES, ids=[f"{i:02d}-{' '.join(a[:2])}" for i, (a, _) in enumerate(CASES)])
+def test_bad_input_is_one_clear_line(argv, message, files, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # anything written to a default place would land here
+    new = tmp_path / "created_by_a_rejected_command"
+    rc = cli.main(_fill(argv, files, new))
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert rc == 2, err
+    assert "Traceback" not in err, err
+    assert len(lines) == 1 and lines[0].startswith("door-rl: error:"), err
+    assert message in lines[0], err
+    assert not new.exists(), f"{new} was created by a rejected command"
+    assert not (tmp_path / "runs").exists()
+
+
+def test_options_argparse_rejects_exit_2_naming_the_option(capsys):
+    for argv, option in ((["scripted", "--episodes", "0"], "--episodes"),
+                         (["scripted", "--hinge-side", "middle"], "--hinge-side"),
+                         (["train", "--tensorboard", "maybe"], "--tensorboard"),
+                         (["eval", "x", "--episodes", "0"], "--episodes"),
+                         (["detect", "protocol", "--per-distance", "0"], "--per-distance")):
+        with pytest.raises(SystemExit) as exit_info:
+            cli.main(argv)
+        assert exit_info.value.code == 2
+        err = capsys.readouterr().err
+        assert option in err.splitlines()[-1] and "Traceback" not in err, err
+
+
+def test_a_checkpoint_orbax_cannot_read_is_named_without_stray_tracebacks(tmp_path):
+    # Damage the manifest does not see (the manifest rewritten to match): orbax itself fails. It
+    # used to leave tensorstore reads in flight that printed "Event loop is closed" tracebacks.
+    run = tmp_path / "run"
+    shutil.copytree(KEPT_REACH, run)
+    step = next((run / "checkpoints").glob("step_*"))
+    for p in (step / "state").rglob("*"):
+        if p.is_file() and p.name not in ("_CHECKPOINT_METADATA", "commit_success.txt"):
+            p.write_bytes(b"garbage" * 3)
+    (step / "MANIFEST.json").write_text(json.dumps({"files": checkpoint._manifest(step)}))
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.run([sys.executable, "-m", "door_rl.cli", "eval", str(run), "--episodes", "2",
+                           "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr and "Event loop is closed" not in proc.stderr, proc.stderr[-3000:]
+    lines = [line for line in proc.stderr.splitlines() if line.startswith("door-rl:")]
+    assert lines == [lines[-1]] and "could not be read by orbax" in lines[-1] and "tensorstore_spec" not in lines[-1]
+    assert not (tmp_path / "out").exists()
+    assert "error" not in proc.stdout
