@@ -220,8 +220,7 @@ def _multi_start_ik(p0, r0, q_start, ik: IKConfig):
     )
     wrist_spin = results.q[:, 3] ** 2 + results.q[:, 5] ** 2
     cost = jnp.where(results.success, 0.0, 1e3) + results.position_error_m + 0.1 * wrist_spin
-    best = jnp.argmin(cost)
-    return jax.tree_util.tree_map(lambda x: x[best], results)
+    return kinematics.select_best_ik(results, cost)  # NaN-safe, unlike a bare argmin
 
 
 class ArmCommand(NamedTuple):

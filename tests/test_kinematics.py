@@ -14,10 +14,12 @@ from door_rl.kinematics import (
     DHTable,
     DHTableError,
     IKConfig,
+    IKResult,
     batched_forward_kinematics,
     batched_solve_ik,
     forward_kinematics,
     geometric_jacobian,
+    select_best_ik,
     solve_ik_restarts,
 )
 
@@ -184,3 +186,104 @@ def test_dh_rows_of_wrong_shape_and_bad_limits():
         DHTable.from_rows(np.zeros((6, 4)), limits)
     with pytest.raises(DHTableError, match="finite"):
         DHTable.from_rows(np.full((6, 4), math.nan), np.tile([-1.0, 1.0], (6, 1)))
+
+
+# The pose of the "IK returns NaN for a reachable pose" report: the weighted Jacobian's smallest
+# singular value there is ~9e-5, and several restarts converged to 1e-7 m and then turned NaN.
+NAN_REPORT_Q = np.array([-1.0098, 1.0423, -0.7403, 0.1421, -0.0616, -0.3162])
+
+
+def assert_finite_within_limits(q):
+    q = np.asarray(q)
+    assert np.all(np.isfinite(q)), f"{np.sum(~np.all(np.isfinite(q), axis=-1))} non-finite IK results"
+    assert np.all(q >= np.asarray(ARM_DH.q_min_rad) - 1e-6)
+    assert np.all(q <= np.asarray(ARM_DH.q_max_rad) + 1e-6)
+
+
+def test_ik_solves_the_near_singular_pose_that_returned_nan(ik_solver):
+    # Batch of 64 (the shape `test_ik_flags_unreachable_targets` compiled): the same target
+    # under 64 restart keys, so the result does not hinge on one lucky draw of starts.
+    n = 64
+    p, R = forward_kinematics(jnp.asarray(NAN_REPORT_Q, jnp.float32))
+    res = ik_solver(
+        jnp.broadcast_to(p, (n, 3)), jnp.broadcast_to(R, (n, 3, 3)), jnp.zeros((n, 6)),
+        jax.random.split(jax.random.PRNGKey(0), n),
+    )
+    assert_finite_within_limits(res.q)
+    assert np.all(np.asarray(res.success))
+    assert np.max(np.asarray(res.position_error_m)) < IKConfig().position_tol_m
+    p_back, _ = batched_forward_kinematics(res.q)
+    assert np.max(np.linalg.norm(np.asarray(p_back) - np.asarray(p), axis=-1)) < IKConfig().position_tol_m
+
+
+def near_singular_configs(rng, n):
+    """FK-able configurations at the arm's singularities: wrist nearly straight (q5 ~ 0, wrist
+    roll and rotate aligned), elbow at its limit next to the stretched arm, and both."""
+    q = random_configs(rng, n, margin=0.05)
+    wrist = rng.choice([0.0, 1e-4, -1e-4, 1e-3, -1e-3, -0.0616], size=n)
+    elbow = ARM_DH.q_max_rad[2] - rng.uniform(0.0, 0.02, size=n)
+    third = n // 3
+    q[:third, 4] = wrist[:third]
+    q[third : 2 * third, 2] = elbow[third : 2 * third]
+    q[2 * third :, 4], q[2 * third :, 2] = wrist[2 * third :], elbow[2 * third :]
+    return q
+
+
+def test_ik_stays_finite_within_limits_at_singularities(ik_solver):
+    rng = np.random.default_rng(5)
+    n = 64  # the shape compiled by the unreachable-targets test
+    q_true = near_singular_configs(rng, n - 16)
+    p, R = batched_forward_kinematics(jnp.asarray(q_true, jnp.float32))
+    # And 16 targets just inside and outside the stretched arm's reach, where the solver ends
+    # at the elbow singularity (or as close to it as the elbow limit allows).
+    directions = rng.normal(size=(16, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    reach = ARM_DH.a_m[1] + ARM_DH.d_m[3] + ARM_DH.d_m[5]
+    edge = np.array([0.0, 0.0, ARM_DH.d_m[0]]) + directions * reach * rng.uniform(0.99, 1.02, size=(16, 1))
+    p = jnp.concatenate([p, jnp.asarray(edge, jnp.float32)])
+    R = jnp.concatenate([R, jnp.broadcast_to(jnp.eye(3), (16, 3, 3))])
+    res = ik_solver(p, R, jnp.zeros((n, 6)), jax.random.split(jax.random.PRNGKey(2), n))
+    assert_finite_within_limits(res.q)
+    assert np.all(np.isfinite(np.asarray(res.position_error_m)))
+    assert np.mean(np.asarray(res.success)[: n - 16]) >= 0.95
+    # Plain DLS started on the solution itself: the error is ~0 at once, so the damping is at its
+    # floor for all 60 steps (the old 1e-5 floor broke down here).
+    solve = jax.jit(lambda p, r, q: batched_solve_ik(p, r, q, ARM_DH, IKConfig()))
+    local = solve(p[: n - 16], R[: n - 16], jnp.asarray(q_true, jnp.float32))
+    assert_finite_within_limits(local.q)
+    assert np.all(np.asarray(local.success))
+
+
+def test_ik_results_are_finite_within_limits_for_random_reachable_poses(ik_solver):
+    rng = np.random.default_rng(6)
+    n = 256  # the shape compiled by `test_ik_reaches_random_reachable_poses_below_1mm`
+    # No margin: joints right at their limits, and whatever singular poses the draw brings.
+    q_true = random_configs(rng, n)
+    p, R = batched_forward_kinematics(jnp.asarray(q_true, jnp.float32))
+    res = ik_solver(p, R, jnp.zeros((n, 6)), jax.random.split(jax.random.PRNGKey(3), n))
+    assert_finite_within_limits(res.q)
+    assert np.mean(np.asarray(res.success)) >= 0.99
+
+
+def test_select_best_ik_never_prefers_a_non_finite_result():
+    nan = math.nan
+    q = np.zeros((4, 6), np.float32)
+    q[0] = nan
+    results = IKResult(
+        q=jnp.asarray(q) + jnp.arange(4.0)[:, None],  # row i is all i (row 0 all NaN)
+        success=jnp.asarray([False, False, True, False]),
+        position_error_m=jnp.asarray([nan, 1e-3, 5e-5, 2e-3]),
+        rotation_error_rad=jnp.asarray([nan, 0.0, 0.0, 0.0]),
+    )
+    # A NaN cost counts as +inf (a bare argmin would pick it).
+    best = select_best_ik(results, results.position_error_m)
+    assert float(best.q[0]) == 2.0 and bool(best.success)
+    # So does a low cost of a result whose q or errors are NaN.
+    best = select_best_ik(results, jnp.asarray([-1.0, 3.0, 1.0, 2.0]))
+    assert float(best.q[0]) == 2.0
+    best = select_best_ik(results, jnp.asarray([nan, 3.0, jnp.inf, 2.0]))
+    assert float(best.q[0]) == 3.0
+    # Under jit and over a batch of candidate sets too.
+    batch = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), results)
+    best = jax.jit(jax.vmap(select_best_ik))(batch, batch.position_error_m)
+    np.testing.assert_array_equal(np.asarray(best.q[:, 0]), [2.0, 2.0])

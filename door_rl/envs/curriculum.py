@@ -26,7 +26,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 
 from door_rl import expert, kinematics
@@ -103,7 +102,7 @@ def _place_arm(p0, r0, q_init):
     # their ranges (room to turn the handle either way).
     wrist_spin = results.q[:, 3] ** 2 + results.q[:, 5] ** 2
     cost = jnp.where(results.success, 0.0, 1e3) + results.position_error_m + 0.1 * wrist_spin
-    return jax.tree_util.tree_map(lambda x: x[jnp.argmin(cost)], results)
+    return kinematics.select_best_ik(results, cost)  # NaN-safe, unlike a bare argmin
 
 
 def expert_start(env, data, q_arm, t, schedule: expert.ExpertConfig = SCHEDULE) -> ExpertStart:
