@@ -26,7 +26,7 @@ import time
 import jax
 import jax.numpy as jnp
 
-from door_rl import compat
+from door_rl import compat, training
 from door_rl.algos import networks, normalizer, ppo, rollout
 from door_rl.algos.config import PPOConfig
 
@@ -42,10 +42,10 @@ def _timed(fn, *args):
 
 
 def measure_ours(config: PPOConfig, iterations: int) -> dict:
-    learner = ppo.make_learner(config)
+    learner = training.make_learner(config)
     ts = jax.jit(learner.init)(jax.random.PRNGKey(0))
     t0 = time.perf_counter()
-    run = jax.jit(lambda s: learner.run(s, iterations)).lower(ts).compile()
+    run = jax.jit(lambda s: learner.iterate(s, iterations)).lower(ts).compile()
     compile_s = time.perf_counter() - t0
     (ts, _), first_s = _timed(run, ts)
     (ts, _), run_s = _timed(run, ts)
@@ -55,12 +55,12 @@ def measure_ours(config: PPOConfig, iterations: int) -> dict:
 
 
 def measure_sharded(config: PPOConfig, iterations: int, num_devices: int) -> dict:
-    """Our training through the data-parallel path (`door_rl.parallel`, as `door-rl train` runs it)."""
-    from door_rl import parallel
+    """Our training through the data-parallel path (`door_rl.training.parallel`, as `door-rl train` runs it)."""
+    from door_rl.training import parallel
 
     devices = parallel.select_devices(num_devices)
     mesh = parallel.make_mesh(devices)
-    learner = ppo.make_learner(config, axis_name=parallel.AXIS, num_shards=len(devices))
+    learner = training.make_learner(config, axis_name=parallel.AXIS, num_shards=len(devices))
     ts = jax.jit(jax.vmap(learner.init))(jax.random.PRNGKey(0)[None])
     ts = parallel.shard_state(ts, mesh)
     t0 = time.perf_counter()
@@ -75,7 +75,7 @@ def measure_sharded(config: PPOConfig, iterations: int, num_devices: int) -> dic
 def measure_rollout_only(config: PPOConfig, learner, ts, iterations: int) -> dict:
     from door_rl.envs.wrappers import make_batched
 
-    _, step, _ = make_batched(learner.env, config.num_envs)
+    _, step, _ = make_batched(learner.vec_env.env, config.num_envs)
 
     def collect_many(params, stats, env_state, key):
         def act(k, obs):
@@ -103,7 +103,7 @@ def measure_brax(config: PPOConfig, iterations: int) -> dict:
     from brax.training.agents.ppo import networks as brax_networks
     from brax.training.agents.ppo import train as brax_ppo
 
-    env = ppo.make_env(config)
+    env = training.make_env(config)
     activation = {"tanh": jax.nn.tanh, "relu": jax.nn.relu, "silu": jax.nn.silu, "elu": jax.nn.elu}[config.activation]
     factory = functools.partial(brax_networks.make_ppo_networks, policy_hidden_layer_sizes=config.policy_hidden,
                                 value_hidden_layer_sizes=config.value_hidden, activation=activation)

@@ -8,8 +8,11 @@ Subcommands:
   eval       evaluate a run's deterministic policy on fresh randomized episodes.
   detect     the handle detector: render a synthetic dataset, train, evaluate.
 
-The simulator (mujoco, MJX, brax) is imported inside the subcommands, so `door-rl --help` is
-quick and the OpenGL backend is chosen before MuJoCo loads.
+jax and the simulator (mujoco, MJX, brax) are imported inside the subcommands, so
+`door-rl --help` and `door-rl CMD --help` load neither (tests/test_cli.py holds it), and the
+OpenGL backend is chosen before MuJoCo loads.
+
+Layer: cli (the top: wires every layer together, each imported inside its subcommand).
 """
 
 from __future__ import annotations
@@ -49,9 +52,9 @@ def cmd_scripted(args: argparse.Namespace) -> int:
     _choose_gl_backend()
     import numpy as np
 
-    from door_rl.door import DoorParams
-    from door_rl.expert import ExpertConfig, run_scripted_opening
-    from door_rl.sim import DoorScene, EpisodeRanges, Placement
+    from door_rl.robot.door import DoorParams
+    from door_rl.expert import ExpertConfig
+    from door_rl.sim import DoorScene, EpisodeRanges, Placement, run_scripted_opening
 
     # The fixed values are checked (by their own constructors) before anything is created.
     if args.handle_height is not None:
@@ -225,8 +228,10 @@ def _config_file(path) -> tuple[dict, dict]:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from door_rl import parallel, train
-    from door_rl.algos.config import PPOConfig, RunConfig
+    from door_rl import training as train
+    from door_rl.algos.config import PPOConfig
+    from door_rl.training import env_spec, parallel
+    from door_rl.training.config import RunConfig
 
     # Everything is checked before anything is created: a rejected command leaves no folder behind.
     if args.algo != "ppo":
@@ -250,6 +255,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     fields["env_overrides"] = env_overrides
     try:
         config = PPOConfig.from_dict(fields)
+        env_spec.check_config(config)
         run_config = RunConfig.from_dict({**run_base, **_picked(args, RunConfig)})
     except (TypeError, ValueError) as err:
         raise ValueError(f"{err}{where}") from None
@@ -266,7 +272,7 @@ def _results_dir(run_dir, out) -> Path:
     except for a kept model (its newest checkpoint is policy- or parameters-only, as `keep_policy`
     and the detector's `keep` write them), whose folder stays as it is in the repository: its
     results go to runs/eval/<name>/ instead."""
-    from door_rl import checkpoint
+    from door_rl.training import checkpoint
 
     if out:
         return Path(out)
@@ -277,7 +283,7 @@ def _results_dir(run_dir, out) -> Path:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from door_rl import train
+    from door_rl import training as train
 
     overrides = _parse_env_set(args.env_set)
     train.load_configs(args.run)  # a missing or damaged config.json is named before anything runs
@@ -295,14 +301,15 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 def cmd_detect(args: argparse.Namespace) -> int:
     from door_rl.perception import dataset, train_detector
+    from door_rl.perception.config import DatasetConfig, DetectorTrainConfig
 
     if args.detect_command == "dataset":
-        renderer = dataset.Renderer(dataset.DatasetConfig(**_picked(args, dataset.DatasetConfig)))
+        renderer = dataset.Renderer(DatasetConfig(**_picked(args, DatasetConfig)))
         out = dataset.write(args.out, renderer, seed=args.seed, count=args.images)
         print(f"wrote {args.images} images ({renderer.config.width}x{renderer.config.height}) to {out}")
         return 0
     if args.detect_command == "train":
-        config = train_detector.DetectorTrainConfig(**_picked(args, train_detector.DetectorTrainConfig))
+        config = DetectorTrainConfig(**_picked(args, DetectorTrainConfig))
         summary = train_detector.train(args.data, args.out, config)
         print(f"done: {summary['steps']} steps in {summary['wall_s']:.0f} s ({summary['compile_s']:.0f} s compiling); "
               f"run in {args.out}")
@@ -360,7 +367,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-render", dest="render", action="store_false", help="skip the GIF")
     p.set_defaults(func=cmd_scripted)
 
-    from door_rl.algos.config import PPOConfig, RunConfig  # no simulator imports: --help stays quick
+    # Config modules that import no jax: --help stays quick.
+    from door_rl.algos.config import PPOConfig
+    from door_rl.training.config import RunConfig
 
     p = sub.add_parser("train", help="train a policy with PPO (several seeds in one compile)")
     p.add_argument("--algo", default="ppo", help="learner (ppo)")
@@ -393,8 +402,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("detect", help="the handle detector: dataset | train | eval | predict | protocol")
     dsub = p.add_subparsers(dest="detect_command", required=True)
-    from door_rl.perception.dataset import DatasetConfig
-    from door_rl.perception.train_detector import DetectorTrainConfig
+    from door_rl.perception.config import DatasetConfig, DetectorTrainConfig
 
     q = dsub.add_parser("dataset", help="render a synthetic handle dataset")
     q.add_argument("--out", required=True, help="dataset directory to write")
@@ -430,7 +438,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _checkpoint_error():
-    from door_rl.checkpoint import CheckpointError
+    from door_rl.training.checkpoint import CheckpointError
 
     return CheckpointError
 

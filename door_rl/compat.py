@@ -19,6 +19,8 @@ When it can be removed: once the brax version in constraints.txt no longer calls
 prints nothing), or jax's lower bound in pyproject.toml is below 0.10 again. Then delete this
 module and its calls (tests/test_adapters.py, benchmarks/train_throughput.py) and
 tests/test_compat.py.
+
+Layer: compat (imports nothing of door_rl).
 """
 
 from __future__ import annotations

@@ -1,4 +1,7 @@
-"""Input checks that fail early with a message naming the field and the allowed range."""
+"""Input checks that fail early with a message naming the field and the allowed range.
+
+Layer: validation (the bottom: imports nothing of door_rl, and no jax).
+"""
 
 from __future__ import annotations
 

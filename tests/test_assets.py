@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from door_rl import assets
+from door_rl.robot import assets
 from door_rl.sim import DoorScene
 
 

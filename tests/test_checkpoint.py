@@ -13,7 +13,7 @@ import jax
 import numpy as np
 import pytest
 
-from door_rl import checkpoint
+from door_rl.training import checkpoint
 
 TREE = {"params": {"w": np.arange(6, dtype=np.float32).reshape(2, 3), "b": np.ones(3, np.float32)},
         "step": np.array(7, np.int32), "key": np.array([1, 2], np.uint32), "empty": np.zeros((4, 0), np.float32)}
@@ -43,7 +43,7 @@ def test_relative_paths_work(tmp_path, monkeypatch):
 def test_a_killed_save_leaves_the_previous_checkpoint_restorable(tmp_path):
     script = textwrap.dedent(f"""
         import os, signal, numpy as np
-        from door_rl import checkpoint
+        from door_rl.training import checkpoint
         tree = {{"w": np.arange(4, dtype=np.float32)}}
         checkpoint.save({str(tmp_path)!r}, 1, tree)
         # The second save is killed once its files are written, before it is committed.
@@ -175,12 +175,12 @@ def test_resume_in_a_new_process_equals_the_uninterrupted_run(uninterrupted, tmp
 
 KILLED_AT_FIRST_SAVE = textwrap.dedent("""
     import os, signal, sys
-    from door_rl import cli, train
+    from door_rl import cli, training
 
     def killed(self, *args, **kwargs):  # the process dies before its first checkpoint commits
         os.kill(os.getpid(), signal.SIGKILL)
 
-    train.Trainer.save = killed
+    training.Trainer.save = killed
     cli.main(["train", *sys.argv[2:], "--out", sys.argv[1]])
 """)
 
@@ -207,19 +207,19 @@ def test_eval_command(uninterrupted):
 
 
 def test_keep_policy_copies_the_policy_and_records_what_changed_after_training(uninterrupted, tmp_path, monkeypatch):
-    from door_rl import train
+    from door_rl import training
 
     out, _ = uninterrupted
     with pytest.raises(ValueError, match="no_such_field"):
-        train.keep_policy(out, tmp_path / "bad", deploy_env_overrides={"no_such_field": 1})
+        training.keep_policy(out, tmp_path / "bad", deploy_env_overrides={"no_such_field": 1})
     assert not (tmp_path / "bad").exists()
-    kept = train.keep_policy(out, tmp_path / "kept", deploy_env_overrides={"episode_length": 30})
+    kept = training.keep_policy(out, tmp_path / "kept", deploy_env_overrides={"episode_length": 30})
     record = json.loads((kept / "config.json").read_text())
     assert record["changed_after_training"] == {"env_overrides": {"episode_length": 30}}
     assert record["env"]["config"]["episode_length"] == 30
-    config, _ = train.load_configs(kept)
+    config, _ = training.load_configs(kept)
     assert dict(config.env_overrides)["episode_length"] == 30
-    original, copy = train.load_policy(out), train.load_policy(kept)
+    original, copy = training.load_policy(out), training.load_policy(kept)
     for a, b in zip(jax.tree_util.tree_leaves(original[2:4]), jax.tree_util.tree_leaves(copy[2:4])):
         np.testing.assert_array_equal(a, b)
     assert copy[4]["policy_only"]

@@ -23,15 +23,37 @@ def test_scripted_command_rejects_bad_input(tmp_path, capsys):
     assert "handle_height_m must be in [0.7, 1.3]" in capsys.readouterr().err
 
 
-def test_building_the_command_line_loads_no_simulator():
-    # MuJoCo picks its OpenGL backend on import; `door-rl scripted` chooses it first.
+HELP_WITHOUT_JAX = """
+import sys
+
+class Refuse:  # jax, the learners' libraries and the simulator cannot be imported at all
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("jax", "jaxlib", "flax", "optax", "orbax", "mujoco", "brax", "warp", "mujoco_warp"):
+            raise ImportError("refused in this test: " + name)
+
+sys.meta_path.insert(0, Refuse())
+from door_rl import cli
+
+for argv in ([], ["scripted"], ["train"], ["eval"], ["detect"], ["detect", "dataset"], ["detect", "train"],
+             ["detect", "eval"], ["detect", "predict"], ["detect", "protocol"]):
+    try:
+        cli.main(argv + ["--help"])
+    except SystemExit as exit_:
+        assert exit_.code == 0, (argv, exit_.code)
+print("ok", sorted(m for m in sys.modules if m.split(".")[0] in ("jax", "flax", "optax", "mujoco", "brax")))
+"""
+
+
+def test_help_of_every_command_imports_no_jax_and_no_simulator():
+    # `door-rl --help` and `door-rl CMD --help` build every option from the config dataclasses,
+    # which import no jax; MuJoCo also picks its OpenGL backend on import (`scripted` chooses it).
     import subprocess
     import sys
 
-    code = "import sys; from door_rl import cli; cli.build_parser(); print('mujoco' in sys.modules, 'brax' in sys.modules)"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.split() == ["False", "False"]
+    out = subprocess.run([sys.executable, "-c", HELP_WITHOUT_JAX], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().splitlines()[-1] == "ok []"
+    assert "--learning-rate" in out.stdout and "--eval-episodes" in out.stdout and "--distance-cm" in out.stdout
 
 
 def test_detect_commands_reject_bad_input(tmp_path, capsys):

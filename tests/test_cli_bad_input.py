@@ -17,7 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from door_rl import checkpoint, cli
+from door_rl import cli
+from door_rl.training import checkpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 KEPT_REACH = ROOT / "trained" / "door_reach_ppo"

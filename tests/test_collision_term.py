@@ -12,8 +12,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from door_rl import envs, kinematics
-from door_rl.door import DoorParams
+from door_rl import envs
+from door_rl.robot import kinematics
+from door_rl.robot.door import DoorParams
 from door_rl.sim import Q_HOME, Placement
 
 LINK_RADIUS_M = 0.05  # docs/rewards.md: "each with a 5 cm link radius"

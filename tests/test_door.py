@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from door_rl.door import DoorParams, LatchParams, latch_torque
+from door_rl.robot.door import DoorParams, LatchParams, latch_torque
 from door_rl.sim import Placement
 
 # Stand the robot back so the swinging panel cannot reach it in these tests.

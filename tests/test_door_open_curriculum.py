@@ -14,11 +14,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from door_rl import envs, expert
+from door_rl import envs, expert, training
 from door_rl.envs import curriculum as start_states
 from door_rl.envs.config import EXPERT_PLAN_DURATION_S, EnvConfig
 from door_rl.envs.wrappers import make_batched
-from door_rl.evaluate import make_evaluator
+from door_rl.training.evaluate import make_evaluator
 
 NUM_WORLDS = 4
 # One plan time per world: fingers closed at the handle, half way through the turn, turned, door open ~40 deg.

@@ -6,8 +6,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from door_rl.door import DoorParams
-from door_rl.expert import ExpertConfig, expert_targets, make_plan, run_scripted_opening, scene_state
+from door_rl.robot.door import DoorParams
+from door_rl.expert import ExpertConfig, expert_targets, make_plan
+from door_rl.sim import run_scripted_opening, scene_state
 from door_rl.sim import EpisodeRanges, Placement
 
 

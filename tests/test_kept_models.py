@@ -18,8 +18,8 @@ class _Built(Exception):
 def test_episode_stats_rolls_a_kept_policy_out_in_its_own_frame(monkeypatch):
     # trained/door_open_ppo runs in the mirror frame its config names; the tool used to build the
     # env from its command-line flags only, i.e. in the world frame.
-    from door_rl import envs, train
-    from door_rl.envs import episode_stats
+    from door_rl import envs, training
+    from door_rl.training import episode_stats
 
     built = {}
 
@@ -30,7 +30,7 @@ def test_episode_stats_rolls_a_kept_policy_out_in_its_own_frame(monkeypatch):
     monkeypatch.setattr(envs, "make", make)
     with pytest.raises(_Built):
         episode_stats.main([str(KEPT_OPEN), "--worlds", "2", "--no-expert"])
-    name, fields = train.run_env_fields(KEPT_OPEN)
+    name, fields = training.run_env_fields(KEPT_OPEN)
     assert fields["observe_as_right_hinged"] is True
     assert built["name"] == name == "DoorOpen" and built["observe_as_right_hinged"] is True
     assert {k: built[k] for k in fields} == fields

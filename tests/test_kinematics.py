@@ -8,8 +8,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from door_rl import arm_mjcf, assets
-from door_rl.kinematics import (
+from door_rl.robot import arm_mjcf, assets
+from door_rl.robot.kinematics import (
     ARM_DH,
     DHTable,
     DHTableError,
@@ -68,7 +68,7 @@ def test_fk_is_eq2_origin_of_frame6():
 
 def test_arm_xml_is_generated_from_the_dh_table():
     on_disk = assets.xml_path(assets.ARM_XML).read_text()
-    assert on_disk == arm_mjcf.arm_mjcf(), "xml/arm.xml is stale: run `python -m door_rl.arm_mjcf`"
+    assert on_disk == arm_mjcf.arm_mjcf(), "xml/arm.xml is stale: run `python -m door_rl.robot.arm_mjcf`"
 
 
 def test_mujoco_joint_ranges_follow_the_table(scene):

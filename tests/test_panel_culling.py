@@ -14,9 +14,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from door_rl import envs, kinematics
-from door_rl.arm_mjcf import PALM_CENTER_Z_M, PALM_HALF_SIZE_M
-from door_rl.door import NOMINAL_WIDTH_M, DoorParams
+from door_rl import envs
+from door_rl.robot import kinematics
+from door_rl.robot.arm_mjcf import PALM_CENTER_Z_M, PALM_HALF_SIZE_M
+from door_rl.robot.door import NOMINAL_WIDTH_M, DoorParams
 from door_rl.envs.config import RANDOMIZATION_LIMITS, Randomization
 from door_rl.sim import Q_HOME, Placement
 

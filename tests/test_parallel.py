@@ -12,22 +12,24 @@ SCRIPT = textwrap.dedent("""
     import json, sys, math
     import jax, numpy as np
     assert len(jax.devices()) == 4, jax.devices()
-    from door_rl import train, checkpoint
-    from door_rl.algos.config import PPOConfig, RunConfig
-    from door_rl.run_log import read_csv
+    from door_rl import training
+    from door_rl.training import checkpoint
+    from door_rl.algos.config import PPOConfig
+    from door_rl.training.config import RunConfig
+    from door_rl.training.run_log import read_csv
 
     out = sys.argv[1]
     config = PPOConfig(env_name="PointReach", num_envs=32, unroll_length=8, num_minibatches=4, update_epochs=2,
                        total_env_steps=32 * 8 * 6, learning_rate=1e-3, policy_hidden=(32, 32), value_hidden=(32, 32))
     run = RunConfig(seeds=2, chunk_iterations=2, checkpoint_every=1, eval_episodes=16, tensorboard=False)
     quiet = lambda msg: None
-    four = train.Trainer(config, run, devices=4)
+    four = training.Trainer(config, run, devices=4)
     assert len(four.devices) == 4
-    train.run(config, run, out + "/four", log=quiet, trainer=four, stop_after_chunks=2)
-    one = train.Trainer(config, run, devices=1)
-    train.run(config, run, out + "/one", log=quiet, trainer=one)
+    training.run(config, run, out + "/four", log=quiet, trainer=four, stop_after_chunks=2)
+    one = training.Trainer(config, run, devices=1)
+    training.run(config, run, out + "/one", log=quiet, trainer=one)
     # The 4-device run's checkpoint continues on one device (the same compiled functions).
-    train.run(config, run, out + "/four", resume=True, log=quiet, trainer=one)
+    training.run(config, run, out + "/four", resume=True, log=quiet, trainer=one)
     rows = {name: [r for r in read_csv(out + "/" + name + "/metrics.csv")] for name in ("four", "one")}
     keys = sorted(k for k in rows["one"][0] if k not in ("wall_s", "perf/sps"))
     diffs = []
@@ -61,12 +63,13 @@ def test_batch_shared_warp_buffers_are_replicated_and_worlds_split():
     import jax
     from jax.sharding import PartitionSpec as P
 
-    from door_rl import parallel
+    from door_rl import training
+    from door_rl.training import parallel
     from door_rl.algos import ppo
     from door_rl.algos.config import PPOConfig
 
     config = PPOConfig(env_name="DoorReach", num_envs=8, unroll_length=4, num_minibatches=2, total_env_steps=64)
-    learner = ppo.make_learner(config)
+    learner = training.make_learner(config)
     ts = jax.eval_shape(jax.vmap(learner.init), jax.random.PRNGKey(0)[None])
     specs = parallel.state_specs(ts)
     leaves = jax.tree_util.tree_leaves_with_path(ts.env_state)
@@ -87,8 +90,9 @@ CLI_SCRIPT = textwrap.dedent("""
     import json, sys
     import jax
     assert len(jax.devices()) == 4, jax.devices()
-    from door_rl import checkpoint, cli
-    from door_rl.run_log import read_csv
+    from door_rl import cli
+    from door_rl.training import checkpoint
+    from door_rl.training.run_log import read_csv
 
     out = sys.argv[1]
     # DoorReach's MuJoCo state has zero-size leaves ([seeds, worlds, 0]) that a compiled chunk

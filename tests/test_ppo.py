@@ -9,11 +9,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from door_rl import envs
+from door_rl import envs, training
 from door_rl.algos import gae, networks, normalizer, ppo
-from door_rl.algos.config import PPOConfig, RunConfig
+from door_rl.algos.config import PPOConfig
+from door_rl.training.config import RunConfig
 from door_rl.envs.wrappers import make_batched
-from door_rl.evaluate import make_evaluator, summarize
+from door_rl.training.evaluate import make_evaluator, summarize
 
 TINY = dict(env_name="PointReach", num_envs=64, unroll_length=16, num_minibatches=4, update_epochs=4,
             learning_rate=1e-3, policy_hidden=(64, 64), value_hidden=(64, 64))
@@ -142,20 +143,20 @@ def test_auto_reset_keeps_the_true_final_observation():
 @pytest.fixture(scope="module")
 def tiny_learner():
     config = PPOConfig(**TINY, total_env_steps=64 * 16 * 50)
-    learner = ppo.make_learner(config)
-    run = jax.jit(lambda ts: learner.run(ts, config.num_iterations))
+    learner = training.make_learner(config)
+    run = jax.jit(lambda ts: learner.iterate(ts, config.num_iterations))
     return config, learner, run
 
 
 def test_tiny_ppo_run_learns_to_reach(tiny_learner):
     config, learner, run = tiny_learner
     ts0 = jax.jit(learner.init)(jax.random.PRNGKey(0))
-    evaluate = make_evaluator(learner.env, learner.policy, 256)
+    evaluate = make_evaluator(learner.vec_env.env, learner.policy, 256)
     before = summarize(evaluate(ts0.params, ts0.obs_stats, jax.random.PRNGKey(7)))
     ts, metrics = run(ts0)
     after = summarize(evaluate(ts.params, ts.obs_stats, jax.random.PRNGKey(7)))
     # A random-action policy for comparison, over the same number of steps.
-    reset, step, _ = make_batched(learner.env, 256)
+    reset, step, _ = make_batched(learner.vec_env.env, 256)
 
     def random_rollout(key):
         def body(s, k):
@@ -176,9 +177,9 @@ def test_same_seed_same_metrics():
     config = PPOConfig(**{**TINY, "num_envs": 16}, total_env_steps=16 * 16 * 3)
     key = jax.random.PRNGKey(5)
     # Two independently built and compiled trainings with the same seed.
-    train_a = jax.jit(ppo.make_train(config))
+    train_a = jax.jit(training.make_train(config))
     a = train_a(key)
-    b = jax.jit(ppo.make_train(config))(key)
+    b = jax.jit(training.make_train(config))(key)
     for k in a[1]:
         np.testing.assert_array_equal(np.asarray(a[1][k]), np.asarray(b[1][k]), err_msg=k)
     c = train_a(jax.random.PRNGKey(6))
@@ -190,14 +191,27 @@ def test_same_seed_same_metrics():
     ("gamma", 1.5, r"PPOConfig.gamma must be in \[0, 1\]"),
     ("num_envs", 0, r"PPOConfig.num_envs must be an integer in \[1,"),
     ("lr_schedule", "cosine", "PPOConfig.lr_schedule"),
-    ("env_name", "DoorClose", "PPOConfig.env_name must be one of"),
-    ("env_overrides", {"episode_lenght": 5}, "unknown EnvConfig field"),
-    ("env_overrides", {"episode_length": 0}, "EnvConfig.episode_length"),
     ("activation", "gelu", "PPOConfig.activation"),
 ])
 def test_bad_config_is_a_clear_error(field, value, message):
     with pytest.raises(ValueError, match=message):
         PPOConfig(**{**TINY, "total_env_steps": 10_000, field: value})
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("env_name", "DoorClose", "PPOConfig.env_name must be one of"),
+    ("env_overrides", {"episode_lenght": 5}, "unknown EnvConfig field"),
+    ("env_overrides", {"episode_length": 0}, "EnvConfig.episode_length"),
+])
+def test_bad_env_fields_are_a_clear_error_where_the_env_is_built(field, value, message):
+    # The learner's config does not know the environments; the layer that builds them checks.
+    from door_rl.training import env_spec
+
+    config = PPOConfig(**{**TINY, "total_env_steps": 10_000, field: value})
+    with pytest.raises(ValueError, match=message):
+        env_spec.check_config(config)
+    with pytest.raises(ValueError, match=message):
+        env_spec.make_env(config)
 
 
 def test_bad_run_config_is_a_clear_error():

@@ -7,7 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from door_rl import envs, kinematics
+from door_rl import envs
+from door_rl.robot import kinematics
 from door_rl.envs import observation, symmetry
 from door_rl.envs.config import Randomization
 from door_rl.sim import Q_HOME

@@ -1,19 +1,23 @@
-"""Configuration of learners (`PPOConfig`) and of the runs that drive them (`RunConfig`).
+"""Configuration of the learners (`PPOConfig`).
 
 Frozen dataclasses, validated on construction with messages naming the field and its range;
 one source for the code, the `door-rl train` options (their help is the Attributes below) and
-the `config.json` saved with every run. This module imports no simulator, so the command line
-can build its options quickly.
+the `config.json` saved with every run. The env fields a config names (`env_name`,
+`env_overrides`) are checked by the layer that builds the environment
+(`door_rl.training.env_spec.check_env_fields`), not here.
+
+Layer: algos. Imports nothing but the standard library and door_rl.validation (no jax), so the
+command line builds its options without loading jax.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 
-from door_rl import envs
-from door_rl.algos import networks
 from door_rl.validation import check_int, check_known_fields, check_range
+
+# The hidden layers' activations (door_rl.algos.networks maps each name to its function).
+ACTIVATIONS = ("tanh", "relu", "silu", "elu")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,8 +78,8 @@ class PPOConfig:
     init_log_std: float = -0.5
 
     def __post_init__(self):
-        if self.env_name not in envs.names():
-            raise ValueError(f"PPOConfig.env_name must be one of {envs.names()}, got {self.env_name!r}")
+        if not isinstance(self.env_name, str) or not self.env_name:
+            raise ValueError(f"PPOConfig.env_name must be a registered environment's name, got {self.env_name!r}")
         object.__setattr__(self, "env_overrides", _as_pairs(self.env_overrides))
         object.__setattr__(self, "policy_hidden", tuple(int(w) for w in self.policy_hidden))
         object.__setattr__(self, "value_hidden", tuple(int(w) for w in self.value_hidden))
@@ -101,13 +105,12 @@ class PPOConfig:
         check_range("PPOConfig.entropy_max_log_std", self.entropy_max_log_std, -10.0, 2.0)
         check_range("PPOConfig.reward_scaling", self.reward_scaling, 1e-6, 1e6)
         check_range("PPOConfig.init_log_std", self.init_log_std, -10.0, 2.0)
-        if self.activation not in networks.ACTIVATIONS:
-            raise ValueError(f"PPOConfig.activation must be one of {sorted(networks.ACTIVATIONS)}, got {self.activation!r}")
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"PPOConfig.activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
         for field in ("policy_hidden", "value_hidden"):
             widths = getattr(self, field)
             if not widths or any(w < 1 or w > 65536 for w in widths):
                 raise ValueError(f"PPOConfig.{field} must be 1 to n widths in [1, 65536], got {widths}")
-        envs.default_config(self.env_name, **dict(self.env_overrides))  # names and ranges of the env fields
 
     @property
     def batch_size(self) -> int:
@@ -138,47 +141,3 @@ def _as_pairs(overrides) -> tuple:
         name, value = item
         pairs.append((str(name), tuple(value) if isinstance(value, list) else value))
     return tuple(sorted(pairs))
-
-
-
-@dataclasses.dataclass(frozen=True)
-class RunConfig:
-    """How a run is driven (seeds, chunking, checkpoints, evaluation); not part of the learning math.
-
-    Attributes:
-      seeds: independent seeds trained together in one compiled function (vmap).
-      seed: the base random seed; seed k of the run uses fold_in(PRNGKey(seed), k).
-      chunk_iterations: iterations per compiled chunk (0: about 20 chunks in the run).
-      checkpoint_every: save a checkpoint every this many chunks (and always at the end).
-      keep_checkpoints: how many checkpoints to keep (oldest removed first).
-      eval_every: evaluate every this many chunks (0: only at the end).
-      eval_episodes: episodes per seed in each evaluation.
-      tensorboard: also write TensorBoard event files.
-    """
-
-    seeds: int = 1
-    seed: int = 0
-    chunk_iterations: int = 0
-    checkpoint_every: int = 5
-    keep_checkpoints: int = 3
-    eval_every: int = 0
-    eval_episodes: int = 128
-    tensorboard: bool = True
-
-    def __post_init__(self):
-        for name, lo, hi in (("seeds", 1, 4096), ("seed", 0, 2**31 - 1), ("chunk_iterations", 0, 10**9),
-                             ("checkpoint_every", 1, 10**9), ("keep_checkpoints", 1, 1000), ("eval_every", 0, 10**9),
-                             ("eval_episodes", 1, 1 << 20)):
-            check_int(f"RunConfig.{name}", getattr(self, name), lo, hi)
-        if not isinstance(self.tensorboard, bool):
-            raise ValueError(f"RunConfig.tensorboard must be true or false, got {self.tensorboard!r}")
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "RunConfig":
-        check_known_fields("RunConfig", d, {f.name for f in dataclasses.fields(cls)})
-        return cls(**d)
-
-    def chunk_size(self, num_iterations: int) -> int:
-        if self.chunk_iterations:
-            return min(self.chunk_iterations, num_iterations)
-        return max(1, math.ceil(num_iterations / 20))

@@ -3,6 +3,8 @@
 A terminated step (success, failure) has no future: its target is the reward alone. A truncated
 step (time limit) does: it bootstraps from the value of the true next observation (the one the
 episode reached, before the reset). Both end the trace of the next episode's advantages.
+
+Layer: algos (the learners; may import door_rl.algos and door_rl.validation, no environment).
 """
 
 from __future__ import annotations

@@ -4,6 +4,8 @@ The policy is a Gaussian with a state-independent log standard deviation whose s
 clipped to the action box [-1, 1] by the environment (the log-probability is that of the
 unclipped sample, as in CleanRL): exact entropy and log-probabilities, and a deterministic
 action `clip(mean)` that an exported numpy runner reproduces with a matrix product per layer.
+
+Layer: algos (the learners; may import door_rl.algos and door_rl.validation, no environment).
 """
 
 from __future__ import annotations

@@ -2,6 +2,8 @@
 
 A pytree, so it lives in the training state, is checkpointed with it and can be averaged across
 devices (merge the per-device moments).
+
+Layer: algos (the learners; may import door_rl.algos and door_rl.validation, no environment).
 """
 
 from __future__ import annotations

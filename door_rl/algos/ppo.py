@@ -1,10 +1,14 @@
 """Proximal policy optimisation (the paper's eq. 6) over the batched MJX environment, in one jit.
 
-`make_train(config)` returns a pure `train(key) -> (TrainState, metrics)`; `jax.vmap(train)`
-trains several seeds in one compile. `make_learner(config)` exposes the pieces the chunked outer
-loop in `door_rl.train` needs: `init(key)`, `run(state, n)` (n iterations, jittable) and the
-deterministic policy. Only `ppo_loss` and `update` are PPO's own; collection, GAE, networks and
-normalisation are the shared modules of `door_rl.algos`.
+`make_train(config, vec_env)` returns a pure `train(key) -> (TrainState, metrics)`; `jax.vmap(train)`
+trains several seeds in one compile. `make_learner(config, vec_env)` exposes the pieces the chunked
+outer loop in `door_rl.training` needs: `init(key)`, `iterate(state, n)` (n iterations, jittable) and
+the deterministic policy. Only `ppo_loss` and `update` are PPO's own; collection, GAE, networks and
+normalisation are the shared modules of `door_rl.algos`. The environment comes in as a
+`rollout.VecEnv` built by the training layer (`door_rl.training.env_spec.make_learner` builds
+both from a config).
+
+Layer: algos. May import jax, flax, optax and door_rl.algos, door_rl.validation; no environment.
 """
 
 from __future__ import annotations
@@ -17,10 +21,9 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from door_rl import envs
 from door_rl.algos import gae, networks, normalizer, rollout
 from door_rl.algos.config import PPOConfig
-from door_rl.envs.wrappers import make_batched
+from door_rl.algos.rollout import VecEnv
 
 
 @struct.dataclass
@@ -79,21 +82,14 @@ def ppo_loss(net: networks.ActorCritic, params, batch: dict, config: PPOConfig, 
 # ----------------------------------------------------------------------------- the learner
 @dataclasses.dataclass(frozen=True)
 class Learner:
-    """The pure functions of a PPO run (`init`, `run`) and what the outer loop needs around them."""
+    """The pure functions of a PPO run (`init`, `iterate`) and what the outer loop needs around them."""
 
     config: PPOConfig
-    env: Any  # the raw environment
+    vec_env: VecEnv
     net: networks.ActorCritic
     init: Callable  # key -> TrainState
-    run: Callable  # (TrainState, num_iterations: static int) -> (TrainState, metrics [n])
+    iterate: Callable  # (TrainState, num_iterations: static int) -> (TrainState, metrics [n])
     policy: Callable  # (params, obs_stats, obs) -> deterministic action
-
-
-def make_env(config: PPOConfig, num_seeds: int = 1, extra_worlds: int = 0):
-    """The raw environment of a run, with MuJoCo Warp's shared buffers sized for all its worlds."""
-    overrides = dict(config.env_overrides)
-    overrides.setdefault("max_worlds", max(config.num_envs * num_seeds, extra_worlds))
-    return envs.make(config.env_name, **overrides)
 
 
 def make_network(config: PPOConfig, observation_size: int, action_size: int) -> networks.ActorCritic:
@@ -102,18 +98,20 @@ def make_network(config: PPOConfig, observation_size: int, action_size: int) -> 
                                       config.activation, config.init_log_std)
 
 
-def make_learner(config: PPOConfig, env=None, axis_name: str | None = None, num_shards: int = 1) -> Learner:
-    """Builds the learner.
+def make_learner(config: PPOConfig, vec_env: VecEnv, axis_name: str | None = None, num_shards: int = 1) -> Learner:
+    """Builds the learner over `vec_env` (config.num_envs worlds).
 
     Data parallelism: with `axis_name` (a mesh axis of `num_shards` devices, under `shard_map`)
-    `run` receives this device's slice of the worlds (`num_envs / num_shards` of them, in world
+    `iterate` receives this device's slice of the worlds (`num_envs / num_shards` of them, in world
     order) and all else replicated. Randomness is drawn for all worlds and sliced, the
     rollout batch is gathered so every device sees the same minibatches, each device takes
     the gradient of its share of a minibatch, and gradients, losses and statistics are averaged
     over the axis: the run equals the single-device run with the same total batch to float
     rounding, whatever the number of devices. `init` always builds the whole state.
     """
-    env = env if env is not None else make_env(config)
+    if vec_env.num_envs != config.num_envs:
+        raise ValueError(f"the environment has {vec_env.num_envs} worlds, PPOConfig.num_envs is {config.num_envs}")
+    env = vec_env
     if num_shards > 1 and axis_name is None:
         raise ValueError("num_shards > 1 needs an axis_name")
     if config.num_envs % num_shards or (config.batch_size // config.num_minibatches) % num_shards:
@@ -121,7 +119,7 @@ def make_learner(config: PPOConfig, env=None, axis_name: str | None = None, num_
                          f"({config.batch_size // config.num_minibatches}) must be multiples of the number of "
                          f"devices ({num_shards})")
     local_envs = config.num_envs // num_shards
-    batched_reset, batched_step, _ = make_batched(env, config.num_envs)
+    batched_reset, batched_step = vec_env.reset, vec_env.step
     net = make_network(config, env.observation_size, env.action_size)
     updates_per_run = config.num_iterations * config.update_epochs * config.num_minibatches
     if config.lr_schedule == "linear":
@@ -209,14 +207,14 @@ def make_learner(config: PPOConfig, env=None, axis_name: str | None = None, num_
                                                 jax.random.split(key, config.update_epochs))
         return params, opt_state, jax.tree_util.tree_map(jnp.mean, aux)
 
-    def run(ts: TrainState, num_iterations: int):
+    def iterate_n(ts: TrainState, num_iterations: int):
         return jax.lax.scan(iterate, ts, None, length=num_iterations)
 
     def policy(params, obs_stats, obs):
         mean, _ = net.distribution(params, norm(obs_stats, obs))
         return networks.deterministic_action(mean)
 
-    return Learner(config=config, env=env, net=net, init=init, run=run, policy=policy)
+    return Learner(config=config, vec_env=vec_env, net=net, init=init, iterate=iterate_n, policy=policy)
 
 
 def _merge_over_axis(count, mean, m2, axis_name):
@@ -227,12 +225,12 @@ def _merge_over_axis(count, mean, m2, axis_name):
     return total, global_mean, m2
 
 
-def make_train(config: PPOConfig, env=None) -> Callable:
+def make_train(config: PPOConfig, vec_env: VecEnv) -> Callable:
     """A pure `train(key) -> (TrainState, metrics [num_iterations])`; vmap it over keys for seeds."""
-    learner = make_learner(config, env)
+    learner = make_learner(config, vec_env)
 
     def train(key):
-        return learner.run(learner.init(key), config.num_iterations)
+        return learner.iterate(learner.init(key), config.num_iterations)
 
     return train
 
@@ -242,5 +240,5 @@ def env_steps(config: PPOConfig, iteration) -> int:
     return int(iteration) * config.batch_size
 
 
-__all__ = ["PPOConfig", "TrainState", "Learner", "make_learner", "make_train", "make_env", "ppo_loss", "ppo_loss_terms",
+__all__ = ["PPOConfig", "TrainState", "Learner", "make_learner", "make_train", "ppo_loss", "ppo_loss_terms",
            "env_steps", "make_network"]

@@ -1,12 +1,31 @@
-"""Collecting transitions from the batched, auto-resetting environment with one `lax.scan`."""
+"""Collecting transitions from the batched, auto-resetting environment with one `lax.scan`.
+
+Layer: algos. Imports jax and flax; no environment module: what a learner needs of an
+environment is a `VecEnv`, which the training layer builds (`door_rl.training.env_spec`).
+"""
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 from flax import struct
+
+class VecEnv(NamedTuple):
+    """What a learner needs of an environment: `num_envs` worlds with time limit and fresh auto-reset.
+
+    reset: key -> State of the worlds; step: (State, actions [num_envs, action_size]) -> State,
+    whose `info` carries "truncation" and "final_obs" and whose `metrics` the EPISODE_KEYS below.
+    """
+
+    reset: Callable
+    step: Callable
+    num_envs: int
+    observation_size: int
+    action_size: int
+    env: Any = None  # the single-world environment behind it (for tools; learners do not use it)
+
 
 # Per-world episode statistics taken from the auto-reset wrapper's metrics at each step.
 EPISODE_KEYS = ("episode_done", "episode_return", "episode_length", "episode_success")

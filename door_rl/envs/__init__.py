@@ -1,5 +1,8 @@
 """The environments, registered by name: `make("DoorReach")`, `make("DoorOpen")` (MJX), and
-`make("PointReach")`, a physics-free goal-reaching point for testing learners quickly."""
+`make("PointReach")`, a physics-free goal-reaching point for testing learners quickly.
+
+Layer: envs (the MJX tasks; may import door_rl.robot, door_rl.expert, door_rl.validation (no learner, no training layer, no CPU scene)).
+"""
 
 from __future__ import annotations
 

@@ -7,6 +7,8 @@ Two kinds of settings:
   be changed between calls of a jitted function without recompiling (pass them as arguments; the
   auto-reset wrapper keeps the ranges and the start curriculum in `state.info`, so a curriculum
   can edit them in place).
+
+Layer: envs (the MJX tasks; may import door_rl.robot, door_rl.expert, door_rl.validation (no learner, no training layer, no CPU scene)).
 """
 
 from __future__ import annotations

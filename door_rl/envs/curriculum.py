@@ -20,6 +20,8 @@ zero velocities; the fingers touch the lever where the expert has closed them.
 
 Everything here is a pure function of one world (vmap it); the reset in `door_env.DoorEnv`
 calls `expert_start` and keeps the normal state wherever the coin says no or the IK fails.
+
+Layer: envs (the MJX tasks; may import door_rl.robot, door_rl.expert, door_rl.validation (no learner, no training layer, no CPU scene)).
 """
 
 from __future__ import annotations
@@ -28,9 +30,10 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from door_rl import expert, kinematics
+from door_rl import expert
+from door_rl.robot import kinematics
 from door_rl.envs import scripted
-from door_rl.kinematics import ARM_DH, IKConfig
+from door_rl.robot.kinematics import ARM_DH, IKConfig
 
 # The schedule whose times `StartCurriculum.plan_time_s` refers to (the expert's default).
 SCHEDULE = expert.ExpertConfig()

@@ -13,6 +13,8 @@ some episodes begin part-way along the scripted expert's plan (`door_rl.envs.cur
 The raw environment ends an episode only on termination (success or a non-finite physics
 state); episode length, truncation and auto-reset are `wrappers.EpisodeAutoReset`'s job, and
 Brax's own wrappers (`brax.envs.wrappers.training`) can be used instead.
+
+Layer: envs (the MJX tasks; may import door_rl.robot, door_rl.expert, door_rl.validation (no learner, no training layer, no CPU scene)).
 """
 
 from __future__ import annotations
@@ -26,12 +28,12 @@ import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
 
-from door_rl import assets, door
+from door_rl.robot import assets, door
 from door_rl.envs import curriculum as start_states
 from door_rl.envs import observation, rewards, symmetry
 from door_rl.envs.config import EnvConfig, Randomization, RewardScales, StartCurriculum, check_randomization
-from door_rl.kinematics import ARM_DH, JOINT_NAMES
-from door_rl.sim import BASE_JOINTS, Q_HOME, door_root_pose
+from door_rl.robot.kinematics import ARM_DH, JOINT_NAMES
+from door_rl.robot.scene_model import BASE_JOINTS, Q_HOME, door_root_pose
 
 # The fields of mjx.Data that make up the physics state (everything else is derived by forward).
 PHYSICS_STATE_FIELDS = ("qpos", "qvel", "act", "ctrl", "mocap_pos", "mocap_quat", "qacc_warmstart", "qfrc_applied",

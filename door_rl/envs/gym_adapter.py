@@ -3,6 +3,8 @@
 `GymDoorEnv(make("DoorReach"))` is a `gymnasium.Env` with Box spaces; `reset(seed=…)` re-seeds
 the world's key, so equal seeds give equal episodes. Episode length and truncation come from
 the env's config. Gymnasium is an optional dependency (`pip install door_rl[gym]`).
+
+Layer: envs (the MJX tasks; may import door_rl.robot, door_rl.expert, door_rl.validation (no learner, no training layer, no CPU scene)).
 """
 
 from __future__ import annotations

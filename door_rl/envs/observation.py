@@ -3,6 +3,8 @@
 The exported-policy format and the robot runner read this layout, so it is data, not code:
 `ObservationLayout(fields).slices[name]` gives where an entry lives in the flat vector.
 Positions and directions are in the arm's D-H frame 0 (the waist, on the base).
+
+Layer: envs (the MJX tasks; may import door_rl.robot, door_rl.expert, door_rl.validation (no learner, no training layer, no CPU scene)).
 """
 
 from __future__ import annotations

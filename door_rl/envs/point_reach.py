@@ -5,6 +5,8 @@ reward terms and metrics, `EpisodeAutoReset`), for testing learners on the CPU i
 for checking an algorithm before spending GPU time on the door. The "gripper" is a point in a
 1 m cube moved by velocity commands: action (3, in [-1, 1]) times `POINT_SPEED_M` per step.
 Success: within `success_distance_m` of the target.
+
+Layer: envs (the MJX tasks; may import door_rl.robot, door_rl.expert, door_rl.validation (no learner, no training layer, no CPU scene)).
 """
 
 from __future__ import annotations

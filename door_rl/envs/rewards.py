@@ -2,6 +2,8 @@
 
 Each raw term is returned un-scaled (and logged); `RewardScales` weighs them. Our reading of the
 paper is written down in docs/rewards.md.
+
+Layer: envs (the MJX tasks; may import door_rl.robot, door_rl.expert, door_rl.validation (no learner, no training layer, no CPU scene)).
 """
 
 from __future__ import annotations
@@ -9,8 +11,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from door_rl.arm_mjcf import PALM_CENTER_Z_M
-from door_rl.kinematics import ARM_DH
+from door_rl.robot.arm_mjcf import PALM_CENTER_Z_M
+from door_rl.robot.kinematics import ARM_DH
 
 # Eq. (8), R_a = S + E0 + E1 + E2 + W: one term per joint group, in the order of Table 2's
 # groups: S the waist (base rotation), E0 the boom, E1 the jib, E2 wrist roll and bend,

@@ -4,6 +4,8 @@
 builds the expert's plan; `action(env, plan, t, state)` turns the expert's command at time `t`
 into the environment's normalized action (joint-target increments, gripper, base velocity),
 so the expert runs through exactly the interface a policy uses.
+
+Layer: envs (the MJX tasks; may import door_rl.robot, door_rl.expert, door_rl.validation (no learner, no training layer, no CPU scene)).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The left–right mirror symmetry of the door tasks, as pure maps of observations and actions.
 
-A right-hinged door is the left-hinged one mirrored in the door's x–z plane (`door_rl.door`), and
+A right-hinged door is the left-hinged one mirrored in the door's x–z plane (`door_rl.robot.door`), and
 the robot is mirror-symmetric about its own x–z plane: the waist sits on the base's centre line
 and the joint ranges of the joints whose axes leave that plane (waist, wrist roll, wrist rotate)
 are symmetric. So every left-door world has a right-door twin, its mirror image in frame 0's
@@ -15,6 +15,8 @@ grasp frame is M·R·M·Rz(π) for M = diag(1, -1, 1). The π on the wrist rotat
 gripper's own symmetry (two equal fingers: turned half a turn about the approach axis it is
 the same gripper), so the home pose (waist 0, wrist rotate π/2) is its own twin. Joint
 increments, velocities and base velocities pick up only the signs.
+
+Layer: envs (the MJX tasks; may import door_rl.robot, door_rl.expert, door_rl.validation (no learner, no training layer, no CPU scene)).
 """
 
 from __future__ import annotations

@@ -1,4 +1,7 @@
-"""The two door tasks: DoorReach (the paper's RL task) and DoorOpen (the whole manipulation)."""
+"""The two door tasks: DoorReach (the paper's RL task) and DoorOpen (the whole manipulation).
+
+Layer: envs (the MJX tasks; may import door_rl.robot, door_rl.expert, door_rl.validation (no learner, no training layer, no CPU scene)).
+"""
 
 from __future__ import annotations
 

@@ -13,6 +13,8 @@ can bootstrap there; `state.done` is 1 for either. The ranges of the randomizati
 recompiling; so does the start curriculum of an env that has one (`env.start_curriculum`, DoorOpen
 with `expert_start_probability` > 0), in `info["start_curriculum"]`: the wrapper's resets (the
 training starts) pass it to `env.reset_with`, while `env.reset` (evaluation) never uses it.
+
+Layer: envs (the MJX tasks; may import door_rl.robot, door_rl.expert, door_rl.validation (no learner, no training layer, no CPU scene)).
 """
 
 from __future__ import annotations

@@ -14,6 +14,8 @@ on every machine with the same renderer. `write(dir, ...)` stores shards of `.np
 
 Renderer: MJX's `create_render_context` / `render_with_segmentation` (MuJoCo Warp), which runs
 batched on the GPU and also on the CPU, needs no OpenGL, and gives segmentation for exact labels.
+
+Layer: perception (may import door_rl.robot, door_rl.training.checkpoint, door_rl.validation).
 """
 
 from __future__ import annotations
@@ -31,56 +33,11 @@ import numpy as np
 
 from door_rl.perception import scene as handle_scene
 from door_rl.perception.camera import CameraIntrinsics
+from door_rl.perception.config import DatasetConfig  # noqa: F401  (its home until 2026-12: here)
 from door_rl.validation import check_int, check_range
 
 FORMAT_VERSION = 1
 CLASSES = handle_scene.HANDLE_TYPES
-
-
-@dataclasses.dataclass(frozen=True)
-class DatasetConfig:
-    """What the images look like and how the scenes vary.
-
-    Attributes:
-      width, height: image size [px].
-      distance_cm: range [cm] (uniform) of the distance from the camera to the handle's front
-        (the part nearest the camera), the distance a camera can range; the door face is the
-        handle's standoff (scene.SHAPES) further away. (Measured to the door face, a knob
-        standing 10.5 cm out would reach the camera at the protocol's 10 cm.)
-      handle_height_m: handle height range above the floor [m].
-      offset_fraction: the camera's lateral / vertical offset from the handle, as a fraction of
-        the half field of view at that distance (keeps the handle in view).
-      angle_error_deg: largest yaw and pitch error of the camera [deg].
-      noise_std: standard deviation of Gaussian pixel noise (intensities in [0, 1]).
-      gain_range: multiplicative brightness of the sensor.
-      distractors: whether to show the distractor objects.
-      batch: images rendered per call (the renderer is compiled for this batch).
-    """
-
-    width: int = 160
-    height: int = 120
-    distance_cm: tuple = (10.0, 100.0)
-    handle_height_m: tuple = (0.85, 1.15)
-    offset_fraction: float = 0.5
-    angle_error_deg: float = 3.0
-    noise_std: float = 0.02
-    gain_range: tuple = (0.8, 1.2)
-    distractors: bool = True
-    batch: int = 64
-
-    def __post_init__(self):
-        CameraIntrinsics(self.width, self.height, 60.0)  # checks the size
-        lo, hi = self.distance_cm
-        check_range("DatasetConfig.distance_cm[0]", lo, 5.0, 300.0)
-        check_range("DatasetConfig.distance_cm[1]", hi, lo, 300.0)
-        check_range("DatasetConfig.handle_height_m[0]", self.handle_height_m[0], 0.3, 1.8)
-        check_range("DatasetConfig.handle_height_m[1]", self.handle_height_m[1], self.handle_height_m[0], 1.8)
-        check_range("DatasetConfig.offset_fraction", self.offset_fraction, 0.0, 0.9)
-        check_range("DatasetConfig.angle_error_deg", self.angle_error_deg, 0.0, 20.0)
-        check_range("DatasetConfig.noise_std", self.noise_std, 0.0, 0.5)
-        check_range("DatasetConfig.gain_range[0]", self.gain_range[0], 0.1, 3.0)
-        check_range("DatasetConfig.gain_range[1]", self.gain_range[1], self.gain_range[0], 3.0)
-        check_int("DatasetConfig.batch", self.batch, 1, 65536)
 
 
 class Renderer:
@@ -193,7 +150,7 @@ class Renderer:
         noise = jax.vmap(lambda k: jax.random.normal(jax.random.fold_in(k, 1), image.shape[1:]))(noise_keys)
         image = jnp.clip(image * gain[:, None, None, None] + self.config.noise_std * noise, 0.0, 1.0)
         mask = _handle_mask(seg_ids, params["handle_type"], self.ids)
-        box, has_box = _mask_box(mask)
+        box, has_box = mask_box(mask)
         handle_world = _handle_reference(params, self.mj_model, self.ids)
         return {
             "images": (image * 255.0 + 0.5).astype(jnp.uint8),
@@ -230,7 +187,7 @@ def _handle_mask(seg_ids, handle_type, ids):
     return jnp.take_along_axis(stacked, handle_type[:, None, None, None], axis=1)[:, 0]
 
 
-def _mask_box(mask):
+def mask_box(mask):
     """Tight boxes (u0, v0, u1, v1) [px, continuous: pixel j spans [j, j+1)] of masks [B, H, W]."""
     cols = jnp.any(mask, axis=1)  # [B, W]
     rows = jnp.any(mask, axis=2)  # [B, H]

@@ -15,6 +15,8 @@ is), and the box's longer side falls in that stride's size range (`SIZE_RANGES`)
 by several boxes takes the smallest.
 Losses: GIoU (the paper's §2.1) on positive cells, binary cross-entropy for objectness on all
 cells and for the classes on positive cells.
+
+Layer: perception (may import door_rl.robot, door_rl.training.checkpoint, door_rl.validation).
 """
 
 from __future__ import annotations

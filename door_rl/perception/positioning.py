@@ -6,6 +6,8 @@ paper fits K = a·D^b (a = 11.143, b = -1.051). A pinhole camera predicts b = -1
 L = f·l / D for a handle of length l, so K = (f·l / x) / D. The distance then comes from the
 inverted fit, and the handle's offset in the image plane from the box centre's pixel offset
 scaled by l / L (metres per pixel at the handle's depth).
+
+Layer: perception (may import door_rl.robot, door_rl.training.checkpoint, door_rl.validation).
 """
 
 from __future__ import annotations

@@ -62,6 +62,8 @@ so the check set on the fit's own grid flatters low resolutions, which the midwa
 and writes a JSON summary and the Figure 15 analogue. From the command line:
 
     python -m door_rl.perception.protocol --resolution 320x240 --out docs
+
+Layer: perception (may import door_rl.robot, door_rl.training.checkpoint, door_rl.validation).
 """
 
 from __future__ import annotations

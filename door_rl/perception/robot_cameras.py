@@ -9,6 +9,8 @@ gives the wrist camera's pose in the arm's D-H frame 0 (the robot frame) from th
 alone, and `handle_position_robot` turns a box into the handle's position in that frame: the
 distance from the fit, the offsets from the box centre, then the camera pose from kinematics —
 the path a robot without ground truth takes.
+
+Layer: perception (may import door_rl.robot, door_rl.training.checkpoint, door_rl.validation).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from door_rl import kinematics
+from door_rl.robot import kinematics
 from door_rl.perception import positioning
 from door_rl.perception.camera import CameraIntrinsics, camera_to_world, quat_to_mat
 
@@ -85,7 +87,7 @@ class RobotCameras:
         from mujoco import mjx
         from mujoco.mjx._src import render_util
 
-        from door_rl.perception.dataset import _mask_box
+        from door_rl.perception.dataset import mask_box
 
         models = jax.vmap(self.env._world_model)(door_fields)
         datas = jax.vmap(lambda mm, dd: mjx.refit_bvh(mm, dd, self._ctx))(models, pipeline_state)
@@ -94,7 +96,7 @@ class RobotCameras:
         for name, cam in self.camera_ids.items():
             image = render_util.get_rgb(self._ctx, cam, rgb)
             seg_ids = render_util.get_segmentation(self._ctx, cam, seg)
-            box, has_box = _mask_box(jnp.isin(seg_ids, jnp.asarray(self.handle_geoms)))
+            box, has_box = mask_box(jnp.isin(seg_ids, jnp.asarray(self.handle_geoms)))
             out[name] = {
                 "images": (jnp.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(jnp.uint8),
                 "depth_m": render_util.get_depth(self._ctx, cam, depth, 1.0)[..., 0],

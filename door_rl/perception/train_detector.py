@@ -6,9 +6,11 @@
     door-rl detect eval runs/detector --data data/handles_test
 
 A run directory holds `config.json`, `metrics.csv` (loss terms per logging step) and
-`checkpoints/` (parameters and optimizer state, written by `door_rl.checkpoint`: atomic, with
+`checkpoints/` (parameters and optimizer state, written by `door_rl.training.checkpoint`: atomic, with
 fallback to the last good one). Evaluation reports precision and recall at a score threshold,
 mAP@0.5 and mAP@0.5:0.95 (COCO), overall, per handle type and per distance band.
+
+Layer: perception (may import door_rl.robot, door_rl.training.checkpoint, door_rl.validation).
 """
 
 from __future__ import annotations
@@ -25,42 +27,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from door_rl import checkpoint
+from door_rl.training import checkpoint
 from door_rl.perception import dataset
 from door_rl.perception import detector as det
+from door_rl.perception.config import DetectorTrainConfig  # noqa: F401  (its home until 2026-12: here)
 from door_rl.validation import check_int, check_range, read_json
 
 DISTANCE_BANDS_CM = ((10, 25), (25, 50), (50, 75), (75, 100.0001))
-
-
-@dataclasses.dataclass(frozen=True)
-class DetectorTrainConfig:
-    """Attributes:
-      steps: optimisation steps.
-      batch_size: images per step.
-      learning_rate: AdamW's peak step size (cosine decay after a short warm-up).
-      weight_decay: AdamW's decoupled weight decay.
-      width: channels of the detector's first stage.
-      seed: parameter initialisation and batch order.
-      log_every: steps between metric rows (and progress lines).
-      checkpoint_every: steps between checkpoints (and one at the end).
-    """
-
-    steps: int = 3000
-    batch_size: int = 32
-    learning_rate: float = 2e-3
-    weight_decay: float = 5e-4
-    width: int = 16
-    seed: int = 0
-    log_every: int = 100
-    checkpoint_every: int = 1000
-
-    def __post_init__(self):
-        for name, lo, hi in (("steps", 1, 10**7), ("batch_size", 1, 4096), ("width", 8, 512), ("seed", 0, 2**31 - 1),
-                             ("log_every", 1, 10**7), ("checkpoint_every", 1, 10**7)):
-            check_int(f"DetectorTrainConfig.{name}", getattr(self, name), lo, hi)
-        check_range("DetectorTrainConfig.learning_rate", self.learning_rate, 1e-7, 1.0)
-        check_range("DetectorTrainConfig.weight_decay", self.weight_decay, 0.0, 1.0)
 
 
 def _targets(arrays, idx):

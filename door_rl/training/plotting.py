@@ -1,4 +1,7 @@
-"""Learning curves from a run's metrics.csv, with a band over seeds (matplotlib, imported lazily)."""
+"""Learning curves from a run's metrics.csv, with a band over seeds (matplotlib, imported lazily).
+
+Layer: training (may import door_rl.algos, door_rl.envs, door_rl.expert, door_rl.robot, door_rl.validation).
+"""
 
 from __future__ import annotations
 
@@ -7,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from door_rl.run_log import read_csv
+from door_rl.training.run_log import read_csv
 
 
 def curves(run_dir, metric: str) -> tuple[np.ndarray, np.ndarray]:

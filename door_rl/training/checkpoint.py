@@ -16,6 +16,8 @@ with a warning naming what is wrong; with none left it raises `CheckpointError`.
 Leaves are stored as host arrays keyed by their pytree path, so a checkpoint does not depend on
 the devices it was written from, and restoring into a structure that does not match (another
 config) fails with a message naming the first mismatching leaf.
+
+Layer: training (may import door_rl.algos, door_rl.envs, door_rl.expert, door_rl.robot, door_rl.validation).
 """
 
 from __future__ import annotations

@@ -1,15 +1,17 @@
 """The outer training loop: jitted chunks of iterations, vmapped over seeds, with logs,
 evaluation and checkpoints between chunks.
 
-    from door_rl import train
-    from door_rl.algos.ppo import PPOConfig
-    summary = train.run(PPOConfig(env_name="DoorReach"), train.RunConfig(seeds=4), "runs/reach")
-    summary = train.resume("runs/reach")            # continues from the last good checkpoint
+    from door_rl import training
+    from door_rl.algos.config import PPOConfig
+    summary = training.run(PPOConfig(env_name="DoorReach"), training.RunConfig(seeds=4), "runs/reach")
+    summary = training.resume("runs/reach")            # continues from the last good checkpoint
 
 A run directory holds `config.json` (everything needed to rebuild the run), `metrics.csv`,
-`tb/seed_*` (TensorBoard), `checkpoints/step_*` (see `door_rl.checkpoint`), `eval.json` and
+`tb/seed_*` (TensorBoard), `checkpoints/step_*` (see `door_rl.training.checkpoint`), `eval.json` and
 `summary.json`. Everything inside a chunk is one compiled function (`jax.vmap` over seeds of
-`Learner.run`), so the per-chunk Python work costs nothing measurable at useful chunk sizes.
+`Learner.iterate`), so the per-chunk Python work costs nothing measurable at useful chunk sizes.
+
+Layer: training. May import door_rl.algos, door_rl.envs (through env_spec) and door_rl.training.
 """
 
 from __future__ import annotations
@@ -27,11 +29,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from door_rl import checkpoint, parallel
-from door_rl.algos import normalizer, ppo
-from door_rl.algos.config import RunConfig
-from door_rl.evaluate import make_evaluator, summarize
-from door_rl.run_log import RunLog
+from door_rl.algos import ppo
+from door_rl.training import checkpoint, env_spec, parallel
+from door_rl.training.config import RunConfig
+from door_rl.training.evaluate import make_evaluator, summarize
+from door_rl.training.run_log import RunLog
 from door_rl.validation import read_json
 
 CONFIG_FILE = "config.json"
@@ -79,9 +81,11 @@ def load_configs(out_dir) -> tuple[ppo.PPOConfig, RunConfig]:
         if not isinstance(record.get(key), dict):
             raise ValueError(f"{path}: no {key!r} section (not a run's config.json?)")
     try:
-        return ppo.PPOConfig.from_dict(record["ppo"]), RunConfig.from_dict(record["run"])
+        config, run_config = ppo.PPOConfig.from_dict(record["ppo"]), RunConfig.from_dict(record["run"])
+        env_spec.check_config(config)
     except ValueError as err:
         raise ValueError(f"{path}: {err}") from None
+    return config, run_config
 
 
 def run_env_fields(out_dir, overrides: dict | None = None) -> tuple[str, dict]:
@@ -91,7 +95,7 @@ def run_env_fields(out_dir, overrides: dict | None = None) -> tuple[str, dict]:
     rolled out in another frame or task variant than its config names."""
     config, _ = load_configs(out_dir)
     fields = dict(config.env_overrides) | dict(overrides or {})
-    config.replace(env_overrides=fields)  # validates names and ranges of the overrides
+    env_spec.check_env_fields(config.env_name, fields)
     return config.env_name, fields
 
 
@@ -129,7 +133,7 @@ class Trainer:
     """Compiled pieces of one run, reusable across chunks (and across runs with the same config).
 
     `devices`: "all" local (and, after `jax.distributed.initialize`, remote) devices or the first
-    N; the worlds are split over them (`door_rl.parallel`). The number of devices is not part of
+    N; the worlds are split over them (`door_rl.training.parallel`). The number of devices is not part of
     the run's configuration: a run saved on 4 devices continues on 1, with the same results to
     float rounding.
     """
@@ -138,8 +142,8 @@ class Trainer:
         self.config, self.run_config = config, run_config
         self.devices = parallel.select_devices(devices)
         self.mesh = parallel.make_mesh(self.devices)
-        self.env = ppo.make_env(config, num_seeds=run_config.seeds, extra_worlds=run_config.eval_episodes)
-        self.learner = ppo.make_learner(config, self.env, axis_name=parallel.AXIS, num_shards=len(self.devices))
+        self.env = env_spec.make_env(config, num_seeds=run_config.seeds, extra_worlds=run_config.eval_episodes)
+        self.learner = env_spec.make_learner(config, self.env, axis_name=parallel.AXIS, num_shards=len(self.devices))
         self.num_iterations = config.num_iterations
         self.chunk = run_config.chunk_size(self.num_iterations)
         self.init = jax.jit(jax.vmap(self.learner.init))
@@ -340,70 +344,6 @@ def resume(out_dir, log: Callable[[str], None] = print, stop_after_chunks: int |
     return run(config, run_config, out_dir, resume=True, log=log, stop_after_chunks=stop_after_chunks, devices=devices)
 
 
-POLICY_PREFIXES = ("params.", "obs_stats.")  # the checkpoint entries a policy needs
-
-
-def load_policy(out_dir):
-    """(config, run_config, params [seeds, ...], obs_stats [seeds, ...], meta, path) of a run.
-
-    Reads only the policy's entries of the newest usable checkpoint, so it works on a full
-    training checkpoint and on a policy-only one (`keep_policy`), without building the
-    environment or the training state (the sizes come from config.json).
-    """
-    config, run_config = load_configs(out_dir)
-    env_record = read_json(Path(out_dir) / CONFIG_FILE, "run config").get("env")
-    if not isinstance(env_record, dict) or not {"observation_size", "action_size"} <= set(env_record):
-        raise ValueError(f"{Path(out_dir) / CONFIG_FILE}: no 'env' section with the observation and action sizes")
-    obs_size, act_size = env_record["observation_size"], env_record["action_size"]
-    net = ppo.make_network(config, obs_size, act_size)
-    keys = seed_keys(run_config)
-    template = {
-        "params": jax.eval_shape(jax.vmap(lambda k: net.init(k, obs_size)), keys),
-        "obs_stats": jax.eval_shape(jax.vmap(lambda k: normalizer.init(obs_size)), keys),
-    }
-    arrays, meta, path = checkpoint.restore_latest(Path(out_dir) / "checkpoints")
-    picked = {k: v for k, v in arrays.items() if k.startswith(POLICY_PREFIXES)}
-    policy = jax.tree_util.tree_map(jnp.asarray, checkpoint.unflatten(template, picked))
-    return config, run_config, policy["params"], policy["obs_stats"], meta, path
-
-
-def keep_policy(out_dir, dest, deploy_env_overrides: dict | None = None) -> Path:
-    """Copies a run's configuration, logs and summaries and a policy-only checkpoint to `dest`.
-
-    The result is small enough to keep in a repository and is read by `load_policy` and
-    `door-rl eval` like the run itself. `deploy_env_overrides`: EnvConfig fields the kept policy
-    is to be run with that differ from its training (say, `observe_as_right_hinged`); they are
-    written into the kept config and listed under "changed_after_training" in it.
-    """
-    import shutil
-
-    src, dest = Path(out_dir), Path(dest)
-    if (dest / CONFIG_FILE).exists():
-        raise ValueError(f"{dest} already holds a run")
-    if deploy_env_overrides:
-        config, _ = load_configs(src)
-        config.replace(env_overrides=dict(config.env_overrides) | dict(deploy_env_overrides))  # validates the fields
-    dest.mkdir(parents=True, exist_ok=True)
-    for name in [CONFIG_FILE, "metrics.csv", "summary.json", "eval.json"] + [p.name for p in src.glob("eval_*.json")]:
-        if (src / name).is_file():
-            shutil.copy2(src / name, dest / name)
-    if deploy_env_overrides:
-        cfg_path = dest / CONFIG_FILE
-        record = json.loads(cfg_path.read_text())
-        record["ppo"]["env_overrides"] = dict(record["ppo"].get("env_overrides", {})) | dict(deploy_env_overrides)
-        record["env"]["config"] = dict(record["env"]["config"]) | dict(deploy_env_overrides)
-        record["changed_after_training"] = {"env_overrides": dict(deploy_env_overrides)}
-        tmp = cfg_path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(record, indent=2))
-        tmp.replace(cfg_path)
-    _, _, params, stats, meta, path = load_policy(src)
-    tree = {"params": jax.device_get(params), "obs_stats": jax.device_get(stats)}
-    checkpoint.save(dest / "checkpoints", int(meta["iteration"]), tree,
-                    meta={k: v for k, v in meta.items() if k not in ("step", "written_at", "num_leaves", "empty_leaves")}
-                    | {"policy_only": True, "source": str(path)})
-    return dest
-
-
 def evaluate_run(out_dir, episodes: int = 1000, seed: int = 0, log: Callable[[str], None] = print,
                  env_overrides: dict | None = None) -> dict:
     """Deterministic-policy evaluation of a run's newest checkpoint on `episodes` fresh episodes per seed.
@@ -411,11 +351,13 @@ def evaluate_run(out_dir, episodes: int = 1000, seed: int = 0, log: Callable[[st
     `env_overrides`: EnvConfig fields to change from the run's for this evaluation only (say,
     `observe_as_right_hinged`); they are recorded with the result.
     """
+    from door_rl.training.kept import load_policy
+
     config, run_config, params_all, stats_all, meta, path = load_policy(out_dir)
     if env_overrides:
         config = config.replace(env_overrides=dict(config.env_overrides) | dict(env_overrides))
-    env = ppo.make_env(config, num_seeds=0, extra_worlds=episodes)
-    evaluator = make_evaluator(env, ppo.make_learner(config, env).policy, episodes)
+    env = env_spec.make_env(config, num_seeds=0, extra_worlds=episodes)
+    evaluator = make_evaluator(env, env_spec.make_learner(config, env).policy, episodes)
     keys = [jax.random.fold_in(jax.random.PRNGKey(10_000 + seed), s) for s in range(run_config.seeds)]
     results = _evaluate_seeds(evaluator, params_all, stats_all, keys)
     mean = {k: float(np.mean([r[k] for r in results])) for k in results[0]}
@@ -430,4 +372,4 @@ def evaluate_run(out_dir, episodes: int = 1000, seed: int = 0, log: Callable[[st
     return record
 
 
-__all__ = ["RunConfig", "Trainer", "run", "resume", "evaluate_run", "load_configs", "load_policy", "keep_policy", "seed_keys"]
+__all__ = ["RunConfig", "Trainer", "run", "resume", "evaluate_run", "load_configs", "run_env_fields", "seed_keys"]

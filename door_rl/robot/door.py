@@ -11,6 +11,8 @@ angles turning the lever down.
 
 The latch is not a MuJoCo element: `latch_torque` is a pure function of the joint state that a
 simulator adds to the panel's hinge every physics step (CPU: `door_rl.sim`; MJX: the envs).
+
+Layer: robot (pure model, no task; may import door_rl.robot and door_rl.validation).
 """
 
 from __future__ import annotations

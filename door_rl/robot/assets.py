@@ -1,4 +1,7 @@
-"""Where the MJCF files live and how they are loaded, with errors that name the file."""
+"""Where the MJCF files live and how they are loaded, with errors that name the file.
+
+Layer: robot (pure model, no task; may import door_rl.robot and door_rl.validation).
+"""
 
 from __future__ import annotations
 
@@ -22,12 +25,13 @@ def xml_dir() -> Path:
     An installed wheel carries them as `door_rl/xml/`; a source checkout (or an editable
     install) has them in the repository's top-level `xml/`.
     """
-    here = Path(__file__).resolve().parent
-    for candidate in (here / "xml", here.parent / "xml"):
+    package = Path(__file__).resolve().parent.parent  # door_rl/ (this module is door_rl/robot/assets.py)
+    candidates = (package / "xml", package.parent / "xml")
+    for candidate in candidates:
         if (candidate / SCENE_XML).is_file():
             return candidate
     raise ModelLoadError(
-        f"cannot find the door_rl MJCF files: looked for {SCENE_XML} in {here / 'xml'} and {here.parent / 'xml'}"
+        f"cannot find the door_rl MJCF files: looked for {SCENE_XML} in {candidates[0]} and {candidates[1]}"
     )
 
 

@@ -6,6 +6,8 @@ distance when the episode ended [m], and two jitter measures over its steps: the
 change of the action between consecutive steps, and the mean squared joint acceleration
 [rad²/s⁴], estimated from joint velocities one control step apart (the paper claims improved PPO
 moves more smoothly).
+
+Layer: training (may import door_rl.algos, door_rl.envs, door_rl.expert, door_rl.robot, door_rl.validation).
 """
 
 from __future__ import annotations

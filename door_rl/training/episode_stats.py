@@ -1,7 +1,7 @@
 """What a policy (or the scripted expert) does in DoorOpen episodes: stages reached and reward by term.
 
-    python -m door_rl.envs.episode_stats runs/door_open_ppo_200M_h200 --worlds 16
-    python -m door_rl.envs.episode_stats --expert-only --worlds 16 --start-time 5.0
+    python -m door_rl.training.episode_stats runs/door_open_ppo_200M_h200 --worlds 16
+    python -m door_rl.training.episode_stats --expert-only --worlds 16 --start-time 5.0
 
 Every world plays one episode from the normal reset (`env.reset`, never a curriculum start), for
 the full episode length (or `--steps`) or until it succeeds; a run's policy plays in the env its
@@ -16,6 +16,8 @@ handle past the unlatch angle, and the return before and after that step. Compar
 return with the policy's says whether the reward or the exploration is at fault: a policy that
 stops where the expert goes on, with the expert's rest of the episode worth more than the
 policy's, is stuck in exploration, not at the reward's optimum.
+
+Layer: training (may import door_rl.algos, door_rl.envs, door_rl.expert, door_rl.robot, door_rl.validation).
 """
 
 from __future__ import annotations
@@ -128,8 +130,8 @@ def summarize(env, recs: dict) -> dict:
 
 def policy_modes(run_dir, env):
     """{name: action_fn} for a run's first seed: deterministic (`clip(mean)`) and stochastic policy."""
-    from door_rl import train
     from door_rl.algos import networks, normalizer, ppo
+    from door_rl.training import kept as train
 
     config, _, params, stats, meta, path = train.load_policy(run_dir)
     first = lambda tree: jax.tree_util.tree_map(lambda x: x[0], tree)
@@ -196,7 +198,7 @@ def main(argv=None):
         p.error("give a run directory, or --expert-only")
     fields = dict(overrides)
     if a.run_dir:
-        from door_rl import train
+        from door_rl.training import loop as train
 
         # The run's own env fields (say, the mirror frame a kept policy runs in), --env-set on top.
         env_name, fields = train.run_env_fields(a.run_dir, overrides)

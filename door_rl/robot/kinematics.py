@@ -11,6 +11,8 @@ close along. The table's twists follow the shape of the paper's Table 1 (90°, 0
 
 Every function here is written for one configuration (`q` of shape [6]) and is pure jax, so it
 can be jitted and vmapped; `batched_*` wrappers vmap over a leading batch axis.
+
+Layer: robot (pure model, no task; may import door_rl.robot and door_rl.validation).
 """
 
 from __future__ import annotations

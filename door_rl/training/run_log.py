@@ -3,6 +3,8 @@
 The CSV (`metrics.csv`) is the source for plots with seed bands; TensorBoard gets one event
 directory per seed (`tb/seed_0`, ...) so its curves overlay. Metric names are namespaced
 (`train/…`, `eval/…`, `loss/…`, `perf/…`).
+
+Layer: training (may import door_rl.algos, door_rl.envs, door_rl.expert, door_rl.robot, door_rl.validation).
 """
 
 from __future__ import annotations

@@ -12,6 +12,8 @@ Several hosts: start one process per host with the same command after setting th
 builds the same initial state from the seed, and process 0 writes the config, logs and
 checkpoints (the run directory must be on a file system all hosts see, for resuming). This path
 follows JAX's multi-controller model but has not been run on several hosts here.
+
+Layer: training (may import door_rl.algos, door_rl.envs, door_rl.expert, door_rl.robot, door_rl.validation).
 """
 
 from __future__ import annotations
@@ -71,11 +73,11 @@ def shard_state(ts, mesh: Mesh):
 
 
 def sharded_run(learner, mesh: Mesh, num_iterations: int, example_state):
-    """jit(shard_map(vmap over seeds of `learner.run`)) for `num_iterations` iterations."""
+    """jit(shard_map(vmap over seeds of `learner.iterate`)) for `num_iterations` iterations."""
     specs = state_specs(example_state)
 
     def per_device(ts):
-        return jax.vmap(lambda s: learner.run(s, num_iterations))(ts)
+        return jax.vmap(lambda s: learner.iterate(s, num_iterations))(ts)
 
     # Metrics are psum'd / pmean'd inside the learner, so they leave the map replicated.
     mapped = jax.shard_map(per_device, mesh=mesh, in_specs=(specs,), out_specs=(specs, P()), check_vma=False)

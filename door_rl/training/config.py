@@ -1,0 +1,55 @@
+"""How a run is driven (`RunConfig`: seeds, chunking, checkpoints, evaluation).
+
+Layer: training. Imports nothing but the standard library and door_rl.validation (no jax), so the
+command line builds its options without loading jax.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from door_rl.validation import check_int, check_known_fields
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """How a run is driven (seeds, chunking, checkpoints, evaluation); not part of the learning math.
+
+    Attributes:
+      seeds: independent seeds trained together in one compiled function (vmap).
+      seed: the base random seed; seed k of the run uses fold_in(PRNGKey(seed), k).
+      chunk_iterations: iterations per compiled chunk (0: about 20 chunks in the run).
+      checkpoint_every: save a checkpoint every this many chunks (and always at the end).
+      keep_checkpoints: how many checkpoints to keep (oldest removed first).
+      eval_every: evaluate every this many chunks (0: only at the end).
+      eval_episodes: episodes per seed in each evaluation.
+      tensorboard: also write TensorBoard event files.
+    """
+
+    seeds: int = 1
+    seed: int = 0
+    chunk_iterations: int = 0
+    checkpoint_every: int = 5
+    keep_checkpoints: int = 3
+    eval_every: int = 0
+    eval_episodes: int = 128
+    tensorboard: bool = True
+
+    def __post_init__(self):
+        for name, lo, hi in (("seeds", 1, 4096), ("seed", 0, 2**31 - 1), ("chunk_iterations", 0, 10**9),
+                             ("checkpoint_every", 1, 10**9), ("keep_checkpoints", 1, 1000), ("eval_every", 0, 10**9),
+                             ("eval_episodes", 1, 1 << 20)):
+            check_int(f"RunConfig.{name}", getattr(self, name), lo, hi)
+        if not isinstance(self.tensorboard, bool):
+            raise ValueError(f"RunConfig.tensorboard must be true or false, got {self.tensorboard!r}")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RunConfig":
+        check_known_fields("RunConfig", d, {f.name for f in dataclasses.fields(cls)})
+        return cls(**d)
+
+    def chunk_size(self, num_iterations: int) -> int:
+        if self.chunk_iterations:
+            return min(self.chunk_iterations, num_iterations)
+        return max(1, math.ceil(num_iterations / 20))
