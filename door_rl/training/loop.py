@@ -177,7 +177,10 @@ class Trainer:
     def restore(self, directory):
         template = self.init(seed_keys(self.run_config))
         saveable_template = _saveable(self.env, template)
-        restored, meta, path = checkpoint.restore_latest(directory, jax.device_get(saveable_template))
+        # Env-state leaves an environment has renamed since (env.renamed_info_keys: {old: new}).
+        renamed = {f"env_state.info.{old}": f"env_state.info.{new}"
+                   for old, new in getattr(self.env, "renamed_info_keys", {}).items()}
+        restored, meta, path = checkpoint.restore_latest(directory, jax.device_get(saveable_template), renamed)
         restored = jax.tree_util.tree_map(jnp.asarray, restored)
         physics = _restore_physics(self.env)(template.env_state.pipeline_state, restored.env_state.pipeline_state,
                                               restored.env_state.info)
