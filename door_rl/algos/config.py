@@ -1,4 +1,6 @@
-"""Configuration of the learners (`PPOConfig`).
+"""Configuration of the learners: `PPOConfig`, `TRPOConfig`, `ImprovedPPOConfig`, each an
+`OnPolicyConfig` (the fields every learner shares: environment, batch, discounting, networks)
+plus its algorithm's own fields.
 
 Frozen dataclasses, validated on construction with messages naming the field and its range;
 one source for the code, the `door-rl train` options (their help is the Attributes below) and
@@ -21,32 +23,19 @@ ACTIVATIONS = ("tanh", "relu", "silu", "elu")
 
 
 @dataclasses.dataclass(frozen=True)
-class PPOConfig:
-    """Everything that defines a PPO run (saved with it; changing a field recompiles).
+class OnPolicyConfig:
+    """What every on-policy learner here shares (saved with a run; changing a field recompiles).
 
     Attributes:
       env_name: a registered environment ("DoorReach", "DoorOpen", "PointReach").
       env_overrides: EnvConfig fields to change, as (name, value) pairs, e.g. (("episode_length", 100),).
       num_envs: parallel worlds per seed.
       unroll_length: steps per world collected before each update.
-      num_minibatches: minibatches the num_envs x unroll_length batch is split into.
-      update_epochs: passes over the batch per update.
       total_env_steps: environment steps per seed; rounded down to whole iterations.
-      learning_rate: Adam's step size.
-      lr_schedule: "constant" or "linear" (decays to 0 over the run).
-      max_grad_norm: global gradient-norm clip.
       gamma: discount per step.
       gae_lambda: GAE's lambda.
-      clip_eps: the surrogate's ratio clip epsilon (eq. 6).
-      value_coef: weight of the value loss.
-      entropy_coef: weight of the entropy bonus.
-      entropy_max_log_std: the bonus counts each action's log std only up to this value. The env
-        clips actions to [-1, 1]; past a std of about 1 most samples sit on the bounds, so more
-        Gaussian entropy buys no exploration, and with nothing pulling back the bonus would grow
-        the std without limit (a DoorOpen run's rose from 0.6 to 6.4). The policy's std itself is
-        not bounded; only the bonus stops pushing it.
       normalize_observations: keep running mean/std of observations and feed the networks z-scores.
-      normalize_advantages: z-score advantages per minibatch.
+      normalize_advantages: z-score advantages (per minibatch in PPO, per batch in TRPO).
       reward_scaling: rewards are multiplied by this before GAE.
       policy_hidden, value_hidden: hidden-layer widths.
       activation: "tanh", "relu", "silu" or "elu".
@@ -57,18 +46,9 @@ class PPOConfig:
     env_overrides: tuple = ()
     num_envs: int = 2048
     unroll_length: int = 32
-    num_minibatches: int = 16
-    update_epochs: int = 4
     total_env_steps: int = 20_000_000
-    learning_rate: float = 3e-4
-    lr_schedule: str = "constant"
-    max_grad_norm: float = 0.5
     gamma: float = 0.99
     gae_lambda: float = 0.95
-    clip_eps: float = 0.2
-    value_coef: float = 0.5
-    entropy_coef: float = 0.0
-    entropy_max_log_std: float = 0.0
     normalize_observations: bool = True
     normalize_advantages: bool = True
     reward_scaling: float = 1.0
@@ -77,43 +57,38 @@ class PPOConfig:
     activation: str = "tanh"
     init_log_std: float = -0.5
 
+    ALGO = ""  # the registry name (door_rl.algos.registry)
+
+    def _name(self, field: str) -> str:
+        return f"{type(self).__name__}.{field}"
+
     def __post_init__(self):
+        n = self._name
         if not isinstance(self.env_name, str) or not self.env_name:
-            raise ValueError(f"PPOConfig.env_name must be a registered environment's name, got {self.env_name!r}")
+            raise ValueError(f"{n('env_name')} must be a registered environment's name, got {self.env_name!r}")
         object.__setattr__(self, "env_overrides", _as_pairs(self.env_overrides))
         object.__setattr__(self, "policy_hidden", tuple(int(w) for w in self.policy_hidden))
         object.__setattr__(self, "value_hidden", tuple(int(w) for w in self.value_hidden))
-        for name, lo, hi in (("num_envs", 1, 1 << 20), ("unroll_length", 1, 10_000), ("num_minibatches", 1, 1 << 16),
-                             ("update_epochs", 1, 1000), ("total_env_steps", 1, 1 << 50)):
-            check_int(f"PPOConfig.{name}", getattr(self, name), lo, hi)
+        for name, lo, hi in (("num_envs", 1, 1 << 20), ("unroll_length", 1, 10_000), ("total_env_steps", 1, 1 << 50)):
+            check_int(n(name), getattr(self, name), lo, hi)
         batch = self.num_envs * self.unroll_length
-        if batch % self.num_minibatches:
-            raise ValueError(f"PPOConfig.num_minibatches ({self.num_minibatches}) must divide num_envs x unroll_length "
-                             f"({self.num_envs} x {self.unroll_length} = {batch})")
         if self.total_env_steps < batch:
-            raise ValueError(f"PPOConfig.total_env_steps must be at least num_envs x unroll_length = {batch}, "
+            raise ValueError(f"{n('total_env_steps')} must be at least num_envs x unroll_length = {batch}, "
                              f"got {self.total_env_steps}")
-        check_range("PPOConfig.learning_rate", self.learning_rate, 1e-8, 1.0)
-        if self.lr_schedule not in ("constant", "linear"):
-            raise ValueError(f"PPOConfig.lr_schedule must be 'constant' or 'linear', got {self.lr_schedule!r}")
-        check_range("PPOConfig.max_grad_norm", self.max_grad_norm, 1e-6, 1e6)
-        check_range("PPOConfig.gamma", self.gamma, 0.0, 1.0)
-        check_range("PPOConfig.gae_lambda", self.gae_lambda, 0.0, 1.0)
-        check_range("PPOConfig.clip_eps", self.clip_eps, 1e-4, 1.0)
-        check_range("PPOConfig.value_coef", self.value_coef, 0.0, 1e3)
-        check_range("PPOConfig.entropy_coef", self.entropy_coef, 0.0, 10.0)
-        check_range("PPOConfig.entropy_max_log_std", self.entropy_max_log_std, -10.0, 2.0)
-        check_range("PPOConfig.reward_scaling", self.reward_scaling, 1e-6, 1e6)
-        check_range("PPOConfig.init_log_std", self.init_log_std, -10.0, 2.0)
+        check_range(n("gamma"), self.gamma, 0.0, 1.0)
+        check_range(n("gae_lambda"), self.gae_lambda, 0.0, 1.0)
+        check_range(n("reward_scaling"), self.reward_scaling, 1e-6, 1e6)
+        check_range(n("init_log_std"), self.init_log_std, -10.0, 2.0)
         if self.activation not in ACTIVATIONS:
-            raise ValueError(f"PPOConfig.activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
+            raise ValueError(f"{n('activation')} must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
         for field in ("policy_hidden", "value_hidden"):
             widths = getattr(self, field)
             if not widths or any(w < 1 or w > 65536 for w in widths):
-                raise ValueError(f"PPOConfig.{field} must be 1 to n widths in [1, 65536], got {widths}")
+                raise ValueError(f"{n(field)} must be 1 to n widths in [1, 65536], got {widths}")
 
     @property
     def batch_size(self) -> int:
+        """Environment steps collected per iteration (and per seed)."""
         return self.num_envs * self.unroll_length
 
     @property
@@ -126,12 +101,176 @@ class PPOConfig:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "PPOConfig":
-        check_known_fields("PPOConfig", d, {f.name for f in dataclasses.fields(cls)})
+    def from_dict(cls, d: dict):
+        check_known_fields(cls.__name__, d, {f.name for f in dataclasses.fields(cls)})
         return cls(**d)
 
-    def replace(self, **changes) -> "PPOConfig":
+    def replace(self, **changes):
         return dataclasses.replace(self, **changes)
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig(OnPolicyConfig):
+    """PPO (the paper's eq. 6): the clipped surrogate, minibatch epochs with Adam.
+
+    Attributes:
+      num_minibatches: minibatches the num_envs x unroll_length batch is split into.
+      update_epochs: passes over the batch per update.
+      learning_rate: Adam's step size.
+      lr_schedule: "constant" or "linear" (decays to 0 over the run).
+      max_grad_norm: global gradient-norm clip.
+      clip_eps: the surrogate's ratio clip epsilon (eq. 6).
+      value_coef: weight of the value loss.
+      value_clip: clip the value function's change per update to this (CleanRL's clip_vloss, the
+        value's own scale); 0 turns it off.
+      target_kl: stop an update's epochs once an epoch's mean approximate KL exceeds this
+        (CleanRL's target_kl); 0 turns it off.
+      entropy_coef: weight of the entropy bonus.
+      entropy_max_log_std: the bonus counts each action's log std only up to this value. The env
+        clips actions to [-1, 1]; past a std of about 1 most samples sit on the bounds, so more
+        Gaussian entropy buys no exploration, and with nothing pulling back the bonus would grow
+        the std without limit (a DoorOpen run's rose from 0.6 to 6.4). The policy's std itself is
+        not bounded; only the bonus stops pushing it.
+    """
+
+    num_minibatches: int = 16
+    update_epochs: int = 4
+    learning_rate: float = 3e-4
+    lr_schedule: str = "constant"
+    max_grad_norm: float = 0.5
+    clip_eps: float = 0.2
+    value_coef: float = 0.5
+    value_clip: float = 0.0
+    target_kl: float = 0.0
+    entropy_coef: float = 0.0
+    entropy_max_log_std: float = 0.0
+
+    ALGO = "ppo"
+
+    def __post_init__(self):
+        super().__post_init__()
+        n = self._name
+        for name, lo, hi in (("num_minibatches", 1, 1 << 16), ("update_epochs", 1, 1000)):
+            check_int(n(name), getattr(self, name), lo, hi)
+        batch = self.num_envs * self.unroll_length
+        if batch % self.num_minibatches:
+            raise ValueError(f"{n('num_minibatches')} ({self.num_minibatches}) must divide num_envs x unroll_length "
+                             f"({self.num_envs} x {self.unroll_length} = {batch})")
+        check_range(n("learning_rate"), self.learning_rate, 1e-8, 1.0)
+        if self.lr_schedule not in ("constant", "linear"):
+            raise ValueError(f"{n('lr_schedule')} must be 'constant' or 'linear', got {self.lr_schedule!r}")
+        check_range(n("max_grad_norm"), self.max_grad_norm, 1e-6, 1e6)
+        check_range(n("clip_eps"), self.clip_eps, 1e-4, 1.0)
+        check_range(n("value_coef"), self.value_coef, 0.0, 1e3)
+        check_range(n("value_clip"), self.value_clip, 0.0, 1e6)
+        check_range(n("target_kl"), self.target_kl, 0.0, 10.0)
+        check_range(n("entropy_coef"), self.entropy_coef, 0.0, 10.0)
+        check_range(n("entropy_max_log_std"), self.entropy_max_log_std, -10.0, 2.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class TRPOConfig(OnPolicyConfig):
+    """TRPO: a natural-gradient step of the surrogate inside a KL trust region (conjugate gradient
+    on Fisher-vector products, backtracking line search); the value function fitted apart.
+
+    Attributes:
+      max_kl: the trust region δ: mean KL(old || new) allowed per step.
+      cg_iters: conjugate-gradient iterations.
+      cg_damping: added to the Fisher matrix (F + damping·I) for a stable solve.
+      backtrack_coef: the line search shrinks the step by this factor per try.
+      backtrack_iters: tries before the line search gives up (and the parameters stay).
+      fvp_subsample: share of the batch the Fisher-vector products use (1: all of it).
+      value_learning_rate: Adam's step size for the value function.
+      value_epochs: passes of value-function fitting over the batch per update.
+      value_minibatches: minibatches per value epoch.
+      max_grad_norm: global gradient-norm clip of the value function's steps.
+    """
+
+    max_kl: float = 0.01
+    cg_iters: int = 10
+    cg_damping: float = 0.1
+    backtrack_coef: float = 0.8
+    backtrack_iters: int = 10
+    fvp_subsample: float = 1.0
+    value_learning_rate: float = 1e-3
+    value_epochs: int = 5
+    value_minibatches: int = 16
+    max_grad_norm: float = 0.5
+
+    ALGO = "trpo"
+
+    def __post_init__(self):
+        super().__post_init__()
+        n = self._name
+        check_range(n("max_kl"), self.max_kl, 1e-6, 1.0)
+        check_int(n("cg_iters"), self.cg_iters, 1, 1000)
+        check_range(n("cg_damping"), self.cg_damping, 0.0, 100.0)
+        check_range(n("backtrack_coef"), self.backtrack_coef, 0.01, 0.99)
+        check_int(n("backtrack_iters"), self.backtrack_iters, 1, 100)
+        check_range(n("fvp_subsample"), self.fvp_subsample, 1e-3, 1.0)
+        check_range(n("value_learning_rate"), self.value_learning_rate, 1e-8, 1.0)
+        check_int(n("value_epochs"), self.value_epochs, 1, 1000)
+        check_int(n("value_minibatches"), self.value_minibatches, 1, 1 << 16)
+        check_range(n("max_grad_norm"), self.max_grad_norm, 1e-6, 1e6)
+        batch = self.num_envs * self.unroll_length
+        if batch % self.value_minibatches:
+            raise ValueError(f"{n('value_minibatches')} ({self.value_minibatches}) must divide num_envs x "
+                             f"unroll_length ({batch})")
+        if int(round(self.fvp_subsample * batch)) < 1:
+            raise ValueError(f"{n('fvp_subsample')} x the batch ({batch}) must be at least one sample")
+
+
+RELABEL_STRATEGIES = ("future", "final", "episode")
+CORRECTIONS = ("none", "per_decision", "weighted")
+
+
+@dataclasses.dataclass(frozen=True)
+class ImprovedPPOConfig(PPOConfig):
+    """The paper's improved PPO: PPO whose experience pool is expanded with relabelled goals —
+    positions the arm actually reached stand in for the target it missed (docs/improved_ppo.md).
+
+    Attributes:
+      relabel_share: share of the worlds whose trajectories are also added with substitute
+        goals (0: plain PPO, exactly).
+      relabel_k: substitute goals per relabelled world and episode (copies of its trajectory).
+      relabel_strategy: where substitute goals come from: "future" (an achieved goal later in the
+        same episode; the copy ends there), "final" (the episode's last achieved goal in the
+        unroll window) or "episode" (any achieved goal of the episode in the window).
+      correction: off-policy correction of the relabelled samples: "none" (treated as collected
+        under the substitute goal, the paper's apparent practice), "per_decision" (truncated
+        per-decision importance weights) or "weighted" (the same, self-normalised per step).
+      importance_clip: per-decision importance weights are truncated at this value.
+    """
+
+    relabel_share: float = 0.5
+    relabel_k: int = 4
+    relabel_strategy: str = "future"
+    correction: str = "none"
+    importance_clip: float = 1.0
+
+    ALGO = "improved_ppo"
+
+    def __post_init__(self):
+        super().__post_init__()
+        n = self._name
+        check_range(n("relabel_share"), self.relabel_share, 0.0, 1.0)
+        check_int(n("relabel_k"), self.relabel_k, 1, 64)
+        if self.relabel_strategy not in RELABEL_STRATEGIES:
+            raise ValueError(f"{n('relabel_strategy')} must be one of {list(RELABEL_STRATEGIES)}, "
+                             f"got {self.relabel_strategy!r}")
+        if self.correction not in CORRECTIONS:
+            raise ValueError(f"{n('correction')} must be one of {list(CORRECTIONS)}, got {self.correction!r}")
+        check_range(n("importance_clip"), self.importance_clip, 1e-3, 1e3)
+        total = self.num_envs * self.unroll_length + self.relabelled_worlds * self.relabel_k * self.unroll_length
+        if total % self.num_minibatches:
+            raise ValueError(f"{n('num_minibatches')} ({self.num_minibatches}) must divide the batch with its "
+                             f"relabelled copies ({total} samples: {self.num_envs} worlds + {self.relabelled_worlds} "
+                             f"relabelled x {self.relabel_k}, x {self.unroll_length} steps)")
+
+    @property
+    def relabelled_worlds(self) -> int:
+        """Worlds whose trajectories are relabelled each iteration (a fixed number: fixed shapes)."""
+        return int(round(self.relabel_share * self.num_envs))
 
 
 def _as_pairs(overrides) -> tuple:

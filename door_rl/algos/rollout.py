@@ -25,6 +25,27 @@ class VecEnv(NamedTuple):
     observation_size: int
     action_size: int
     env: Any = None  # the single-world environment behind it (for tools; learners do not use it)
+    goals: "GoalInterface | None" = None  # for learners that relabel goals
+
+
+class GoalInterface(NamedTuple):
+    """A goal-conditioned environment's pure goal functions, per world (vmap over worlds).
+
+    record(state, next_state) -> dict of what the goal functions need about one step (the
+      achieved goal it reached under "achieved_goal", the goal it was after under
+      "desired_goal", and the reward's other inputs), from the state before the step and the
+      state it reached before any auto-reset; the rollout stores it per step.
+    reward(achieved_goal, desired_goal, record) -> the step's reward had `desired_goal` been the goal.
+    success(achieved_goal, desired_goal, record) -> whether the step succeeds for that goal.
+    observation(obs, desired_goal) -> the observation had `desired_goal` been the goal.
+    terminates_on_success: whether a success ends the episode.
+    """
+
+    record: Callable
+    reward: Callable
+    success: Callable
+    observation: Callable
+    terminates_on_success: bool
 
 
 # Per-world episode statistics taken from the auto-reset wrapper's metrics at each step.
@@ -47,13 +68,18 @@ class Transition:
     truncation: jnp.ndarray
     next_obs: jnp.ndarray
     episode: dict  # EPISODE_KEYS -> [T, B], plus "nan_physics"
+    extras: dict = struct.field(default_factory=dict)  # GoalInterface.record per step, when asked for
 
 
-def collect(env_step: Callable, act: Callable, env_state, key: jax.Array, unroll_length: int):
+def collect(env_step: Callable, act: Callable, env_state, key: jax.Array, unroll_length: int,
+            goals: GoalInterface | None = None):
     """Runs `unroll_length` steps of all worlds.
 
     env_step(state, actions [B, act]) -> state (batched, auto-resetting: `EpisodeAutoReset`);
-    act(key, obs [B, obs]) -> (actions [B, act], log_probs [B]).
+    act(key, obs [B, obs]) -> (actions [B, act], log_probs [B]). With `goals`, each step's
+    goal record (`GoalInterface.record` of the state before the step and the one it reached
+    before any reset, which the auto-reset wrapper keeps in `info["goal_record"]`) goes into
+    `Transition.extras`.
     Returns (final env state, Transition [T, B, ...]).
     """
 
@@ -64,8 +90,9 @@ def collect(env_step: Callable, act: Callable, env_state, key: jax.Array, unroll
         termination = nxt.done * (1.0 - truncation)
         episode = {k_: nxt.metrics[k_] for k_ in EPISODE_KEYS}
         episode["nan_physics"] = nxt.metrics["nan_physics"]
+        extras = {} if goals is None else nxt.info["goal_record"]
         tr = Transition(obs=state.obs, action=action, log_prob=log_prob, reward=nxt.reward, termination=termination,
-                        truncation=truncation, next_obs=nxt.info["final_obs"], episode=episode)
+                        truncation=truncation, next_obs=nxt.info["final_obs"], episode=episode, extras=extras)
         return nxt, tr
 
     return jax.lax.scan(one_step, env_state, jax.random.split(key, unroll_length))
