@@ -29,8 +29,7 @@ def _model(args):
         from door_rl.perception import train_detector
 
         config, params = train_detector.load(args.run)
-        record = json.loads(open(f"{args.run}/config.json").read())
-        width, height = record["data"]["index"]["image_size"]
+        width, height = train_detector.image_size(args.run)
         return config, params, (height, width)
     config = det.DetectorConfig(width=args.width)
     hw = (args.height, args.image_width)

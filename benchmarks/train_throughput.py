@@ -1,10 +1,10 @@
 """Training throughput: our PPO (learner included) vs rollout-only at the same batch vs Brax's PPO.
 
 Three numbers at one setting (env, worlds, unroll length, minibatches, epochs, network widths):
-- ours: env steps/s of `Learner.run` over `--iterations` iterations (compile timed apart), and
+- ours: env steps/s of `Learner.iterate` over `--iterations` iterations (compile timed apart), and
   the same through the data-parallel path of `door-rl train` (`--sharded-devices`);
 - rollout-only: env steps/s of the same collection (`algos.rollout.collect` with the same policy
-  sampling) without the update, so `ours / rollout` is the learner's overhead;
+  sampling, `training.kept.policy_actions`) without the update, so `ours / rollout` is the learner's overhead;
 - brax: `brax.training.agents.ppo.train` on the same raw env with matching num_envs, unroll
   length, minibatches, epochs and network widths; its own `training/sps` (evaluation excluded),
   and its wall time including compilation.
@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 
 from door_rl import compat, training
-from door_rl.algos import networks, normalizer, ppo, rollout
+from door_rl.algos import rollout
 from door_rl.algos.config import PPOConfig
 
 
@@ -74,13 +74,13 @@ def measure_sharded(config: PPOConfig, iterations: int, num_devices: int) -> dic
 
 def measure_rollout_only(config: PPOConfig, learner, ts, iterations: int) -> dict:
     from door_rl.envs.wrappers import make_batched
+    from door_rl.training import kept
 
     _, step, _ = make_batched(learner.vec_env.env, config.num_envs)
 
     def collect_many(params, stats, env_state, key):
-        def act(k, obs):
-            mean, log_std = learner.net.distribution(params, normalizer.normalize(stats, obs))
-            return networks.sample_action(k, mean, log_std)
+        vec = learner.vec_env
+        _, act = kept.policy_actions(config, params, stats, vec.observation_size, vec.action_size, log_prob=True)
 
         def one(carry, k):
             s, tr = rollout.collect(step, act, carry, k, config.unroll_length)

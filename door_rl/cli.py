@@ -187,20 +187,6 @@ def _tuple_parser(kind):
     return parse
 
 
-def _parse_env_set(items) -> dict:
-    """--env-set name=value pairs (values parsed as JSON where they can be: numbers, true, lists)."""
-    out = {}
-    for item in items or []:
-        if "=" not in item:
-            raise ValueError(f"--env-set expects name=value, got {item!r}")
-        name, value = item.split("=", 1)
-        try:
-            out[name.strip()] = json.loads(value)
-        except ValueError:
-            out[name.strip()] = value
-    return out
-
-
 def _picked(args, cls) -> dict:
     import dataclasses
 
@@ -232,6 +218,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from door_rl.algos.config import PPOConfig
     from door_rl.training import env_spec, parallel
     from door_rl.training.config import RunConfig
+    from door_rl.validation import parse_assignments
 
     # Everything is checked before anything is created: a rejected command leaves no folder behind.
     if args.algo != "ppo":
@@ -251,7 +238,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     base, run_base = _config_file(args.config) if args.config else ({}, {})
     where = f" in --config file {args.config}" if args.config else ""
     fields = {**base, **_picked(args, PPOConfig)}
-    env_overrides = {**dict(base.get("env_overrides", {}) or {}), **_parse_env_set(args.env_set)}
+    env_overrides = {**dict(base.get("env_overrides", {}) or {}), **parse_assignments(args.env_set, "--env-set")}
     fields["env_overrides"] = env_overrides
     try:
         config = PPOConfig.from_dict(fields)
@@ -259,8 +246,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         run_config = RunConfig.from_dict({**run_base, **_picked(args, RunConfig)})
     except (TypeError, ValueError) as err:
         raise ValueError(f"{err}{where}") from None
-    if (Path(args.out) / train.CONFIG_FILE).exists():
-        raise ValueError(f"{args.out} already holds a run; pass --resume to continue it or choose another --out")
+    # An --out that already holds a run is refused by train.run, before anything is built or written.
     if Path(args.out).exists() and not Path(args.out).is_dir():
         raise ValueError(f"--out {args.out} exists and is not a directory")
     train.run(config, run_config, args.out, stop_after_chunks=args.stop_after_chunks, devices=args.devices)
@@ -269,30 +255,38 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def _results_dir(run_dir, out) -> Path:
     """Where an evaluation of `run_dir` writes: `out` if given; else the run directory itself,
-    except for a kept model (its newest checkpoint is policy- or parameters-only, as `keep_policy`
-    and the detector's `keep` write them), whose folder stays as it is in the repository: its
-    results go to runs/eval/<name>/ instead."""
+    except for a kept model (its newest checkpoint is a kept, parameters-only one, as
+    `checkpoint.keep_run` writes them and older versions' `keep_policy` and the detector's `keep`
+    did), whose folder stays as it is in the repository: its results go to runs/eval/<name>/ instead."""
     from door_rl.training import checkpoint
 
     if out:
         return Path(out)
-    meta = checkpoint.latest_meta(Path(run_dir) / "checkpoints")
-    if meta and (meta.get("policy_only") or meta.get("params_only")):
+    if checkpoint.is_kept(checkpoint.latest_meta(Path(run_dir) / checkpoint.CHECKPOINTS_DIR)):
         return Path("runs") / "eval" / Path(run_dir).resolve().name
     return Path(run_dir)
 
 
+def _write_result(run_dir, out, what: str, record: dict) -> Path:
+    """Writes an evaluation's `record` as eval_<what>.json into `_results_dir(run_dir, out)`."""
+    from door_rl.training import checkpoint
+
+    out_dir = _results_dir(run_dir, out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / checkpoint.eval_file_name(what)
+    path.write_text(json.dumps(record, indent=2))
+    return path
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     from door_rl import training as train
+    from door_rl.validation import parse_assignments
 
-    overrides = _parse_env_set(args.env_set)
+    overrides = parse_assignments(args.env_set, "--env-set")
     train.load_configs(args.run)  # a missing or damaged config.json is named before anything runs
-    out_dir = _results_dir(args.run, args.out)
     record = train.evaluate_run(args.run, episodes=args.episodes, seed=args.seed, env_overrides=overrides)
     tag = "".join(f"_{k}={json.dumps(v)}" for k, v in sorted(overrides.items()))
-    out_dir.mkdir(parents=True, exist_ok=True)
-    out = out_dir / f"eval_{args.episodes}x_seed{args.seed}{tag}.json"
-    out.write_text(json.dumps(record, indent=2))
+    out = _write_result(args.run, args.out, f"{args.episodes}x_seed{args.seed}{tag}", record)
     m = record["mean_over_seeds"]
     print(f"success {m['eval/success_rate']:.3f}, final distance {m['eval/final_distance_mean_m'] * 100:.2f} "
           f"± {m['eval/final_distance_std_m'] * 100:.2f} cm (mean over seeds); written to {out}")
@@ -321,9 +315,10 @@ def cmd_detect(args: argparse.Namespace) -> int:
         if args.detector:
             model_config, params = train_detector.load(args.detector)
             detect_fn = lambda images: train_detector.detect(model_config, params, images)  # noqa: E731
-        for text in args.resolution or ["320x240"]:
-            protocol.run(protocol.parse_resolution(text), args.handle, args.per_distance, args.seed, detect_fn=detect_fn,
-                         out_dir=args.out, log=print)
+        texts = args.resolution or []
+        for resolution in map(protocol.parse_resolution, texts) if texts else [protocol.DEFAULT_RESOLUTION]:
+            protocol.run_protocol(resolution, args.handle, args.per_distance, args.seed, detect_fn=detect_fn,
+                                  out_dir=args.out, log=print)
         return 0
     if args.detect_command == "predict":
         results = train_detector.predict(args.run, args.images, score_threshold=args.score_threshold, draw_dir=args.draw)
@@ -335,11 +330,8 @@ def cmd_detect(args: argparse.Namespace) -> int:
                               for b, s, c in zip(r["boxes"], r["scores"], r["classes"])) or "no handle"
             print(f"{r['image']}: {found}")
         return 0
-    out_dir = _results_dir(args.run, args.out)
     result = train_detector.evaluate(args.run, args.data, score_threshold=args.score_threshold, figures_dir=args.figures)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    out = out_dir / f"eval_{Path(args.data).name}.json"
-    out.write_text(json.dumps(result, indent=2))
+    out = _write_result(args.run, args.out, Path(args.data).name, result)
     o = result["overall"]
     print(f"precision {o['precision']:.3f}  recall {o['recall']:.3f}  mAP@0.5 {o['map50']:.3f}  "
           f"mAP@0.5:0.95 {o['map50_95']:.3f} on {o['images']} images; written to {out}")

@@ -47,3 +47,24 @@ def check_known_fields(owner: str, given, known) -> None:
     unknown = sorted(set(given) - set(known))
     if unknown:
         raise ValueError(f"unknown {owner} field(s) {unknown}; known: {sorted(known)}")
+
+
+def parse_assignments(items, option: str = "--env-set") -> dict:
+    """{name: value} of NAME=VALUE strings (a repeatable command-line option such as --env-set).
+
+    Values are parsed as JSON where they can be (numbers, true / false, null, lists, objects) and
+    kept as strings otherwise; a later item overrides an earlier one with the same name. An item
+    without "=" or without a name is a ValueError naming `option` and the item.
+    """
+    import json
+
+    out = {}
+    for item in items or ():
+        name, sep, value = str(item).partition("=")
+        if not sep or not name.strip():
+            raise ValueError(f"{option} expects name=value, got {item!r}")
+        try:
+            out[name.strip()] = json.loads(value)
+        except ValueError:  # json.JSONDecodeError is a ValueError: not JSON, so the text itself
+            out[name.strip()] = value
+    return out

@@ -80,6 +80,8 @@ CASES = [
     (["train", *SMALL_TRAIN, "--env", "NoSuchTask", "--out", "{new}"], "PPOConfig.env_name must be one of"),
     (["train", *SMALL_TRAIN, "--env-set", "no_such_field=1", "--out", "{new}"], "no_such_field"),
     (["train", *SMALL_TRAIN, "--env-set", "episode_length", "--out", "{new}"], "--env-set expects name=value"),
+    (["train", *SMALL_TRAIN, "--env-set", "=100", "--out", "{new}"], "--env-set expects name=value, got '=100'"),
+    (["train", *SMALL_TRAIN, "--out", "{corrupt_config}"], "already holds a run; pass --resume"),
     (["train", *SMALL_TRAIN, "--algo", "sac", "--out", "{new}"], "--algo must be 'ppo'"),
     (["train", *SMALL_TRAIN], "--out is required"),
     (["train", *SMALL_TRAIN, "--out", "{a_file}"], "exists and is not a directory"),
@@ -93,6 +95,8 @@ CASES = [
     (["eval", "{empty_dir}"], "not a run directory"),
     (["eval", "{truncated_checkpoint}", "--episodes", "2", "--out", "{new}"], "no usable checkpoint"),
     (["eval", str(KEPT_REACH), "--env-set", "no_such_field=1", "--out", "{new}"], "no_such_field"),
+    (["eval", str(KEPT_REACH), "--env-set", "episode_length:5", "--out", "{new}"],
+     "--env-set expects name=value, got 'episode_length:5'"),
     # detect
     (["detect", "predict", "{tmp}/no_detector", str(KEPT_DETECTOR / "samples" / "seed1_0000_lever.png")],
      "no_detector: no such detector run directory"),
@@ -176,3 +180,27 @@ def test_a_checkpoint_orbax_cannot_read_is_named_without_stray_tracebacks(tmp_pa
     assert lines == [lines[-1]] and "could not be read by orbax" in lines[-1] and "tensorstore_spec" not in lines[-1]
     assert not (tmp_path / "out").exists()
     assert "error" not in proc.stdout
+
+
+def test_name_value_items_are_parsed_in_one_place():
+    # door-rl train / eval and python -m door_rl.training.episode_stats share validation.parse_assignments.
+    from door_rl.validation import parse_assignments
+
+    got = parse_assignments(["episode_length=100", " observe_as_right_hinged = true", "name=lever",
+                             "sizes=[1, 2]", "x=1", "x=2", "empty="])
+    assert got == {"episode_length": 100, "observe_as_right_hinged": True, "name": "lever", "sizes": [1, 2], "x": 2,
+                   "empty": ""}
+    assert parse_assignments(None) == {} and parse_assignments([]) == {}
+    for bad in ("episode_length", "=3", " =3"):
+        with pytest.raises(ValueError, match=f"--option expects name=value, got {bad!r}"):
+            parse_assignments([bad], option="--option")
+
+
+def test_episode_stats_names_a_bad_env_set_item(capsys):
+    from door_rl.training import episode_stats
+
+    with pytest.raises(SystemExit) as exit_info:
+        episode_stats.main(["--expert-only", "--env-set", "episode_length"])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "--env-set expects name=value, got 'episode_length'" in err.splitlines()[-1], err

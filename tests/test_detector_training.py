@@ -11,6 +11,7 @@ import pytest
 from door_rl.perception import dataset
 from door_rl.perception import detector as det
 from door_rl.perception import train_detector as td
+from door_rl.training import checkpoint
 
 # Tiny images and the narrowest network keep compilation (most of this file's time) short. The
 # camera stays within 15-50 cm of the handle so that handles span about 10-60 pixels at this size:
@@ -48,6 +49,8 @@ def test_evaluating_a_kept_detector_leaves_its_folder_as_it_is(trained_run, tmp_
 
     _, test_dir, run, _ = trained_run
     kept = td.keep(run, tmp_path / "kept")
+    meta = checkpoint.latest_meta(kept / "checkpoints")
+    assert meta["kept"] is True and "params_only" not in meta and meta["step"] == TRAIN.steps
     before = {str(p): (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(kept.rglob("*")) if p.is_file()}
     monkeypatch.chdir(tmp_path)
     assert cli.main(["detect", "eval", str(kept), "--data", str(test_dir)]) == 0

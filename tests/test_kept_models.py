@@ -58,3 +58,81 @@ def test_results_dir_of_a_kept_model_is_outside_it(tmp_path, monkeypatch):
     (run / "checkpoints" / "step_000000001").mkdir(parents=True)
     (run / "checkpoints" / "step_000000001" / "meta.json").write_text('{"iteration": 1}')
     assert cli._results_dir(run, None) == run
+
+
+KEPT_REACH = ROOT / "trained" / "door_reach_ppo"
+KEPT_DETECTOR = ROOT / "trained" / "handle_detector"
+
+
+def test_kept_models_of_every_version_are_recognised(tmp_path):
+    # The marker keep_run writes ("kept") and the ones the models in trained/ carry.
+    from door_rl import cli
+    from door_rl.training import checkpoint
+
+    assert checkpoint.latest_meta(KEPT_REACH / "checkpoints").get("policy_only")
+    assert checkpoint.latest_meta(KEPT_DETECTOR / "checkpoints").get("params_only")
+    for kept in (KEPT_OPEN, KEPT_REACH, KEPT_DETECTOR):
+        assert checkpoint.is_kept(checkpoint.latest_meta(kept / checkpoint.CHECKPOINTS_DIR)), kept
+        assert cli._results_dir(kept, None) == Path("runs") / "eval" / kept.name
+    for meta, kept in (({"kept": True}, True), ({"policy_only": True}, True), ({"params_only": True}, True),
+                       ({"iteration": 3}, False), (None, False), ({}, False)):
+        assert checkpoint.is_kept(meta) is kept, meta
+
+
+def test_keep_policy_writes_one_marker_and_the_copy_loads_like_the_original(tmp_path, monkeypatch):
+    import jax
+    import numpy as np
+
+    from door_rl import cli, training
+    from door_rl.training import checkpoint
+
+    kept = training.keep_policy(KEPT_REACH, tmp_path / "again")
+    meta = checkpoint.latest_meta(kept / "checkpoints")
+    assert meta["kept"] is True and "policy_only" not in meta and "params_only" not in meta
+    assert meta["iteration"] == 228 and meta["source"].endswith("step_000000228")
+    assert sorted(p.name for p in kept.iterdir()) == ["checkpoints", "config.json", "eval_1000x_seed0.json"]
+    original, copy = training.load_policy(KEPT_REACH), training.load_policy(kept)
+    for a, b in zip(jax.tree_util.tree_leaves(original[2:4]), jax.tree_util.tree_leaves(copy[2:4])):
+        np.testing.assert_array_equal(a, b)
+    monkeypatch.chdir(tmp_path)
+    assert cli._results_dir(kept, None) == Path("runs") / "eval" / "again"
+    with pytest.raises(ValueError, match="already holds a run"):
+        training.keep_policy(KEPT_REACH, kept)
+
+
+def test_policy_functions_are_the_learners_policy(tmp_path):
+    # One policy for every tool: deterministic = the learner's `policy`, stochastic = its sampling.
+    import types
+
+    import jax
+    import numpy as np
+
+    from door_rl.algos import networks, normalizer, ppo
+    from door_rl.training import kept
+
+    env = types.SimpleNamespace(observation_size=33, action_size=7)
+    deterministic, stochastic, info = kept.policy_functions(KEPT_REACH, env)
+    assert info["iteration"] == 228 and info["checkpoint"].endswith("step_000000228") and len(info["action_std"]) == 7
+    config, _, params, stats, _, _ = kept.load_policy(KEPT_REACH)
+    params, stats = jax.tree_util.tree_map(lambda x: x[0], (params, stats))
+    net = ppo.make_network(config, 33, 7)
+    obs = jax.random.normal(jax.random.PRNGKey(0), (5, 33))
+    mean, log_std = net.distribution(params, normalizer.normalize(stats, obs))
+    np.testing.assert_allclose(deterministic(obs), networks.deterministic_action(mean), rtol=1e-6)
+    key = jax.random.PRNGKey(1)
+    np.testing.assert_allclose(stochastic(key, obs), networks.sample_action(key, mean, log_std)[0], rtol=1e-6)
+    _, with_log_prob = kept.policy_actions(config, params, stats, 33, 7, log_prob=True)
+    action, log_prob = with_log_prob(key, obs)
+    np.testing.assert_allclose(log_prob, networks.sample_action(key, mean, log_std)[1], rtol=1e-6)
+    with pytest.raises(ValueError, match="1 seed"):
+        kept.policy_functions(KEPT_REACH, env, seed=1)
+
+
+def test_episode_stats_reads_the_hinge_side_under_either_name():
+    import jax.numpy as jnp
+
+    from door_rl.training import episode_stats
+
+    bit = jnp.array([0.0, 1.0])
+    assert episode_stats.right_hinged({"right_hinged": bit, "handle_height_m": bit}) is bit
+    assert episode_stats.right_hinged({"mirror": bit, "handle_height_m": bit}) is bit

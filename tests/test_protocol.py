@@ -154,8 +154,8 @@ def test_detector_boxes_run_through_the_same_analysis(renderer, sets, tmp_path):
             out.append((boxes, np.array([0.8, 0.3, 0.99]), np.array([lever, lever, knob])))
         return out
 
-    summary = protocol.run((160, 120), "lever", per_distance=2, seed=0, detect_fn=detect_fn, out_dir=tmp_path,
-                           distances_cm=CONFIG.distances_cm, batch=CONFIG.batch, renderer=renderer)
+    summary = protocol.run_protocol((160, 120), "lever", per_distance=2, seed=0, detect_fn=detect_fn, out_dir=tmp_path,
+                                    distances_cm=CONFIG.distances_cm, batch=CONFIG.batch, renderer=renderer)
     # The fit set, the check set and the set midway between the distances (17.5, 37.5, ... cm).
     assert calls == [10, 10, 8]
     assert summary["sets"]["between_set"]["distances_cm"] == [17.5, 37.5, 62.5, 87.5]
@@ -175,18 +175,24 @@ def test_detector_boxes_run_through_the_same_analysis(renderer, sets, tmp_path):
 
 def test_bad_arguments_are_named():
     with pytest.raises(ValueError, match="ProtocolConfig.handle must be one of"):
-        protocol.run(handle="door_knocker")
+        protocol.run_protocol(handle="door_knocker")
     with pytest.raises(ValueError, match=r"ProtocolConfig.per_distance must be an integer in \[1, 10000\]"):
-        protocol.run(per_distance=0)
+        protocol.run_protocol(per_distance=0)
     with pytest.raises(ValueError, match="resolution must be"):
-        protocol.run(resolution="320x240")
+        protocol.run_protocol(resolution="320x240")
     with pytest.raises(ValueError, match="CameraIntrinsics.width"):
-        protocol.run(resolution=(0, 240))
+        protocol.run_protocol(resolution=(0, 240))
     with pytest.raises(ValueError, match="detect_fn must be callable"):
-        protocol.run(detect_fn="yolo")
+        protocol.run_protocol(detect_fn="yolo")
     with pytest.raises(ValueError, match=r"ProtocolConfig.distances_cm\[1\] must be in \[5, 300\]"):
         protocol.ProtocolConfig(distances_cm=(10.0, 1.0))
     with pytest.raises(ValueError, match="seed must be"):
+        protocol.run_protocol(seed=-1)
+
+
+def test_the_old_name_run_still_works_with_a_deprecation_warning():
+    # protocol.run was renamed run_protocol; the alias stays for one release.
+    with pytest.warns(DeprecationWarning, match="run_protocol"), pytest.raises(ValueError, match="seed must be"):
         protocol.run(seed=-1)
 
 

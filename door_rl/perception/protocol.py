@@ -55,8 +55,8 @@ the camera frame). The box centre is the centre of what is
 seen (for the lever: rose edge to bar tip), not the grip's centre; the gap (up to ~1 cm for the
 lever, along the bar) is part of the reported error, as it is in the paper's method.
 
-`run(...)` renders a fit set, an independent check set at the same distances (another seed) and
-a third set midway between them, fits on the first and reports errors on all (the other two are
+`run_protocol(...)` renders a fit set, an independent check set at the same distances (another
+seed) and a third set midway between them, fits on the first and reports errors on all (the other two are
 the honest figures; whole-pixel box lengths repeat at a distance whatever the small pose errors,
 so the check set on the fit's own grid flatters low resolutions, which the midway set shows),
 and writes a JSON summary and the Figure 15 analogue. From the command line:
@@ -87,6 +87,7 @@ PAPER_DISTANCES_CM = tuple(float(d) for d in range(10, 101, 5))
 BAND_EDGES_CM = (10.0, 25.0, 50.0, 75.0, 100.0001)
 DISTANCE_TARGET_MM = 4.0  # the paper's distance error, as a median over 10-100 cm
 POSITION_TARGET_MM = 10.0  # 3-D error at 50 cm
+DEFAULT_RESOLUTION = (320, 240)  # image size [px] of a protocol run unless told otherwise
 # The camera frame of a camera looking straight at the door (along world +y): columns are the
 # image's right (world x), the image's up (world z) and backwards (world -y), as MuJoCo's cam_xmat.
 STRAIGHT_CAMERA_MAT = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -609,9 +610,9 @@ def write_figure(result: dict, path, title: str = "") -> Path:
     return path
 
 
-# ---------------------------------------------------------------------------------- run
-def run(resolution=(320, 240), handle: str = "lever", per_distance: int = 10, seed: int = 0, detect_fn=None,
-        out_dir=None, *, distances_cm=None, batch: int = 38, renderer=None, log=None) -> dict:
+# ---------------------------------------------------------------------------------- run_protocol
+def run_protocol(resolution=DEFAULT_RESOLUTION, handle: str = "lever", per_distance: int = 10, seed: int = 0,
+                 detect_fn=None, out_dir=None, *, distances_cm=None, batch: int = 38, renderer=None, log=None) -> dict:
     """The protocol end to end: render a fit set (`seed`), a check set at the same distances
     (`seed + 1`) and a set midway between them (`seed + 2`: whole-pixel box lengths repeat at a
     distance, so a check on the fit's own grid flatters low resolutions), take boxes from
@@ -707,6 +708,15 @@ def run(resolution=(320, 240), handle: str = "lever", per_distance: int = 10, se
     return summary
 
 
+def run(*args, **kwargs) -> dict:
+    """Deprecated name of `run_protocol` (renamed 2026-12; this alias goes in the release after next)."""
+    import warnings
+
+    warnings.warn("door_rl.perception.protocol.run is now run_protocol; the old name goes in a later release",
+                  DeprecationWarning, stacklevel=2)
+    return run_protocol(*args, **kwargs)
+
+
 def _provenance() -> dict:
     import os
     import platform
@@ -758,16 +768,16 @@ def main(argv=None) -> int:
 
     parser = argparse.ArgumentParser(prog="python -m door_rl.perception.protocol", description=__doc__.split("\n")[0])
     parser.add_argument("--resolution", action="append", default=None,
-                        help="WxH, repeatable (default 320x240)")
+                        help="WxH, repeatable (default {}x{})".format(*DEFAULT_RESOLUTION))
     parser.add_argument("--handle", default="lever", choices=handle_scene.HANDLE_TYPES)
     parser.add_argument("--per-distance", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--batch", type=int, default=38)
     parser.add_argument("--out", default=None, help="folder for the PNG (and data/ for the JSON)")
     args = parser.parse_args(argv)
-    for text in args.resolution or ["320x240"]:
-        run(parse_resolution(text), args.handle, args.per_distance, args.seed, out_dir=args.out, batch=args.batch,
-            log=print)
+    for resolution in map(parse_resolution, args.resolution) if args.resolution else [DEFAULT_RESOLUTION]:
+        run_protocol(resolution, args.handle, args.per_distance, args.seed, out_dir=args.out, batch=args.batch,
+                     log=print)
     return 0
 
 

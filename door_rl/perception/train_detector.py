@@ -5,9 +5,10 @@
     door-rl detect train --data data/handles_train --out runs/detector --steps 3000
     door-rl detect eval runs/detector --data data/handles_test
 
-A run directory holds `config.json`, `metrics.csv` (loss terms per logging step) and
-`checkpoints/` (parameters and optimizer state, written by `door_rl.training.checkpoint`: atomic, with
-fallback to the last good one). Evaluation reports precision and recall at a score threshold,
+A run directory holds `config.json`, `metrics.csv` (loss terms per logging step),
+`summary.json` and `checkpoints/` (parameters and optimizer state, written by
+`door_rl.training.checkpoint`: atomic, with fallback to the last good one; the file names are
+that module's, shared with the policy's runs). Evaluation reports precision and recall at a score threshold,
 mAP@0.5 and mAP@0.5:0.95 (COCO), overall, per handle type and per distance band.
 
 Layer: perception (may import door_rl.robot, door_rl.training.checkpoint, door_rl.validation).
@@ -28,6 +29,7 @@ import numpy as np
 import optax
 
 from door_rl.training import checkpoint
+from door_rl.training.checkpoint import CHECKPOINTS_DIR, CONFIG_FILE, METRICS_FILE, SUMMARY_FILE
 from door_rl.perception import dataset
 from door_rl.perception import detector as det
 from door_rl.perception.config import DetectorTrainConfig  # noqa: F401  (its home until 2026-12: here)
@@ -62,14 +64,14 @@ def train(data_dir, out_dir, config: DetectorTrainConfig = DetectorTrainConfig()
     """Trains a detector on a written dataset; returns a summary (also in summary.json)."""
     arrays, index = dataset.read(data_dir)
     out = Path(out_dir)
-    if (out / "config.json").exists():
+    if (out / CONFIG_FILE).exists():
         raise ValueError(f"{out} already holds a detector run; choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     width, height = index["image_size"]
     model_config = det.DetectorConfig(num_classes=len(index["classes"]), width=config.width)
-    (out / "config.json").write_text(json.dumps({"train": dataclasses.asdict(config),
-                                                 "model": dataclasses.asdict(model_config),
-                                                 "data": {"dir": str(data_dir), "index": index}}, indent=2))
+    (out / CONFIG_FILE).write_text(json.dumps({"train": dataclasses.asdict(config),
+                                               "model": dataclasses.asdict(model_config),
+                                               "data": {"dir": str(data_dir), "index": index}}, indent=2))
     schedule = optax.warmup_cosine_decay_schedule(0.0, config.learning_rate, min(200, config.steps // 10 + 1),
                                                   config.steps)
     tx = optax.chain(optax.clip_by_global_norm(10.0), optax.adamw(schedule, weight_decay=config.weight_decay))
@@ -81,7 +83,7 @@ def train(data_dir, out_dir, config: DetectorTrainConfig = DetectorTrainConfig()
     n = arrays["images"].shape[0]
     rows, t0 = [], time.perf_counter()
     compile_s = None
-    with open(out / "metrics.csv", "w", newline="") as f:
+    with open(out / METRICS_FILE, "w", newline="") as f:
         writer = None
         for i in range(1, config.steps + 1):
             idx = rng.integers(0, n, config.batch_size)
@@ -102,17 +104,17 @@ def train(data_dir, out_dir, config: DetectorTrainConfig = DetectorTrainConfig()
                 log(f"step {i:>7d}/{config.steps}  loss {row['loss/total']:.4f}  box {row['loss/box']:.4f}  "
                     f"obj {row['loss/obj']:.4f}  cls {row['loss/cls']:.4f}  {row['wall_s']:.0f} s")
             if i % config.checkpoint_every == 0 or i == config.steps:
-                checkpoint.save(out / "checkpoints", i, {"params": jax.device_get(params),
-                                                         "opt_state": jax.device_get(opt_state)}, keep=2)
+                checkpoint.save(out / CHECKPOINTS_DIR, i, {"params": jax.device_get(params),
+                                                           "opt_state": jax.device_get(opt_state)}, keep=2)
     summary = {"steps": config.steps, "wall_s": time.perf_counter() - t0, "compile_s": compile_s,
                "device": jax.devices()[0].device_kind, "final": rows[-1] if rows else None}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
     return summary
 
 
 def _run_record(run_dir) -> dict:
     """A detector run's config.json, checked for the sections `load` and `predict` read."""
-    path = Path(run_dir) / "config.json"
+    path = Path(run_dir) / CONFIG_FILE
     if not Path(run_dir).is_dir():
         raise ValueError(f"{run_dir}: no such detector run directory")
     record = read_json(path, "detector config")
@@ -123,13 +125,19 @@ def _run_record(run_dir) -> dict:
     return record
 
 
+def image_size(run_dir) -> tuple[int, int]:
+    """(width, height) [px] of the images a detector run was trained on (and takes)."""
+    width, height = _run_record(run_dir)["data"]["index"]["image_size"]
+    return width, height
+
+
 def load(run_dir):
     """(DetectorConfig, params) of a detector run's newest usable checkpoint."""
     record = _run_record(run_dir)
     model_config = det.DetectorConfig(**record["model"])
     width, height = record["data"]["index"]["image_size"]
     template = jax.eval_shape(lambda k: det.init(model_config, k, (height, width)), jax.random.PRNGKey(0))
-    arrays, _, _ = checkpoint.restore_latest(Path(run_dir) / "checkpoints")
+    arrays, _, _ = checkpoint.restore_latest(Path(run_dir) / CHECKPOINTS_DIR)
     picked = {k: v for k, v in arrays.items() if k.startswith("params.")}
     params = checkpoint.unflatten({"params": template}, picked)["params"]
     return model_config, jax.tree_util.tree_map(jnp.asarray, params)
@@ -244,21 +252,13 @@ def evaluate(run_dir, data_dir, score_threshold: float = 0.5, figures_dir=None, 
 
 def keep(run_dir, dest) -> Path:
     """Copies a detector run's config, logs, summaries and a parameters-only checkpoint to `dest`
-    (small enough to keep in a repository; `load` and `door-rl detect eval|predict` read it)."""
-    import shutil
-
-    src, dest = Path(run_dir), Path(dest)
-    if (dest / "config.json").exists():
-        raise ValueError(f"{dest} already holds a detector run")
-    dest.mkdir(parents=True, exist_ok=True)
-    for p in [src / "config.json", src / "metrics.csv", src / "summary.json", *src.glob("eval_*.json")]:
-        if p.is_file():
-            shutil.copy2(p, dest / p.name)
-    arrays, _, path = checkpoint.restore_latest(src / "checkpoints")
+    (`checkpoint.keep_run`: small enough to keep in a repository; `load` and
+    `door-rl detect eval|predict` read it)."""
+    src = Path(run_dir)
+    arrays, _, path = checkpoint.restore_latest(src / CHECKPOINTS_DIR)
     step = int(path.name.split("_")[-1])
     params = {k[len("params."):]: v for k, v in arrays.items() if k.startswith("params.")}
-    checkpoint.save(dest / "checkpoints", step, {"params": params}, meta={"params_only": True, "source": str(path)})
-    return dest
+    return checkpoint.keep_run(src, dest, {"params": params}, step, path, what="detector run")
 
 
 def read_images(paths) -> tuple[np.ndarray, list[str]]:

@@ -20,8 +20,8 @@ import importlib
 _EXPORTS = {
     "RunConfig": "config", "Trainer": "loop", "run": "loop", "resume": "loop", "evaluate_run": "loop",
     "load_configs": "loop", "run_env_fields": "loop", "seed_keys": "loop", "CONFIG_FILE": "loop",
-    "load_policy": "kept", "keep_policy": "kept", "make_learner": "env_spec", "make_env": "env_spec",
-    "make_train": "env_spec",
+    "load_policy": "kept", "policy_functions": "kept", "keep_policy": "kept", "make_learner": "env_spec",
+    "make_env": "env_spec", "make_train": "env_spec",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -17,6 +17,11 @@ Leaves are stored as host arrays keyed by their pytree path, so a checkpoint doe
 the devices it was written from, and restoring into a structure that does not match (another
 config) fails with a message naming the first mismatching leaf.
 
+The names of a run directory's files (`CONFIG_FILE`, `METRICS_FILE`, ..., `eval_file_name`) live
+here too, for both kinds of run (a policy's, `door_rl.training.loop`; the detector's,
+`door_rl.perception.train_detector`, which may import this module only), and so does keeping a
+run (`keep_run`: its record files and a parameters-only checkpoint marked `"kept": true`).
+
 Layer: training (may import door_rl.algos, door_rl.envs, door_rl.expert, door_rl.robot, door_rl.validation).
 """
 
@@ -293,3 +298,64 @@ def restore_latest(directory, template=None, renamed: dict[str, str] | None = No
             if i + 1 < len(steps):  # the last one's problem is in the error below
                 warnings.warn(f"{text}; trying the previous checkpoint", RuntimeWarning, stacklevel=2)
     raise CheckpointError(f"no usable checkpoint in {directory}: " + "; ".join(problems))
+
+
+# ----------------------------------------------------------------------------- run directories
+CONFIG_FILE = "config.json"  # everything needed to rebuild the run
+METRICS_FILE = "metrics.csv"  # the training log
+SUMMARY_FILE = "summary.json"  # what the run's training call returned
+EVAL_FILE = "eval.json"  # the evaluation at the end of training
+CHECKPOINTS_DIR = "checkpoints"  # the checkpoints of this module, one step_* folder each
+_EVAL_PREFIX, _EVAL_SUFFIX = "eval_", ".json"  # evaluations run afterwards: eval_<what>.json
+# Keys `save` writes into every meta.json itself (so a copy of a checkpoint does not carry them over).
+OWN_META_KEYS = ("step", "written_at", "num_leaves", "empty_leaves")
+# The meta key of a kept checkpoint, and the ones older versions wrote (the models in trained/
+# carry them: "policy_only" from keep_policy, "params_only" from the detector's keep).
+KEPT_KEY = "kept"
+KEPT_KEYS = (KEPT_KEY, "policy_only", "params_only")
+
+
+def eval_file_name(what: str) -> str:
+    """The file an evaluation run after training writes its result to: eval_<what>.json."""
+    return f"{_EVAL_PREFIX}{what}{_EVAL_SUFFIX}"
+
+
+def record_files(run_dir) -> list[Path]:
+    """The files of a run directory that describe it (config, logs, summary, evaluations), those present."""
+    run_dir = Path(run_dir)
+    names = [CONFIG_FILE, METRICS_FILE, SUMMARY_FILE, EVAL_FILE]
+    evals = sorted(run_dir.glob(f"{_EVAL_PREFIX}*{_EVAL_SUFFIX}"))
+    return [p for p in [run_dir / n for n in names] + evals if p.is_file()]
+
+
+def is_kept(meta: dict | None) -> bool:
+    """Whether a checkpoint's meta marks it as a kept copy (parameters only), in any version's words."""
+    return bool(meta) and any(meta.get(k) for k in KEPT_KEYS)
+
+
+def keep_run(run_dir, dest, tree, step: int, source, meta: dict | None = None, what: str = "run") -> Path:
+    """Copies `run_dir`'s record files (`record_files`) to `dest` and writes `tree` (the
+    parameters a model needs, no optimizer or environment state) as its only checkpoint, step
+    `step`, with `meta` (less `OWN_META_KEYS`), `"kept": true` and the `source` checkpoint's path.
+
+    The copy is small enough to keep in a repository; the run's own loaders read it like the run.
+    Refuses a `dest` that already holds a run (its `CONFIG_FILE`), naming it as a `what`.
+    """
+    dest = Path(dest)
+    if (dest / CONFIG_FILE).exists():
+        raise ValueError(f"{dest} already holds a {what}")
+    dest.mkdir(parents=True, exist_ok=True)
+    for path in record_files(run_dir):
+        shutil.copy2(path, dest / path.name)
+    info = {k: v for k, v in (meta or {}).items() if k not in OWN_META_KEYS + KEPT_KEYS}
+    save(dest / CHECKPOINTS_DIR, step, tree, meta=info | {KEPT_KEY: True, "source": str(source)})
+    return dest
+
+
+def write_json(path, record, **dumps) -> Path:
+    """Writes `record` as JSON to `path` atomically (a temporary file renamed into place)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(record, indent=2, **dumps))
+    tmp.replace(path)
+    return path

@@ -34,6 +34,7 @@ import numpy as np
 from door_rl import envs, expert
 from door_rl.envs import scripted
 from door_rl.envs.config import StartCurriculum, check_start_times
+from door_rl.validation import parse_assignments
 
 TERMS = ("distance", "action", "motion", "task", "collision")
 
@@ -73,8 +74,14 @@ def rollout(env, action_fn, key, num_worlds: int, num_steps: int | None = None,
     recs["start/expert_start"] = state.info.get("expert_start", jnp.zeros(num_worlds))
     recs["start/door_rad"] = state.pipeline_state.qpos[:, env.door_qpos]
     recs["start/handle_rad"] = state.pipeline_state.qpos[:, env.handle_qpos]
-    recs["start/right_hinge"] = state.info["door_params"]["mirror"]
+    recs["start/right_hinged"] = right_hinged(state.info["door_params"])
     return recs
+
+
+def right_hinged(door_params: dict):
+    """The door's hinge-side bit (1: right-hinged) under the name the env's state has: `right_hinged`,
+    or `mirror` as envs before the rename called it."""
+    return door_params["right_hinged"] if "right_hinged" in door_params else door_params["mirror"]
 
 
 def summarize(env, recs: dict) -> dict:
@@ -95,7 +102,7 @@ def summarize(env, recs: dict) -> dict:
     before = np.where(first_unlatched >= 0, cum[np.maximum(first_unlatched, 0), cols], ret)
     reached = first_unlatched >= 0
     succeeded = (r["success"] * alive).sum(0) > 0
-    right = r["start/right_hinge"] > 0.5
+    right = r["start/right_hinged"] > 0.5
     side_rate = lambda mask: float(succeeded[mask].mean()) if mask.any() else float("nan")
     out = {
         "worlds": int(alive.shape[1]),
@@ -130,25 +137,11 @@ def summarize(env, recs: dict) -> dict:
 
 def policy_modes(run_dir, env):
     """{name: action_fn} for a run's first seed: deterministic (`clip(mean)`) and stochastic policy."""
-    from door_rl.algos import networks, normalizer, ppo
-    from door_rl.training import kept as train
+    from door_rl.training.kept import policy_functions
 
-    config, _, params, stats, meta, path = train.load_policy(run_dir)
-    first = lambda tree: jax.tree_util.tree_map(lambda x: x[0], tree)
-    params, stats = first(params), first(stats)
-    net = ppo.make_network(config, env.observation_size, env.action_size)
-    norm = (lambda o: normalizer.normalize(stats, o)) if config.normalize_observations else (lambda o: o)
-
-    def deterministic(st, t, k):
-        return networks.deterministic_action(net.distribution(params, norm(st.obs))[0])
-
-    def stochastic(st, t, k):
-        mean, log_std = net.distribution(params, norm(st.obs))
-        return networks.sample_action(k, mean, log_std)[0]
-
-    info = {"checkpoint": str(path), "iteration": int(meta["iteration"]), "env_steps": int(meta.get("env_steps", -1)),
-            "action_std": [float(v) for v in np.exp(np.asarray(params["policy"]["log_std"]))]}
-    return {"policy_deterministic": deterministic, "policy_stochastic": stochastic}, info
+    deterministic, stochastic, info = policy_functions(run_dir, env)
+    return {"policy_deterministic": lambda st, t, k: deterministic(st.obs),
+            "policy_stochastic": lambda st, t, k: stochastic(k, st.obs)}, info
 
 
 def expert_mode(env, num_worlds: int, key, schedule: expert.ExpertConfig = expert.ExpertConfig(),
@@ -184,13 +177,10 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=None, help="control steps per episode (default: the env's episode "
                                                             "length)")
     a = p.parse_args(argv)
-    overrides = {}
-    for item in a.env_set:
-        name, _, value = item.partition("=")
-        try:
-            overrides[name] = json.loads(value)
-        except json.JSONDecodeError:
-            overrides[name] = value
+    try:
+        overrides = parse_assignments(a.env_set, "--env-set")
+    except ValueError as err:
+        p.error(str(err))
     if a.start_time is not None:
         check_start_times("--start-time", (a.start_time, a.start_time))
         overrides.setdefault("expert_start_probability", 1.0)

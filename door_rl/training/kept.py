@@ -1,20 +1,20 @@
-"""A run's policy on its own (`load_policy`), and a small copy of a run to keep (`keep_policy`).
+"""A run's policy on its own (`load_policy`, `policy_functions`), and a small copy of a run to
+keep (`keep_policy`).
 
 Layer: training.
 """
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from door_rl.algos import normalizer, ppo
+from door_rl.algos import networks, normalizer, ppo
 from door_rl.training import checkpoint, env_spec
-from door_rl.training.loop import CONFIG_FILE, load_configs, seed_keys
-from door_rl.validation import read_json
+from door_rl.training.loop import change_env_fields, env_sizes, load_configs, seed_keys
 
 
 POLICY_PREFIXES = ("params.", "obs_stats.")  # the checkpoint entries a policy needs
@@ -24,58 +24,75 @@ def load_policy(out_dir):
     """(config, run_config, params [seeds, ...], obs_stats [seeds, ...], meta, path) of a run.
 
     Reads only the policy's entries of the newest usable checkpoint, so it works on a full
-    training checkpoint and on a policy-only one (`keep_policy`), without building the
-    environment or the training state (the sizes come from config.json).
+    training checkpoint and on a kept one (`keep_policy`), without building the environment or
+    the training state (the sizes come from config.json).
     """
     config, run_config = load_configs(out_dir)
-    env_record = read_json(Path(out_dir) / CONFIG_FILE, "run config").get("env")
-    if not isinstance(env_record, dict) or not {"observation_size", "action_size"} <= set(env_record):
-        raise ValueError(f"{Path(out_dir) / CONFIG_FILE}: no 'env' section with the observation and action sizes")
-    obs_size, act_size = env_record["observation_size"], env_record["action_size"]
+    obs_size, act_size = env_sizes(out_dir)
     net = ppo.make_network(config, obs_size, act_size)
     keys = seed_keys(run_config)
     template = {
         "params": jax.eval_shape(jax.vmap(lambda k: net.init(k, obs_size)), keys),
         "obs_stats": jax.eval_shape(jax.vmap(lambda k: normalizer.init(obs_size)), keys),
     }
-    arrays, meta, path = checkpoint.restore_latest(Path(out_dir) / "checkpoints")
+    arrays, meta, path = checkpoint.restore_latest(Path(out_dir) / checkpoint.CHECKPOINTS_DIR)
     picked = {k: v for k, v in arrays.items() if k.startswith(POLICY_PREFIXES)}
     policy = jax.tree_util.tree_map(jnp.asarray, checkpoint.unflatten(template, picked))
     return config, run_config, policy["params"], policy["obs_stats"], meta, path
 
 
+def policy_actions(config, params, obs_stats, observation_size: int, action_size: int, log_prob: bool = False):
+    """(deterministic(obs) -> action, stochastic(key, obs) -> action) of one seed's policy
+    (`params`, `obs_stats` without the seed axis): the network `config` describes, fed observations
+    normalised as in training where `config.normalize_observations`. Deterministic is
+    `clip(mean)`, stochastic a Gaussian sample (unclipped, as in training); with `log_prob`,
+    stochastic returns (action, log_prob), what `door_rl.algos.rollout.collect` wants."""
+    net = ppo.make_network(config, observation_size, action_size)
+    norm = (lambda o: normalizer.normalize(obs_stats, o)) if config.normalize_observations else (lambda o: o)
+
+    def deterministic(obs):
+        return networks.deterministic_action(net.distribution(params, norm(obs))[0])
+
+    def stochastic(key, obs):
+        mean, log_std = net.distribution(params, norm(obs))
+        sample = networks.sample_action(key, mean, log_std)
+        return sample if log_prob else sample[0]
+
+    return deterministic, stochastic
+
+
+def policy_functions(run_dir, env, seed: int = 0):
+    """(deterministic(obs) -> action, stochastic(key, obs) -> action, info) of seed `seed` of a
+    run's newest checkpoint (`load_policy`), for observations of `env` (see `policy_actions`).
+
+    info: the checkpoint's path, iteration and env steps, and the policy's action std.
+    """
+    config, run_config, params, stats, meta, path = load_policy(run_dir)
+    if not 0 <= seed < run_config.seeds:
+        raise ValueError(f"{run_dir} has {run_config.seeds} seed(s); seed {seed} is not one of them")
+    params, stats = jax.tree_util.tree_map(lambda x: x[seed], (params, stats))
+    deterministic, stochastic = policy_actions(config, params, stats, env.observation_size, env.action_size)
+    info = {"checkpoint": str(path), "iteration": int(meta["iteration"]), "env_steps": int(meta.get("env_steps", -1)),
+            "action_std": [float(v) for v in np.exp(np.asarray(params["policy"]["log_std"]))]}
+    return deterministic, stochastic, info
+
+
 def keep_policy(out_dir, dest, deploy_env_overrides: dict | None = None) -> Path:
-    """Copies a run's configuration, logs and summaries and a policy-only checkpoint to `dest`.
+    """Copies a run's configuration, logs and summaries and a policy-only checkpoint to `dest`
+    (`checkpoint.keep_run`).
 
     The result is small enough to keep in a repository and is read by `load_policy` and
     `door-rl eval` like the run itself. `deploy_env_overrides`: EnvConfig fields the kept policy
     is to be run with that differ from its training (say, `observe_as_right_hinged`); they are
     written into the kept config and listed under "changed_after_training" in it.
     """
-    import shutil
-
     src, dest = Path(out_dir), Path(dest)
-    if (dest / CONFIG_FILE).exists():
-        raise ValueError(f"{dest} already holds a run")
     if deploy_env_overrides:
         config, _ = load_configs(src)
         env_spec.check_env_fields(config.env_name, dict(config.env_overrides) | dict(deploy_env_overrides))
-    dest.mkdir(parents=True, exist_ok=True)
-    for name in [CONFIG_FILE, "metrics.csv", "summary.json", "eval.json"] + [p.name for p in src.glob("eval_*.json")]:
-        if (src / name).is_file():
-            shutil.copy2(src / name, dest / name)
-    if deploy_env_overrides:
-        cfg_path = dest / CONFIG_FILE
-        record = json.loads(cfg_path.read_text())
-        record["ppo"]["env_overrides"] = dict(record["ppo"].get("env_overrides", {})) | dict(deploy_env_overrides)
-        record["env"]["config"] = dict(record["env"]["config"]) | dict(deploy_env_overrides)
-        record["changed_after_training"] = {"env_overrides": dict(deploy_env_overrides)}
-        tmp = cfg_path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(record, indent=2))
-        tmp.replace(cfg_path)
     _, _, params, stats, meta, path = load_policy(src)
     tree = {"params": jax.device_get(params), "obs_stats": jax.device_get(stats)}
-    checkpoint.save(dest / "checkpoints", int(meta["iteration"]), tree,
-                    meta={k: v for k, v in meta.items() if k not in ("step", "written_at", "num_leaves", "empty_leaves")}
-                    | {"policy_only": True, "source": str(path)})
+    checkpoint.keep_run(src, dest, tree, int(meta["iteration"]), path, meta=meta)
+    if deploy_env_overrides:
+        change_env_fields(dest, deploy_env_overrides)
     return dest

@@ -7,9 +7,10 @@ evaluation and checkpoints between chunks.
     summary = training.resume("runs/reach")            # continues from the last good checkpoint
 
 A run directory holds `config.json` (everything needed to rebuild the run), `metrics.csv`,
-`tb/seed_*` (TensorBoard), `checkpoints/step_*` (see `door_rl.training.checkpoint`), `eval.json` and
-`summary.json`. Everything inside a chunk is one compiled function (`jax.vmap` over seeds of
-`Learner.iterate`), so the per-chunk Python work costs nothing measurable at useful chunk sizes.
+`tb/seed_*` (TensorBoard), `checkpoints/step_*` (see `door_rl.training.checkpoint`, which keeps
+these names), `eval.json` and `summary.json`. Everything inside a chunk is one compiled function
+(`jax.vmap` over seeds of `Learner.iterate`), so the per-chunk Python work costs nothing
+measurable at useful chunk sizes.
 
 Layer: training. May import door_rl.algos, door_rl.envs (through env_spec) and door_rl.training.
 """
@@ -31,12 +32,12 @@ import numpy as np
 
 from door_rl.algos import ppo
 from door_rl.training import checkpoint, env_spec, parallel
+from door_rl.training.checkpoint import CHECKPOINTS_DIR, CONFIG_FILE, EVAL_FILE, SUMMARY_FILE
 from door_rl.training.config import RunConfig
 from door_rl.training.evaluate import make_evaluator, summarize
 from door_rl.training.run_log import RunLog
 from door_rl.validation import read_json
 
-CONFIG_FILE = "config.json"
 FORMAT_VERSION = 1
 
 
@@ -68,8 +69,8 @@ def _config_hash(config: ppo.PPOConfig, run_config: RunConfig) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def load_configs(out_dir) -> tuple[ppo.PPOConfig, RunConfig]:
-    """The PPO and run configs saved in a run directory."""
+def _read_record(out_dir) -> tuple[dict, Path]:
+    """(record, path) of a run's config.json (`_config_record`), checked for its algo and sections."""
     path = Path(out_dir) / CONFIG_FILE
     if not path.is_file():
         raise ValueError(f"{out_dir} is not a run directory (no {CONFIG_FILE})")
@@ -79,7 +80,32 @@ def load_configs(out_dir) -> tuple[ppo.PPOConfig, RunConfig]:
         raise ValueError(f"{path}: algo {algo!r} is not supported by this version")
     for key in ("ppo", "run"):
         if not isinstance(record.get(key), dict):
-            raise ValueError(f"{path}: no {key!r} section (not a run's config.json?)")
+            raise ValueError(f"{path}: no {key!r} section (not a run's {CONFIG_FILE}?)")
+    return record, path
+
+
+def env_sizes(out_dir) -> tuple[int, int]:
+    """(observation size, action size) of a run's environment, as its config.json recorded them."""
+    record, path = _read_record(out_dir)
+    env = record.get("env")
+    if not isinstance(env, dict) or not {"observation_size", "action_size"} <= set(env):
+        raise ValueError(f"{path}: no 'env' section with the observation and action sizes")
+    return env["observation_size"], env["action_size"]
+
+
+def change_env_fields(out_dir, fields: dict) -> None:
+    """Rewrites a run's config.json with EnvConfig `fields` changed after training (in the
+    config's env overrides and the env section), listed under "changed_after_training"."""
+    record, path = _read_record(out_dir)
+    record["ppo"]["env_overrides"] = dict(record["ppo"].get("env_overrides", {})) | dict(fields)
+    record["env"]["config"] = dict(record["env"]["config"]) | dict(fields)
+    record["changed_after_training"] = {"env_overrides": dict(fields)}
+    checkpoint.write_json(path, record)
+
+
+def load_configs(out_dir) -> tuple[ppo.PPOConfig, RunConfig]:
+    """The PPO and run configs saved in a run directory."""
+    record, path = _read_record(out_dir)
     try:
         config, run_config = ppo.PPOConfig.from_dict(record["ppo"]), RunConfig.from_dict(record["run"])
         env_spec.check_config(config)
@@ -127,6 +153,11 @@ def _evaluate_seeds(evaluator, params_all, stats_all, keys) -> list[dict]:
         take = lambda tree: jax.tree_util.tree_map(lambda x: x[s], tree)
         out.append(summarize(jax.device_get(evaluator(take(params_all), take(stats_all), key))))
     return out
+
+
+def _mean_over_seeds(per_seed: list[dict]) -> dict:
+    """{metric: mean over seeds} of per-seed evaluation summaries."""
+    return {k: float(np.mean([e[k] for e in per_seed])) for k in per_seed[0]}
 
 
 class Trainer:
@@ -244,10 +275,8 @@ def run(config: ppo.PPOConfig, run_config: RunConfig, out_dir, resume: bool = Fa
     env = trainer.env
     out.mkdir(parents=True, exist_ok=True)
     if not resume and lead:
-        tmp = cfg_path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(_config_record(config, run_config, env), indent=2, default=str))
-        tmp.replace(cfg_path)
-    ck_dir = out / "checkpoints"
+        checkpoint.write_json(cfg_path, _config_record(config, run_config, env), default=str)
+    ck_dir = out / CHECKPOINTS_DIR
     runlog = RunLog(out, run_config.seeds, tensorboard=run_config.tensorboard, enabled=lead)
     meta_common = {"config_hash": _config_hash(config, run_config)}
 
@@ -323,18 +352,18 @@ def run(config: ppo.PPOConfig, run_config: RunConfig, out_dir, resume: bool = Fa
     runlog.write(final_rows)
     runlog.close()
     if lead:
-        (out / "eval.json").write_text(json.dumps({"episodes_per_seed": run_config.eval_episodes, "seeds": eval_rows},
+        (out / EVAL_FILE).write_text(json.dumps({"episodes_per_seed": run_config.eval_episodes, "seeds": eval_rows},
                                                   indent=2))
     summary = {
         "finished": True, "env": config.env_name, "algo": "ppo", "seeds": run_config.seeds, "iterations": iteration,
         "env_steps_per_seed": ppo.env_steps(config, iteration),
         "wall_s_total": time.perf_counter() - t_start, "compile_s": trainer.compile_s, "train_s_this_session": wall_train,
         "device": jax.devices()[0].device_kind,
-        "eval": {k: float(np.mean([e[k] for e in evals])) for k in evals[0]},
+        "eval": _mean_over_seeds(evals),
         "eval_per_seed": evals,
     }
     if lead:
-        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+        (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
     log(f"done: eval success {summary['eval']['eval/success_rate']:.3f} (mean over seeds), final distance "
         f"{summary['eval']['eval/final_distance_mean_m'] * 100:.1f} cm; {summary['wall_s_total']:.0f} s in all "
         f"({trainer.compile_s:.0f} s compiling); run in {out}")
@@ -358,12 +387,12 @@ def evaluate_run(out_dir, episodes: int = 1000, seed: int = 0, log: Callable[[st
 
     config, run_config, params_all, stats_all, meta, path = load_policy(out_dir)
     if env_overrides:
-        config = config.replace(env_overrides=dict(config.env_overrides) | dict(env_overrides))
+        config = config.replace(env_overrides=run_env_fields(out_dir, env_overrides)[1])
     env = env_spec.make_env(config, num_seeds=0, extra_worlds=episodes)
     evaluator = make_evaluator(env, env_spec.make_learner(config, env).policy, episodes)
     keys = [jax.random.fold_in(jax.random.PRNGKey(10_000 + seed), s) for s in range(run_config.seeds)]
     results = _evaluate_seeds(evaluator, params_all, stats_all, keys)
-    mean = {k: float(np.mean([r[k] for r in results])) for k in results[0]}
+    mean = _mean_over_seeds(results)
     record = {"checkpoint": str(path), "iteration": meta["iteration"], "episodes_per_seed": episodes, "seed": seed,
               "device": jax.devices()[0].device_kind, "env_overrides_at_eval": dict(env_overrides or {}),
               "mean_over_seeds": mean, "per_seed": results}
@@ -375,4 +404,5 @@ def evaluate_run(out_dir, episodes: int = 1000, seed: int = 0, log: Callable[[st
     return record
 
 
-__all__ = ["RunConfig", "Trainer", "run", "resume", "evaluate_run", "load_configs", "run_env_fields", "seed_keys"]
+__all__ = ["RunConfig", "Trainer", "run", "resume", "evaluate_run", "load_configs", "run_env_fields", "seed_keys",
+           "env_sizes", "change_env_fields", "CONFIG_FILE"]

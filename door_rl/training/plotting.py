@@ -10,12 +10,13 @@ from pathlib import Path
 
 import numpy as np
 
+from door_rl.training.checkpoint import METRICS_FILE
 from door_rl.training.run_log import read_csv
 
 
 def curves(run_dir, metric: str) -> tuple[np.ndarray, np.ndarray]:
     """(env_steps [n], values [seeds, n]) of a metric logged once per chunk (NaN where missing)."""
-    rows = [r for r in read_csv(Path(run_dir) / "metrics.csv") if metric in r]
+    rows = [r for r in read_csv(Path(run_dir) / METRICS_FILE) if metric in r]
     steps = np.array(sorted({r["env_steps"] for r in rows}))
     seeds = sorted({int(r["seed"]) for r in rows})
     values = np.full((len(seeds), len(steps)), np.nan)

@@ -14,13 +14,15 @@ import math
 import warnings
 from pathlib import Path
 
+from door_rl.training.checkpoint import METRICS_FILE
+
 
 class RunLog:
     """Appends rows to `metrics.csv` (resuming keeps the rows written so far) and TensorBoard."""
 
     def __init__(self, out_dir, num_seeds: int, tensorboard: bool = True, enabled: bool = True):
         self.out_dir = Path(out_dir)
-        self.path = self.out_dir / "metrics.csv"
+        self.path = self.out_dir / METRICS_FILE
         self.num_seeds = num_seeds
         self.enabled = enabled  # a log that writes nothing (the non-leading processes of a multi-host run)
         self._writers = None
