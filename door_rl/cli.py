@@ -127,7 +127,17 @@ def _field_help(cls) -> dict[str, str]:
     """Per-field help from a dataclass's "Attributes:" docstring section (one source for docs and --help)."""
     import re
 
-    doc = (cls.__doc__ or "").split("Attributes:", 1)
+    helps: dict[str, str] = {}
+    for base in reversed(cls.__mro__[:-1]):  # inherited fields (OnPolicyConfig's) first
+        if base.__doc__ and "Attributes:" in base.__doc__:
+            helps.update(_field_help_of(base.__doc__))
+    return helps
+
+
+def _field_help_of(docstring: str) -> dict[str, str]:
+    import re
+
+    doc = docstring.split("Attributes:", 1)
     helps: dict[str, str] = {}
     if len(doc) < 2:
         return helps
@@ -194,35 +204,38 @@ def _picked(args, cls) -> dict:
             if getattr(args, f.name, None) is not None}
 
 
-def _config_file(path) -> tuple[dict, dict]:
-    """(PPOConfig fields, RunConfig fields) of a --config file: {"ppo": {...}, "run": {...}} (a
-    run's config.json or experiments/*.json), or PPOConfig fields at the top level."""
+def _config_file(path) -> tuple[str | None, dict, dict]:
+    """(algo or None, learner fields, RunConfig fields) of a --config file: a run's config.json
+    ({"algo": ..., "learner": {...}, "run": {...}}; version 1: {"ppo": {...}, "run": {...}}),
+    experiments/*.json in either layout, or learner fields at the top level."""
     from door_rl.validation import read_json
 
     record = read_json(path, "--config file")
     if not isinstance(record, dict):
         raise ValueError(f"--config file {path}: expected a JSON object, got {type(record).__name__}")
-    if "ppo" in record:
-        base = record["ppo"]
+    algo = record.get("algo")
+    if "learner" in record:
+        section, base = "learner", record["learner"]
+    elif "ppo" in record:
+        section, base, algo = "ppo", record["ppo"], algo or "ppo"
     else:
-        base = {k: v for k, v in record.items() if k != "run"}
+        section = "learner"
+        base = {k: v for k, v in record.items() if k not in ("run", "algo", "format_version")}
     run_base = record.get("run", {})
-    for name, section in (("ppo", base), ("run", run_base)):
-        if not isinstance(section, dict):
-            raise ValueError(f"--config file {path}: {name!r} must be an object of fields, got {type(section).__name__}")
-    return base, run_base
+    for name, part in ((section, base), ("run", run_base)):
+        if not isinstance(part, dict):
+            raise ValueError(f"--config file {path}: {name!r} must be an object of fields, got {type(part).__name__}")
+    return algo, base, run_base
 
 
 def cmd_train(args: argparse.Namespace) -> int:
     from door_rl import training as train
-    from door_rl.algos.config import PPOConfig
+    from door_rl.algos import registry
     from door_rl.training import env_spec, parallel
     from door_rl.training.config import RunConfig
     from door_rl.validation import parse_assignments
 
     # Everything is checked before anything is created: a rejected command leaves no folder behind.
-    if args.algo != "ppo":
-        raise ValueError(f"--algo must be 'ppo' (the only learner so far), got {args.algo!r}")
     if args.distributed:
         import jax
 
@@ -235,13 +248,17 @@ def cmd_train(args: argparse.Namespace) -> int:
         return 0 if summary is not None else 1
     if not args.out:
         raise ValueError("--out is required (the run directory), or --resume RUN_DIR")
-    base, run_base = _config_file(args.config) if args.config else ({}, {})
+    file_algo, base, run_base = _config_file(args.config) if args.config else (None, {}, {})
+    algo = args.algo or file_algo or "ppo"
+    if file_algo and args.algo and file_algo != args.algo:
+        raise ValueError(f"--algo {args.algo} disagrees with the --config file's algo {file_algo!r}")
+    cls = registry.config_class(algo)
     where = f" in --config file {args.config}" if args.config else ""
-    fields = {**base, **_picked(args, PPOConfig)}
+    fields = {**base, **_picked(args, cls)}
     env_overrides = {**dict(base.get("env_overrides", {}) or {}), **parse_assignments(args.env_set, "--env-set")}
     fields["env_overrides"] = env_overrides
     try:
-        config = PPOConfig.from_dict(fields)
+        config = cls.from_dict(fields)
         env_spec.check_config(config)
         run_config = RunConfig.from_dict({**run_base, **_picked(args, RunConfig)})
     except (TypeError, ValueError) as err:
@@ -345,7 +362,18 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _algo_in(argv) -> str:
+    """The learner named on the command line (`--algo NAME` or `--algo=NAME`), for its options."""
+    argv = list(argv)
+    for i, a in enumerate(argv):
+        if a == "--algo" and i + 1 < len(argv):
+            return argv[i + 1]
+        if a.startswith("--algo="):
+            return a.split("=", 1)[1]
+    return "ppo"
+
+
+def build_parser(algo: str = "ppo") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="door-rl", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("scripted", help="scripted door opening in plain MuJoCo (CPU)")
@@ -360,15 +388,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_scripted)
 
     # Config modules that import no jax: --help stays quick.
-    from door_rl.algos.config import PPOConfig
+    from door_rl.algos import registry
     from door_rl.training.config import RunConfig
 
-    p = sub.add_parser("train", help="train a policy with PPO (several seeds in one compile)")
-    p.add_argument("--algo", default="ppo", help="learner (ppo)")
+    p = sub.add_parser("train", help="train a policy with PPO, TRPO or improved PPO (several seeds in one compile)",
+                       description=f"Options below are {algo}'s; `door-rl train --algo NAME --help` shows another "
+                                   f"learner's ({', '.join(registry.names())}).")
+    p.add_argument("--algo", default=None, choices=registry.names(),
+                   help="the learner (default ppo, or the --config file's); its own options follow")
     p.add_argument("--out", help="run directory to create (config, logs, checkpoints)")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue this run from its last good checkpoint")
-    p.add_argument("--config", help="a JSON file to start from: {\"ppo\": PPOConfig fields, \"run\": RunConfig fields} "
-                                    "(a run's config.json, or experiments/*.json); options given here win")
+    p.add_argument("--config", help="a JSON file to start from: a run's config.json ({\"algo\": ..., \"learner\": "
+                                    "fields, \"run\": RunConfig fields}; the older {\"ppo\": ...} too) or "
+                                    "experiments/*.json; options given here win")
     p.add_argument("--env-set", action="append", metavar="NAME=VALUE",
                    help="override an EnvConfig field, e.g. --env-set episode_length=100 (repeatable)")
     p.add_argument("--devices", default="all",
@@ -377,7 +409,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="multi-host: call jax.distributed.initialize() first (see door_rl/parallel.py)")
     p.add_argument("--stop-after-chunks", type=_positive_int, default=None,
                    help="stop with a checkpoint after this many chunks (continue later with --resume)")
-    _add_dataclass_args(p, PPOConfig, skip=("env_overrides",), renames={"env_name": "env", "total_env_steps": "total_steps"})
+    _add_dataclass_args(p, registry.config_class(algo), skip=("env_overrides",),
+                        renames={"env_name": "env", "total_env_steps": "total_steps"})
     _add_dataclass_args(p, RunConfig)
     p.set_defaults(func=cmd_train)
 
@@ -454,7 +487,13 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    algo = _algo_in(argv)
+    from door_rl.algos import registry
+
+    if algo not in registry.names():
+        algo = "ppo"  # argparse names the bad --algo value below
+    args = build_parser(algo).parse_args(argv)
     if args.command != "scripted":
         _quiet_libraries()
     import warnings

@@ -82,7 +82,7 @@ CASES = [
     (["train", *SMALL_TRAIN, "--env-set", "episode_length", "--out", "{new}"], "--env-set expects name=value"),
     (["train", *SMALL_TRAIN, "--env-set", "=100", "--out", "{new}"], "--env-set expects name=value, got '=100'"),
     (["train", *SMALL_TRAIN, "--out", "{corrupt_config}"], "already holds a run; pass --resume"),
-    (["train", *SMALL_TRAIN, "--algo", "sac", "--out", "{new}"], "--algo must be 'ppo'"),
+    (["train", "--algo", "trpo", "--config", "{unknown_run_field.json}", "--out", "{new}"], "unknown RunConfig field"),
     (["train", *SMALL_TRAIN], "--out is required"),
     (["train", *SMALL_TRAIN, "--out", "{a_file}"], "exists and is not a directory"),
     (["train", "--resume", "{tmp}/nowhere"], "not a run directory (no config.json)"),
@@ -152,6 +152,7 @@ def test_options_argparse_rejects_exit_2_naming_the_option(capsys):
     for argv, option in ((["scripted", "--episodes", "0"], "--episodes"),
                          (["scripted", "--hinge-side", "middle"], "--hinge-side"),
                          (["train", "--tensorboard", "maybe"], "--tensorboard"),
+                         (["train", "--algo", "sac"], "--algo"),
                          (["eval", "x", "--episodes", "0"], "--episodes"),
                          (["detect", "protocol", "--per-distance", "0"], "--per-distance")):
         with pytest.raises(SystemExit) as exit_info:

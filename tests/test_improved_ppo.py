@@ -79,3 +79,64 @@ def test_a_share_of_zero_is_ppo_itself():
         ImprovedPPOConfig(relabel_strategy="past")
     with pytest.raises(ValueError, match="correction"):
         ImprovedPPOConfig(correction="magic")
+
+
+TINY = dict(env_name="PointReach", num_envs=64, unroll_length=16, num_minibatches=4, update_epochs=4,
+            learning_rate=1e-3, policy_hidden=(64, 64), value_hidden=(64, 64))
+
+
+def test_the_reward_for_a_substitute_goal_is_the_envs_own_for_that_goal():
+    # Step PointReach with goal g while recording; then step the same worlds with g′ set as their
+    # goal directly: compute_reward(achieved, g′, record) must be the env's own reward.
+    from door_rl import envs
+    from door_rl.training import env_spec
+
+    env = envs.make("PointReach", episode_length=50)
+    vec = env_spec.vec_env(env, 8, goals=True)
+    s = jax.jit(vec.reset)(jax.random.PRNGKey(0))
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (8, 3), minval=-1, maxval=1)
+    s1 = jax.jit(vec.step)(s, actions)
+    record = s1.info["goal_record"]
+    substitute = record["achieved_goal"] + jnp.array([0.02, -0.01, 0.0])
+    pure = jax.vmap(vec.goals.reward)(record["achieved_goal"], substitute, record)
+    direct_start = s.replace(info={**s.info, "desired_goal": substitute},
+                             obs=jax.vmap(env.goal_observation)(s.obs, substitute))
+    direct = jax.jit(vec.step)(direct_start, actions)
+    np.testing.assert_allclose(np.asarray(pure), np.asarray(direct.reward), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(jax.vmap(env.goal_observation)(s1.info["final_obs"], substitute)),
+                               np.asarray(direct.info["final_obs"]), atol=1e-6)
+
+
+def test_share_zero_trains_bit_for_bit_like_ppo():
+    from door_rl import training
+
+    steps = 16 * 16 * 3
+    ppo_cfg = PPOConfig(**{**TINY, "num_envs": 16}, total_env_steps=steps)
+    imp_cfg = ImprovedPPOConfig(**{**TINY, "num_envs": 16}, total_env_steps=steps, relabel_share=0.0)
+    key = jax.random.PRNGKey(5)
+    a, _ = jax.jit(training.make_train(ppo_cfg))(key)
+    b, _ = jax.jit(training.make_train(imp_cfg))(key)
+    for x, y in zip(jax.tree_util.tree_leaves(a.params), jax.tree_util.tree_leaves(b.params)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_tiny_improved_ppo_run_learns_to_reach():
+    from door_rl import training
+    from door_rl.training.evaluate import make_evaluator, summarize
+
+    # Sparse reward (the paper's setting: success only), where relabelling is what helps.
+    config = ImprovedPPOConfig(**TINY, total_env_steps=64 * 16 * 50, relabel_share=0.5, relabel_k=2,
+                               env_overrides={"sparse_reward": True})
+    learner = training.make_learner(config)
+    ts0 = jax.jit(learner.init)(jax.random.PRNGKey(0))
+    ts, metrics = jax.jit(lambda t: learner.iterate(t, config.num_iterations))(ts0)
+    evaluate = make_evaluator(learner.vec_env.env, learner.policy, 256)
+    before = summarize(evaluate(ts0.params, ts0.obs_stats, jax.random.PRNGKey(7)))
+    after = summarize(evaluate(ts.params, ts.obs_stats, jax.random.PRNGKey(7)))
+    assert before["eval/success_rate"] < 0.1
+    assert after["eval/success_rate"] > 0.5, (before, after)
+    # Relabelled steps succeed for their substitute goals from the first iteration on (each
+    # "future" copy reaches its goal at its last kept step), while the collected sparse reward
+    # starts near zero: that is what makes the reward dense. Measured: 0.15 in the first
+    # iterations, 0.24 over the run (a share of kept steps, about one per copy).
+    assert float(np.asarray(metrics["relabel/success_rate"])[0]) > 0.1

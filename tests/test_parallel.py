@@ -41,8 +41,21 @@ SCRIPT = textwrap.dedent("""
     a, _, _ = checkpoint.restore_latest(out + "/four/checkpoints")
     b, _, _ = checkpoint.restore_latest(out + "/one/checkpoints")
     param_diff = max(float(np.max(np.abs(a[k] - b[k]))) for k in a if k.startswith("params."))
+    # TRPO on the same path: its Fisher-vector products, line search and value fit averaged over
+    # the axis give the one-device step.
+    from door_rl.algos.config import TRPOConfig
+
+    trpo = TRPOConfig(env_name="PointReach", num_envs=32, unroll_length=8, total_env_steps=32 * 8 * 2,
+                      policy_hidden=(32, 32), value_hidden=(32, 32), value_minibatches=4, value_epochs=2,
+                      fvp_subsample=0.5)
+    trpo_run = RunConfig(seeds=1, chunk_iterations=2, checkpoint_every=1, eval_episodes=8, tensorboard=False)
+    for name, n in (("trpo4", 4), ("trpo1", 1)):
+        training.run(trpo, trpo_run, out + "/" + name, log=quiet, trainer=training.Trainer(trpo, trpo_run, devices=n))
+    a, _, _ = checkpoint.restore_latest(out + "/trpo4/checkpoints")
+    b, _, _ = checkpoint.restore_latest(out + "/trpo1/checkpoints")
+    trpo_diff = max(float(np.max(np.abs(a[k] - b[k]))) for k in a if k.startswith("params."))
     print(json.dumps({"rows": [len(rows["four"]), len(rows["one"])], "worst": max(diffs)[:2] if diffs else None,
-                      "worst_rel": max(diffs)[0] if diffs else 0.0, "param_diff": param_diff}))
+                      "worst_rel": max(diffs)[0] if diffs else 0.0, "param_diff": param_diff, "trpo_diff": trpo_diff}))
 """)
 
 
@@ -55,6 +68,7 @@ def test_four_devices_equal_one_device_and_checkpoints_move_between_them(tmp_pat
     assert result["rows"][0] == result["rows"][1] > 0
     assert result["worst_rel"] < 1e-3, result
     assert result["param_diff"] < 1e-4, result
+    assert result["trpo_diff"] < 1e-4, result
 
 
 def test_batch_shared_warp_buffers_are_replicated_and_worlds_split():

@@ -140,6 +140,7 @@ def make_extend_batch(config: ImprovedPPOConfig):
                                         / jnp.maximum(jnp.sum(keep, axis=1, keepdims=True), 1.0), 1e-8)
             weight = keep * rho
         batch["weight"] = weight
+        # success_rate: the share of kept relabelled steps that succeed for their substitute goal.
         metrics = {"relabel/success_rate": jnp.sum(success * keep) / jnp.maximum(jnp.sum(keep), 1.0),
                    "relabel/kept_share": jnp.mean(keep), "relabel/weight_mean": jnp.mean(weight)}
         return batch, metrics

@@ -11,8 +11,8 @@ Layer: training. May import door_rl.envs and door_rl.algos.
 from __future__ import annotations
 
 from door_rl import envs
-from door_rl.algos import ppo
-from door_rl.algos.rollout import VecEnv
+from door_rl.algos import on_policy, registry
+from door_rl.algos.rollout import GoalInterface, VecEnv
 
 
 def check_env_fields(env_name: str, overrides) -> None:
@@ -35,22 +35,46 @@ def make_env(config, num_seeds: int = 1, extra_worlds: int = 0):
     return envs.make(config.env_name, **overrides)
 
 
-def vec_env(env, num_envs: int, episode_length: int | None = None) -> VecEnv:
-    """`num_envs` worlds of `env` with its time limit and fresh randomized auto-reset."""
+def goal_interface(env) -> GoalInterface | None:
+    """The environment's pure goal functions as a learner takes them, or None if it has none."""
+    if not all(hasattr(env, name) for name in ("goal_record", "compute_reward", "goal_success", "goal_observation")):
+        return None
+    return GoalInterface(record=env.goal_record, reward=env.compute_reward, success=env.goal_success,
+                         observation=env.goal_observation,
+                         terminates_on_success=bool(getattr(env.config, "terminate_on_success", False)))
+
+
+def vec_env(env, num_envs: int, episode_length: int | None = None, goals: bool = False) -> VecEnv:
+    """`num_envs` worlds of `env` with its time limit and fresh randomized auto-reset; with
+    `goals`, each step also keeps the env's goal record (what relabelling needs)."""
     from door_rl.envs.wrappers import make_batched
 
-    reset, step, _ = make_batched(env, num_envs, episode_length)
+    interface = goal_interface(env) if goals else None
+    if goals and interface is None:
+        raise ValueError(f"{type(env).__name__} has no goal interface (goal_record, compute_reward, goal_success, "
+                         "goal_observation): goal relabelling needs one (DoorReach and PointReach have it)")
+    if goals and getattr(env.config, "observe_as_right_hinged", False):
+        raise ValueError("goal relabelling needs the world-frame observation: EnvConfig.observe_as_right_hinged must "
+                         "be false")
+    reset, step, _ = make_batched(env, num_envs, episode_length, goal_record=env.goal_record if goals else None)
     return VecEnv(reset=reset, step=step, num_envs=num_envs, observation_size=env.observation_size,
-                  action_size=env.action_size, env=env)
+                  action_size=env.action_size, env=env, goals=interface)
 
 
-def make_learner(config, env=None, **kwargs) -> ppo.Learner:
-    """The learner a config describes, over `env` (built from the config when not given)."""
+def make_learner(config, env=None, **kwargs) -> on_policy.Learner:
+    """The learner a config describes (its class names the algorithm), over `env` (built from the
+    config when not given)."""
     env = env if env is not None else make_env(config)
-    return ppo.make_learner(config, vec_env(env, config.num_envs), **kwargs)
+    algorithm = registry.algorithm(config)
+    return on_policy.make_learner(config, vec_env(env, config.num_envs, goals=algorithm.extra_fields), algorithm,
+                                  **kwargs)
 
 
 def make_train(config, env=None):
-    """A pure `train(key)` for a config (see `door_rl.algos.ppo.make_train`), its env built here when not given."""
-    env = env if env is not None else make_env(config)
-    return ppo.make_train(config, vec_env(env, config.num_envs))
+    """A pure `train(key) -> (TrainState, metrics)` for a config, its env built here when not given."""
+    learner = make_learner(config, env)
+
+    def train(key):
+        return learner.iterate(learner.init(key), config.num_iterations)
+
+    return train

@@ -30,7 +30,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from door_rl.algos import ppo
+from door_rl.algos import on_policy, registry
+from door_rl.algos.config import OnPolicyConfig
 from door_rl.training import checkpoint, env_spec, parallel
 from door_rl.training.checkpoint import CHECKPOINTS_DIR, CONFIG_FILE, EVAL_FILE, SUMMARY_FILE
 from door_rl.training.config import RunConfig
@@ -38,15 +39,20 @@ from door_rl.training.evaluate import make_evaluator, summarize
 from door_rl.training.run_log import RunLog
 from door_rl.validation import read_json
 
-FORMAT_VERSION = 1
+# Version 2 names the learner ("algo") and keeps its config under "learner"; version 1 files
+# (PPO only, its config under "ppo": every run and kept policy before 2026-12-15) still load.
+FORMAT_VERSION = 2
+# Fields added to a learner's config after runs were saved with it: left out of the config hash
+# while at their defaults, so those runs still resume (their checkpoints carry the old hash).
+_FIELDS_ADDED_LATER = {"value_clip": 0.0, "target_kl": 0.0}
 
 
 # ----------------------------------------------------------------------------- run files
-def _config_record(config: ppo.PPOConfig, run_config: RunConfig, env) -> dict:
+def _config_record(config, run_config: RunConfig, env) -> dict:
     return {
         "format_version": FORMAT_VERSION,
-        "algo": "ppo",
-        "ppo": config.to_dict(),
+        "algo": registry.name_of(config),
+        "learner": config.to_dict(),
         "run": dataclasses.asdict(run_config),
         "env": {"name": config.env_name, "config": _jsonable(dataclasses.asdict(env.config)),
                 "observation_size": env.observation_size, "action_size": env.action_size,
@@ -63,10 +69,17 @@ def _jsonable(x):
     return x
 
 
-def _config_hash(config: ppo.PPOConfig, run_config: RunConfig) -> str:
-    blob = json.dumps({"ppo": config.to_dict(), "seeds": run_config.seeds, "seed": run_config.seed},
-                      sort_keys=True, default=str)
+def _config_hash(config, run_config: RunConfig) -> str:
+    fields = {k: v for k, v in config.to_dict().items() if _FIELDS_ADDED_LATER.get(k, object()) != v}
+    algo = registry.name_of(config)
+    key = "ppo" if algo == "ppo" else f"learner:{algo}"  # PPO's as it always was
+    blob = json.dumps({key: fields, "seeds": run_config.seeds, "seed": run_config.seed}, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _learner_section(record: dict) -> str:
+    """The key of a config.json's learner config: "learner" (version 2) or "ppo" (version 1)."""
+    return "ppo" if record.get("format_version", 1) == 1 else "learner"
 
 
 def _read_record(out_dir) -> tuple[dict, Path]:
@@ -75,10 +88,14 @@ def _read_record(out_dir) -> tuple[dict, Path]:
     if not path.is_file():
         raise ValueError(f"{out_dir} is not a run directory (no {CONFIG_FILE})")
     record = read_json(path, "run config")
-    if not isinstance(record, dict) or record.get("algo") != "ppo":
+    if not isinstance(record, dict) or record.get("algo") not in registry.names():
         algo = record.get("algo") if isinstance(record, dict) else None
-        raise ValueError(f"{path}: algo {algo!r} is not supported by this version")
-    for key in ("ppo", "run"):
+        raise ValueError(f"{path}: algo {algo!r} is not one of {registry.names()}")
+    if record.get("format_version", 1) not in (1, 2):
+        raise ValueError(f"{path}: format_version {record.get('format_version')!r} is not 1 or 2 (a newer door_rl?)")
+    if record.get("format_version", 1) == 1 and record["algo"] != "ppo":
+        raise ValueError(f"{path}: a version 1 config.json holds PPO runs only, not {record['algo']!r}")
+    for key in (_learner_section(record), "run"):
         if not isinstance(record.get(key), dict):
             raise ValueError(f"{path}: no {key!r} section (not a run's {CONFIG_FILE}?)")
     return record, path
@@ -97,17 +114,20 @@ def change_env_fields(out_dir, fields: dict) -> None:
     """Rewrites a run's config.json with EnvConfig `fields` changed after training (in the
     config's env overrides and the env section), listed under "changed_after_training"."""
     record, path = _read_record(out_dir)
-    record["ppo"]["env_overrides"] = dict(record["ppo"].get("env_overrides", {})) | dict(fields)
+    section = record[_learner_section(record)]
+    section["env_overrides"] = dict(section.get("env_overrides", {})) | dict(fields)
     record["env"]["config"] = dict(record["env"]["config"]) | dict(fields)
     record["changed_after_training"] = {"env_overrides": dict(fields)}
     checkpoint.write_json(path, record)
 
 
-def load_configs(out_dir) -> tuple[ppo.PPOConfig, RunConfig]:
-    """The PPO and run configs saved in a run directory."""
+def load_configs(out_dir) -> tuple:
+    """(learner config, run config) saved in a run directory (config.json version 1 or 2)."""
     record, path = _read_record(out_dir)
     try:
-        config, run_config = ppo.PPOConfig.from_dict(record["ppo"]), RunConfig.from_dict(record["run"])
+        cls = registry.config_class(record["algo"])
+        config = cls.from_dict(record[_learner_section(record)])
+        run_config = RunConfig.from_dict(record["run"])
         env_spec.check_config(config)
     except ValueError as err:
         raise ValueError(f"{path}: {err}") from None
@@ -126,7 +146,7 @@ def run_env_fields(out_dir, overrides: dict | None = None) -> tuple[str, dict]:
 
 
 # ----------------------------------------------------------------------------- state <-> checkpoint
-def _saveable(env, ts: ppo.TrainState) -> ppo.TrainState:
+def _saveable(env, ts: on_policy.TrainState) -> on_policy.TrainState:
     es = ts.env_state
     return ts.replace(env_state=es.replace(pipeline_state=env.physics_checkpoint(es.pipeline_state)))
 
@@ -169,7 +189,7 @@ class Trainer:
     float rounding.
     """
 
-    def __init__(self, config: ppo.PPOConfig, run_config: RunConfig, devices="all"):
+    def __init__(self, config: OnPolicyConfig, run_config: RunConfig, devices="all"):
         self.config, self.run_config = config, run_config
         self.devices = parallel.select_devices(devices)
         self.mesh = parallel.make_mesh(self.devices)
@@ -219,21 +239,21 @@ class Trainer:
         return parallel.shard_state(ts, self.mesh), meta, path
 
 
-def _chunk_rows(m: dict, config: ppo.PPOConfig, chunk_index: int, iteration: int, wall_s: float, sps: float) -> list:
+def _chunk_rows(m: dict, config: OnPolicyConfig, chunk_index: int, iteration: int, wall_s: float, sps: float) -> list:
     """Per-seed CSV rows from a chunk's metrics (arrays [seeds, iterations])."""
     m = {k: np.asarray(v, np.float64) for k, v in m.items()}
     rows = []
     for s in range(m["episodes/episodes"].shape[0]):
         episodes = m["episodes/episodes"][s].sum()
         per = lambda k: m[k][s].sum() / episodes if episodes > 0 else math.nan
-        row = {"seed": s, "chunk": chunk_index, "iteration": iteration, "env_steps": ppo.env_steps(config, iteration),
+        row = {"seed": s, "chunk": chunk_index, "iteration": iteration, "env_steps": on_policy.env_steps(config, iteration),
                "wall_s": round(wall_s, 3), "train/episodes": float(episodes),
                "train/episode_return": per("episodes/return_sum"), "train/success_rate": per("episodes/success_sum"),
                "train/episode_length": per("episodes/length_sum"), "train/nan_physics": float(m["episodes/nan_physics"][s].sum()),
                "train/reward_mean": float(m["train/reward_mean"][s].mean()),
                "train/action_std": float(m["train/action_std"][s][-1]), "perf/sps": sps}
         for k, v in m.items():
-            if k.startswith("loss/"):
+            if k.startswith(("loss/", "relabel/")):
                 row[k] = float(v[s].mean())
         rows.append(row)
     return rows
@@ -242,13 +262,17 @@ def _chunk_rows(m: dict, config: ppo.PPOConfig, chunk_index: int, iteration: int
 def _progress(done: int, total: int, rows: list, sps: float, width: int = 24) -> str:
     frac = done / max(total, 1)
     bar = "#" * int(round(frac * width)) + "." * (width - int(round(frac * width)))
-    mean = lambda k: np.nanmean([r[k] for r in rows]) if rows and not all(math.isnan(r[k]) for r in rows) else math.nan
+    def mean(k):
+        values = [r.get(k, math.nan) for r in rows]
+        return np.nanmean(values) if rows and not all(math.isnan(v) for v in values) else math.nan
+
+    kl = "loss/approx_kl" if rows and "loss/approx_kl" in rows[0] else "loss/kl"  # PPO's estimate, TRPO's exact KL
     return (f"[{bar}] {rows[0]['env_steps'] if rows else 0:>12,d} steps/seed  {sps:>10,.0f} steps/s  "
             f"return {mean('train/episode_return'):8.2f}  success {mean('train/success_rate'):5.2f}  "
-            f"kl {mean('loss/approx_kl'):.4f}")
+            f"kl {mean(kl):.4f}")
 
 
-def run(config: ppo.PPOConfig, run_config: RunConfig, out_dir, resume: bool = False,
+def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = False,
         log: Callable[[str], None] = print, trainer: Trainer | None = None, stop_after_chunks: int | None = None,
         devices="all") -> dict:
     """Trains (or continues) a run in `out_dir` and returns its summary (also in summary.json).
@@ -287,7 +311,7 @@ def run(config: ppo.PPOConfig, run_config: RunConfig, out_dir, resume: bool = Fa
         if meta.get("config_hash") != meta_common["config_hash"]:
             raise ValueError(f"checkpoint {path} belongs to another configuration")
         iteration = int(meta["iteration"])
-        log(f"resumed from {path} (iteration {iteration}, {ppo.env_steps(config, iteration):,} env steps per seed)")
+        log(f"resumed from {path} (iteration {iteration}, {on_policy.env_steps(config, iteration):,} env steps per seed)")
     if resume:
         runlog.truncate_after(iteration)  # rows of a log written by an older version past the checkpoint
     if ts is None:
@@ -295,16 +319,16 @@ def run(config: ppo.PPOConfig, run_config: RunConfig, out_dir, resume: bool = Fa
 
     total = trainer.num_iterations
     chunk_index = iteration // trainer.chunk
-    log(f"{config.env_name} / ppo on {len(trainer.devices)} device(s) ({trainer.devices[0].device_kind}): "
+    log(f"{config.env_name} / {registry.name_of(config)} on {len(trainer.devices)} device(s) ({trainer.devices[0].device_kind}): "
         f"{run_config.seeds} seed(s) x {config.num_envs} worlds, {total} iterations of "
-        f"{config.batch_size:,} steps ({ppo.env_steps(config, total):,} env steps per seed), chunks of {trainer.chunk}")
+        f"{config.batch_size:,} steps ({on_policy.env_steps(config, total):,} env steps per seed), chunks of {trainer.chunk}")
     wall_train = 0.0
     eval_rows = []
     pending: list[dict] = []  # rows of chunks not yet covered by a committed checkpoint
     chunks_this_call = 0
 
     def save():
-        trainer.save(ck_dir, ts, {**meta_common, "iteration": iteration, "env_steps": ppo.env_steps(config, iteration)})
+        trainer.save(ck_dir, ts, {**meta_common, "iteration": iteration, "env_steps": on_policy.env_steps(config, iteration)})
         runlog.write(pending)
         pending.clear()
 
@@ -341,12 +365,12 @@ def run(config: ppo.PPOConfig, run_config: RunConfig, out_dir, resume: bool = Fa
     if iteration < total:
         runlog.close()
         log(f"stopped after {chunks_this_call} chunk(s) at iteration {iteration} of {total}; continue with resume")
-        return {"finished": False, "iterations": iteration, "env_steps_per_seed": ppo.env_steps(config, iteration)}
+        return {"finished": False, "iterations": iteration, "env_steps_per_seed": on_policy.env_steps(config, iteration)}
     evals = trainer.evaluate(ts)
     final_rows = []
     for s, e in enumerate(evals):
         final_rows.append({"seed": s, "chunk": chunk_index, "iteration": iteration,
-                           "env_steps": ppo.env_steps(config, iteration), "wall_s": round(time.perf_counter() - t_start, 3),
+                           "env_steps": on_policy.env_steps(config, iteration), "wall_s": round(time.perf_counter() - t_start, 3),
                            **e})
         eval_rows.append({"seed": s, **e})
     runlog.write(final_rows)
@@ -355,8 +379,8 @@ def run(config: ppo.PPOConfig, run_config: RunConfig, out_dir, resume: bool = Fa
         (out / EVAL_FILE).write_text(json.dumps({"episodes_per_seed": run_config.eval_episodes, "seeds": eval_rows},
                                                   indent=2))
     summary = {
-        "finished": True, "env": config.env_name, "algo": "ppo", "seeds": run_config.seeds, "iterations": iteration,
-        "env_steps_per_seed": ppo.env_steps(config, iteration),
+        "finished": True, "env": config.env_name, "algo": registry.name_of(config), "seeds": run_config.seeds, "iterations": iteration,
+        "env_steps_per_seed": on_policy.env_steps(config, iteration),
         "wall_s_total": time.perf_counter() - t_start, "compile_s": trainer.compile_s, "train_s_this_session": wall_train,
         "device": jax.devices()[0].device_kind,
         "eval": _mean_over_seeds(evals),
