@@ -73,7 +73,7 @@ def face_distance(scene, p):
 
 def env_term(env, scene, door: DoorParams) -> float:
     """The env's collision flag on the scene's state, through the env's own per-world door fields and task terms."""
-    fields = env._door_fields({"mirror": float(door.hinge_side == "right"), "handle_height_m": door.handle_height_m,
+    fields = env._door_fields({"right_hinged": door.right_hinged, "handle_height_m": door.handle_height_m,
                                "door_width_m": door.door_width_m, "door_damping": door.door_damping,
                                "handle_stiffness": door.handle_stiffness, "grasp_friction": 1.0})
     # The scene's bodies and geoms are numbered as the env's (its welded base drops joints only).

@@ -1,12 +1,15 @@
-"""The door's physics: the latch, the handle spring, hinge-side mirroring, parameter checks."""
+"""The door's physics: the latch, the handle spring, hinge-side mirroring, parameter checks, and
+the CPU model and an MJX world's model written alike from one description of the door's fields."""
 
+import dataclasses
 import math
 
 import mujoco
 import numpy as np
 import pytest
 
-from door_rl.robot.door import DoorParams, LatchParams, latch_torque
+from door_rl.robot import assets, door
+from door_rl.robot.door import DOOR_LIMITS, DoorParams, LatchParams, latch_torque
 from door_rl.sim import Placement
 
 # Stand the robot back so the swinging panel cannot reach it in these tests.
@@ -105,6 +108,50 @@ def test_mirroring_twice_gives_back_the_left_door(scene):
     scene.reset(DoorParams(hinge_side="left"), Placement())
     np.testing.assert_array_equal(scene.model.geom_pos, before[0])
     np.testing.assert_array_equal(scene.model.jnt_axis, before[1])
+
+
+@pytest.fixture(scope="module")
+def door_open():
+    from door_rl import envs
+
+    return envs.make("DoorOpen", impl="warp", max_worlds=1)  # the whole scene: numbered as the CPU's
+
+
+@pytest.mark.parametrize("hinge_side", ["left", "right"])
+def test_cpu_and_mjx_models_agree_on_every_door_field(scene, door_open, hinge_side):
+    # A random door of the family, built from the same DoorParams by both writers of
+    # door.door_model_writes: the CPU scene (door.apply_door_params) and an MJX world (DoorEnv._world_model).
+    import jax.numpy as jnp
+
+    env = door_open
+    rng = np.random.default_rng(20261215 + (hinge_side == "right"))
+    params = DoorParams(hinge_side=hinge_side, **{k: float(rng.uniform(lo, hi)) for k, (lo, hi) in DOOR_LIMITS.items()})
+    scene.reset(params, Placement())
+    cpu = scene.model
+    fields = env._door_fields({"right_hinged": params.right_hinged, "handle_height_m": params.handle_height_m,
+                               "door_width_m": params.door_width_m, "door_damping": params.door_damping,
+                               "handle_stiffness": params.handle_stiffness, "grasp_friction": 1.0})
+    root = env.door_root_body  # the door frame's pose: the CPU's stays in the model as loaded (it moves the mocap)
+    fields["root_pos"], fields["root_quat"] = jnp.asarray(cpu.body_pos[root]), jnp.asarray(cpu.body_quat[root])
+    world = env._world_model(fields)
+    written = {name for name, _, _ in door.door_model_writes(env.door_layout, fields)}
+    assert {"body_pos", "geom_size", "geom_rbound", "geom_aabb", "jnt_axis", "dof_damping", "jnt_stiffness"} <= written
+    for name in sorted(written):  # the whole arrays: the door's rows and every other row alike
+        expected = getattr(cpu, name)
+        got = np.asarray(getattr(world, name), np.float64).reshape(expected.shape)  # warp's geom_aabb is [n, 2, 3]
+        np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-6, err_msg=f"{name} ({params})")
+
+    # Neither writer touches a field outside the description: the CPU model differs from the
+    # model as loaded only there, the MJX world's from the shared model only there and in what
+    # only the MJX worlds keep in the model (the door frame's pose, the grasp friction).
+    loaded = assets.load_model()
+    cpu_changed = {n for n in dir(loaded) if not n.startswith("_") and isinstance(getattr(loaded, n), np.ndarray)
+                   and not np.array_equal(getattr(loaded, n), getattr(cpu, n))}
+    assert cpu_changed <= written, cpu_changed - written
+    shared = env.mjx_model
+    mjx_changed = {f.name for f in dataclasses.fields(world) if hasattr(getattr(world, f.name), "shape")
+                   and not np.array_equal(np.asarray(getattr(world, f.name)), np.asarray(getattr(shared, f.name)))}
+    assert mjx_changed <= written | {"pair_friction"}, mjx_changed - written
 
 
 def test_latch_torque_is_array_generic():

@@ -33,5 +33,5 @@ def test_scripted_expert_opens_90_percent_of_64_mjx_worlds():
     # The env's own success flag agrees with the door angle at the end.
     np.testing.assert_array_equal(np.asarray(success[-1]) > 0.5, door_deg >= 60.0)
     # Both hinge sides were in the batch.
-    mirror = np.asarray(state.info["door_params"]["mirror"])
-    assert 0 < mirror.sum() < NUM_WORLDS
+    right_hinged = np.asarray(state.info["door_params"]["right_hinged"])
+    assert 0 < right_hinged.sum() < NUM_WORLDS

@@ -53,7 +53,7 @@ def test_a_left_door_and_its_right_twin_look_and_move_the_same_to_the_policy():
     both = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), ranges(0, 0.08, 0.1), ranges(1, -0.08, -0.1))
     key = jnp.stack([jax.random.PRNGKey(3)] * 2)
     state = jax.jit(jax.vmap(env.reset_with))(key, both)
-    assert np.asarray(state.info["door_params"]["mirror"]).tolist() == [0.0, 1.0]
+    assert np.asarray(state.info["door_params"]["right_hinged"]).tolist() == [0.0, 1.0]
     step = jax.jit(jax.vmap(env.step))
     actions = jax.random.uniform(jax.random.PRNGKey(4), (8, env.action_size), minval=-1.0, maxval=1.0)
     gaps = [float(jnp.max(jnp.abs(state.obs[0] - state.obs[1])))]

@@ -19,6 +19,8 @@ import math
 import jax.numpy as jnp
 from flax import struct
 
+from door_rl.robot.door import DOOR_LIMITS, DOOR_RANGES, RIGHT_HINGE_PROBABILITY
+from door_rl.robot.scene_model import PLACEMENT_LIMITS, PLACEMENT_RANGES
 from door_rl.validation import check_range
 
 IMPLS = ("jax", "warp")
@@ -122,35 +124,38 @@ class EnvConfig:
         return int(round(self.control_dt_s / 0.004))
 
 
+def _range(ranges: dict, name: str):
+    return struct.field(default_factory=lambda: jnp.asarray(ranges[name]))
+
+
 @struct.dataclass
 class Randomization:
     """Per-episode ranges (uniform draws, [lo, hi]); a pytree, changeable without recompiling.
 
-    Lengths in m, angles in rad, damping in N·m·s/rad, stiffness in N·m/rad.
+    Lengths in m, angles in rad, damping in N·m·s/rad, stiffness in N·m/rad. The door's and the
+    placement's defaults are the family's (door_rl.robot.door.DOOR_RANGES,
+    door_rl.robot.scene_model.PLACEMENT_RANGES); `right_hinge_probability` is the chance of a
+    right-hinged door (`door_params["right_hinged"]` = 1).
     """
 
-    right_hinge_probability: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.5))
-    handle_height_m: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([0.85, 1.15]))
-    door_width_m: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([0.75, 0.95]))
-    platform_distance_m: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([0.4, 0.8]))
-    lateral_offset_m: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([-0.15, 0.15]))
-    yaw_error_rad: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([-0.15, 0.15]))
-    door_damping: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([1.0, 6.0]))
-    handle_stiffness: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([1.0, 2.5]))
+    right_hinge_probability: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(RIGHT_HINGE_PROBABILITY))
+    handle_height_m: jnp.ndarray = _range(DOOR_RANGES, "handle_height_m")
+    door_width_m: jnp.ndarray = _range(DOOR_RANGES, "door_width_m")
+    platform_distance_m: jnp.ndarray = _range(PLACEMENT_RANGES, "platform_distance_m")
+    lateral_offset_m: jnp.ndarray = _range(PLACEMENT_RANGES, "lateral_offset_m")
+    yaw_error_rad: jnp.ndarray = _range(PLACEMENT_RANGES, "yaw_error_rad")
+    door_damping: jnp.ndarray = _range(DOOR_RANGES, "door_damping")
+    handle_stiffness: jnp.ndarray = _range(DOOR_RANGES, "handle_stiffness")
     grasp_friction: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray([1.0, 1.8]))
     # Half-width [rad] of the uniform noise on each arm joint's start angle about the home pose.
     arm_start_noise_rad: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.05))
 
 
-# Limits each range must stay inside (what the models and the placement geometry support).
+# Limits each range must stay inside (what the models and the placement geometry support): the
+# door's and the placement's are what `DoorParams` and `Placement` accept.
 RANDOMIZATION_LIMITS = {
-    "handle_height_m": (0.7, 1.3),
-    "door_width_m": (0.7, 1.0),
-    "platform_distance_m": (0.3, 1.0),
-    "lateral_offset_m": (-0.4, 0.4),
-    "yaw_error_rad": (-0.5, 0.5),
-    "door_damping": (0.0, 50.0),
-    "handle_stiffness": (0.2, 10.0),
+    **DOOR_LIMITS,
+    **PLACEMENT_LIMITS,
     "grasp_friction": (0.1, 3.0),
 }
 

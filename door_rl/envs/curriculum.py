@@ -31,9 +31,8 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from door_rl import expert
-from door_rl.robot import kinematics
 from door_rl.envs import scripted
-from door_rl.robot.kinematics import ARM_DH, IKConfig
+from door_rl.robot.kinematics import IKConfig
 
 # The schedule whose times `StartCurriculum.plan_time_s` refers to (the expert's default).
 SCHEDULE = expert.ExpertConfig()
@@ -56,22 +55,10 @@ class ExpertStart(NamedTuple):
     door_angle_rad: jnp.ndarray  # []
 
 
-def _smoothstep(u):
-    u = jnp.clip(u, 0.0, 1.0)
-    return u * u * (3.0 - 2.0 * u)
-
-
 def plan_angles(t, schedule: expert.ExpertConfig = SCHEDULE):
-    """(handle angle, door angle, gripper opening fraction) the expert commands at time `t` [s].
-
-    The same smooth profiles as `expert.expert_targets`: the handle turns from A to B during the
-    turn phase and stays there; the door swings from B to C during the swing phase.
-    """
-    _, e_appr, e_close, e_turn, _, _ = schedule.phase_ends_s
-    handle = schedule.handle_turn_rad * _smoothstep((t - e_close) / schedule.turn_s)
-    door = schedule.door_swing_rad * _smoothstep((t - e_turn) / schedule.swing_s)
-    gripper_open = jnp.where(t < e_appr, 1.0, 1.0 - _smoothstep((t - e_appr) / schedule.close_s))
-    return handle, door, gripper_open
+    """(handle angle, door angle, gripper opening fraction) the expert commands at time `t` [s]
+    (`expert.plan_angles`, the profiles `expert.expert_targets` follows)."""
+    return expert.plan_angles(t, schedule)
 
 
 def plan_at_rest(env, data, q_arm) -> expert.ExpertPlan:
@@ -95,19 +82,6 @@ def _frame0_at(data, env, base_pose, rest_base_pose):
     return pos, rot
 
 
-def _place_arm(p0, r0, q_init):
-    """IK of the gripper pose (frame 0) from `q_init`, keeping the wrist solution the expert would."""
-    first = kinematics.solve_ik(p0, r0, q_init, ARM_DH, _FIRST_IK)
-    seeds = jnp.stack([first.q, kinematics.wrist_flip(first.q)])
-    results = kinematics.batched_solve_ik(jnp.broadcast_to(p0, (2, 3)), jnp.broadcast_to(r0, (2, 3, 3)), seeds,
-                                          ARM_DH, _POLISH_IK)
-    # expert._multi_start_ik's choice: a solution, then wrist roll and rotate near the middle of
-    # their ranges (room to turn the handle either way).
-    wrist_spin = results.q[:, 3] ** 2 + results.q[:, 5] ** 2
-    cost = jnp.where(results.success, 0.0, 1e3) + results.position_error_m + 0.1 * wrist_spin
-    return kinematics.select_best_ik(results, cost)  # NaN-safe, unlike a bare argmin
-
-
 def expert_start(env, data, q_arm, t, schedule: expert.ExpertConfig = SCHEDULE) -> ExpertStart:
     """The state the expert's plan prescribes at time `t` [s], for one DoorOpen world at rest.
 
@@ -118,7 +92,7 @@ def expert_start(env, data, q_arm, t, schedule: expert.ExpertConfig = SCHEDULE) 
     handle, door, gripper_open = plan_angles(t, schedule)
     f0_pos, f0_rot = _frame0_at(data, env, tg.base_pose, plan.base_pose)
     p0, r0 = expert.world_to_frame0(tg.grasp_pos, tg.grasp_rot, f0_pos, f0_rot)
-    ik = _place_arm(p0, r0, q_arm)
+    ik = expert.multi_start_ik(p0, r0, q_arm, _FIRST_IK, _POLISH_IK)  # the wrist solution the expert would keep
     # Fingers where the expert's command puts them, but not inside the lever: once the gripper
     # closes on it they rest on its surface (opening = the lever's radius).
     opening = jnp.maximum(gripper_open * env.finger_travel_m, env.lever_radius_m)

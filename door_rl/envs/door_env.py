@@ -32,8 +32,8 @@ from door_rl.robot import assets, door
 from door_rl.envs import curriculum as start_states
 from door_rl.envs import observation, rewards, symmetry
 from door_rl.envs.config import EnvConfig, Randomization, RewardScales, StartCurriculum, check_randomization
-from door_rl.robot.kinematics import ARM_DH, JOINT_NAMES
-from door_rl.robot.scene_model import BASE_JOINTS, Q_HOME, door_root_pose
+from door_rl.robot.kinematics import ARM_DH, normalize_joint_angles
+from door_rl.robot.scene_model import BASE_JOINTS, Q_HOME, SceneIds, door_root_pose, planar_from_world, planar_to_world
 
 # The fields of mjx.Data that make up the physics state (everything else is derived by forward).
 PHYSICS_STATE_FIELDS = ("qpos", "qvel", "act", "ctrl", "mocap_pos", "mocap_quat", "qacc_warmstart", "qfrc_applied",
@@ -58,6 +58,9 @@ class DoorEnv(Env):
 
     mobile_base: bool = False
     layout_fields: tuple = observation.REACH_FIELDS
+    # Env-state keys renamed since older checkpoints were written ({old: new}, dotted paths under
+    # state.info); the training loop applies them when it restores a run.
+    renamed_info_keys = {"door_params.mirror": "door_params.right_hinged"}
 
     def __init__(
         self,
@@ -95,27 +98,21 @@ class DoorEnv(Env):
 
     # ----------------------------------------------------------------- construction helpers
     def _ids(self, m: mujoco.MjModel) -> None:
-        """Addresses looked up once by name, as numpy ints (never inside jit)."""
-        jid = lambda n: m.joint(n).id
-        self.arm_qpos = np.array([m.jnt_qposadr[jid(n)] for n in JOINT_NAMES])
-        self.arm_dof = np.array([m.jnt_dofadr[jid(n)] for n in JOINT_NAMES])
-        self.arm_act = np.array([m.actuator(n).id for n in JOINT_NAMES])
-        self.gripper_act = m.actuator("gripper").id
-        self.finger_qpos = np.array([m.jnt_qposadr[jid(n)] for n in ("finger_left", "finger_right")])
-        self.door_hinge_jnt = jid(door.DOOR_HINGE)
-        self.door_qpos = int(m.jnt_qposadr[jid(door.DOOR_HINGE)])
-        self.door_dof = int(m.jnt_dofadr[jid(door.DOOR_HINGE)])
-        self.handle_qpos = int(m.jnt_qposadr[jid(door.HANDLE_HINGE)])
-        self.handle_dof = int(m.jnt_dofadr[jid(door.HANDLE_HINGE)])
-        self.grasp_site = m.site("grasp_site").id
-        self.frame0_site = m.site("arm_frame0").id
-        self.handle_grasp_site = m.site("handle_grasp").id
-        self.handle_pivot_site = m.site("handle_pivot").id
-        self.lever_geom = m.geom("handle_lever").id
-        self.panel_geom = m.geom("door_panel_geom").id
-        self.door_root_body = m.body("door_root").id
-        self.door_mocap = int(m.body_mocapid[self.door_root_body])
-        self.grasp_pairs = np.array([m.pair(n).id for n in ("grasp_left", "grasp_right")])
+        """Addresses looked up once by name, as numpy ints (never inside jit): `SceneIds`, as the CPU scene's."""
+        ids = self.ids = SceneIds.from_model(m)
+        # The env's own names for them (other code reads these attributes).
+        self.arm_qpos, self.arm_dof, self.arm_act = ids.arm_qpos, ids.arm_dof, ids.arm_act
+        self.gripper_act, self.finger_qpos = ids.gripper_act, ids.finger_qpos
+        self.door_hinge_jnt, self.door_qpos, self.door_dof = ids.door_jnt, ids.door_qpos, ids.door_dof
+        self.handle_qpos, self.handle_dof = ids.handle_qpos, ids.handle_dof
+        self.grasp_site, self.frame0_site = ids.grasp_site, ids.frame0_site
+        self.handle_grasp_site, self.handle_pivot_site = ids.handle_grasp_site, ids.handle_pivot_site
+        self.lever_geom, self.panel_geom = ids.lever_geom, ids.panel_geom
+        self.door_root_body, self.door_mocap = ids.door_root_body, ids.door_mocap
+        self.grasp_pairs = ids.grasp_pairs
+        if self.mobile_base:
+            self.base_qpos, self.base_dof, self.base_act = ids.base_qpos, ids.base_dof, ids.base_act
+            self.base_yaw_jnt = ids.base_yaw_jnt
         # The collision term's probe points (rewards.ARM_PROBES): their bodies and offsets in them.
         self.probe_bodies = np.array([m.body(body).id for _, body, _ in rewards.ARM_PROBES])
         self.probe_offsets = np.array([offset for _, _, offset in rewards.ARM_PROBES], np.float32)
@@ -124,13 +121,8 @@ class DoorEnv(Env):
         self.finger_travel_m = float(m.actuator_ctrlrange[self.gripper_act, 1])
         self.lever_radius_m = float(m.geom_size[self.lever_geom, 0])
         self.lever_half_length_m = float(m.geom_size[self.lever_geom, 1])
-        self.waist_xy = np.asarray(m.body("arm_mount").pos[:2])
-        self.frame0_pos = jnp.asarray(m.body("arm_mount").pos)  # base welded at the origin
-        if self.mobile_base:
-            self.base_qpos = np.array([m.jnt_qposadr[jid(n)] for n in BASE_JOINTS])
-            self.base_dof = np.array([m.jnt_dofadr[jid(n)] for n in BASE_JOINTS])
-            self.base_act = np.array([m.actuator(n).id for n in BASE_JOINTS])
-            self.base_yaw_jnt = jid(BASE_JOINTS[2])
+        self.waist_xy = np.asarray(m.body_pos[ids.arm_mount_body, :2])
+        self.frame0_pos = jnp.asarray(m.body_pos[ids.arm_mount_body])  # base welded at the origin
 
     # ----------------------------------------------------------------- Brax Env interface
     @property
@@ -248,11 +240,10 @@ class DoorEnv(Env):
         q_target = jnp.clip(info["q_target"] + action[:6] * jnp.asarray(self.config.joint_step_rad), self.q_lo, self.q_hi)
         ctrl = data.ctrl.at[self.arm_act].set(q_target)
         ctrl = ctrl.at[self.gripper_act].set(0.5 * (action[6] + 1.0) * self.finger_travel_m)
-        if self.mobile_base:
+        if self.mobile_base:  # the action's base velocity is in the base's frame, the servos' in the world's
             yaw = data.qpos[self.base_qpos[2]]
             v = action[7:10] * jnp.asarray(self.config.base_speed)
-            c, s = jnp.cos(yaw), jnp.sin(yaw)
-            ctrl = ctrl.at[self.base_act].set(jnp.stack([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]]))
+            ctrl = ctrl.at[self.base_act].set(planar_to_world(v, yaw, xp=jnp))
         data = data.replace(ctrl=ctrl)
 
         def physics_step(_, d):
@@ -313,7 +304,7 @@ class DoorEnv(Env):
     def _door_fields(self, params) -> dict:
         f = door.door_model_fields(
             self.door_layout,
-            mirror=params["mirror"],
+            right_hinged=params["right_hinged"],
             handle_height_m=params["handle_height_m"],
             door_width_m=params["door_width_m"],
             door_damping=params["door_damping"],
@@ -324,33 +315,27 @@ class DoorEnv(Env):
         return f
 
     def _world_model(self, f: dict):
-        """This world's model: the shared one with the door's fields overwritten."""
-        L, mx = self.door_layout, self.mjx_model
+        """This world's model: the shared one with the door's fields overwritten.
+
+        The door's own fields are `door.door_model_writes` (the CPU model gets the same writes,
+        `door.apply_door_params`), the bounds collision culling reads derived from the sizes there
+        rather than kept in info["door"], so the per-world state stays as it was. Only the MJX
+        worlds also write the door frame's pose and the grasp friction into the model.
+        """
         mu = f["grasp_friction"]
         friction = jnp.stack([mu, mu, 0.005, 1e-4, 1e-4])
         root = self.door_root_body
-        # The bounds collision culling reads follow this door's sizes (door.geom_bounds says why);
-        # derived here rather than kept in info["door"], so the per-world state stays as it was.
-        bounds = door.geom_bounds(L, f["geom_size"])
-        aabb = bounds["geom_aabb"].reshape(-1, *mx.geom_aabb.shape[1:])  # warp: [n, 2, 3], jax: [n, 6]
-        return mx.replace(
-            body_pos=mx.body_pos.at[L.body_ids].set(f["body_pos"]).at[root].set(f["root_pos"]),
-            body_quat=mx.body_quat.at[L.body_ids].set(f["body_quat"]).at[root].set(f["root_quat"]),
-            body_ipos=mx.body_ipos.at[L.body_ids].set(f["body_ipos"]),
-            body_iquat=mx.body_iquat.at[L.body_ids].set(f["body_iquat"]),
-            body_inertia=mx.body_inertia.at[L.panel_body_id].set(f["panel_inertia"]),
-            geom_pos=mx.geom_pos.at[L.geom_ids].set(f["geom_pos"]),
-            geom_quat=mx.geom_quat.at[L.geom_ids].set(f["geom_quat"]),
-            geom_size=mx.geom_size.at[L.geom_ids].set(f["geom_size"]),
-            geom_rbound=mx.geom_rbound.at[L.geom_ids].set(bounds["geom_rbound"]),
-            geom_aabb=mx.geom_aabb.at[L.geom_ids].set(aabb),
-            site_pos=mx.site_pos.at[L.site_ids].set(f["site_pos"]),
-            site_quat=mx.site_quat.at[L.site_ids].set(f["site_quat"]),
-            jnt_axis=mx.jnt_axis.at[L.joint_ids].set(f["jnt_axis"]),
-            dof_damping=mx.dof_damping.at[L.door_dof].set(f["door_damping"]),
-            jnt_stiffness=mx.jnt_stiffness.at[L.handle_jnt].set(f["handle_stiffness"]),
-            pair_friction=mx.pair_friction.at[self.grasp_pairs].set(friction),
-        )
+        writes = door.door_model_writes(self.door_layout, f) + [
+            ("body_pos", root, f["root_pos"]),
+            ("body_quat", root, f["root_quat"]),
+            ("pair_friction", self.grasp_pairs, jnp.broadcast_to(friction, (len(self.grasp_pairs), 5))),
+        ]
+        mx, new = self.mjx_model, {}
+        for name, rows, values in writes:
+            a = new.get(name, getattr(mx, name))
+            # Values in the model's own layout (geom_aabb: warp [n, 2, 3], jax [n, 6]).
+            new[name] = a.at[rows].set(jnp.reshape(values, np.shape(rows) + a.shape[1:]))
+        return mx.replace(**new)
 
     # ----------------------------------------------------------------- task pieces
     def _goal_info(self, data, info) -> dict:
@@ -401,18 +386,19 @@ class DoorEnv(Env):
         if not self.config.observe_as_right_hinged:
             return obs
         mirrored = symmetry.mirror_observation(obs, self.obs_layout, self.q_lo, self.q_hi)
-        return jnp.where(self._left_hinged(info), mirrored, obs)
+        return jnp.where(self._right_hinged(info), obs, mirrored)
 
     def swap_action_frame(self, info, action):
         """An action between the policy's frame and the world's (the same map both ways: the
         mirror is an involution); the identity unless EnvConfig.observe_as_right_hinged."""
         if not self.config.observe_as_right_hinged:
             return action
-        return jnp.where(self._left_hinged(info), symmetry.mirror_action(action), action)
+        return jnp.where(self._right_hinged(info), action, symmetry.mirror_action(action))
 
     @staticmethod
-    def _left_hinged(info):
-        return info["door_params"]["mirror"] < 0.5
+    def _right_hinged(info):
+        """Whether this world's door is right-hinged (bool [])."""
+        return info["door_params"]["right_hinged"] > 0.5
 
     def _reward_terms(self, data, info, action, prev_q_target) -> dict:
         raise NotImplementedError
@@ -428,8 +414,7 @@ class DoorEnv(Env):
 
     # shared observation parts
     def _common_obs(self, data, info) -> dict:
-        q = data.qpos[self.arm_qpos]
-        q_norm = 2.0 * (q - self.q_lo) / (self.q_hi - self.q_lo) - 1.0
+        q_norm = normalize_joint_angles(data.qpos[self.arm_qpos], self.q_lo, self.q_hi)
         frame0_pos = data.site_xpos[self.frame0_site]
         frame0_rot = data.site_xmat[self.frame0_site].reshape(3, 3)
         ee_pos = frame0_rot.T @ (info["achieved_goal"] - frame0_pos)
@@ -438,15 +423,13 @@ class DoorEnv(Env):
         # Base pose in the door frame (x, y of the waist, heading relative to the door's normal).
         root_pos = data.mocap_pos[self.door_mocap]
         root_yaw = 2.0 * jnp.arctan2(data.mocap_quat[self.door_mocap, 3], data.mocap_quat[self.door_mocap, 0])
-        cy, sy = jnp.cos(root_yaw), jnp.sin(root_yaw)
-        rel = frame0_pos[:2] - root_pos[:2]
-        base_in_door = jnp.stack([cy * rel[0] + sy * rel[1], -sy * rel[0] + cy * rel[1]])
+        base_in_door = planar_from_world(frame0_pos[:2] - root_pos[:2], root_yaw, xp=jnp)
         base_yaw = jnp.arctan2(frame0_rot[1, 0], frame0_rot[0, 0]) - root_yaw
         # Grasp-point velocity from the site's Jacobian-free estimate: body velocity of link 6.
         ee_vel = frame0_rot.T @ _site_linear_velocity(data, self.grasp_site, self.mj_model)
         return {
             "base_pose_in_door": jnp.concatenate([base_in_door, jnp.stack([jnp.sin(base_yaw), jnp.cos(base_yaw)])]),
-            "hinge_sign": jnp.where(info["door_params"]["mirror"] > 0.5, -1.0, 1.0)[None],
+            "hinge_sign": jnp.where(self._right_hinged(info), -1.0, 1.0)[None],
             "gripper_to_target": to_target,
             "joint_pos_normalized": q_norm,
             "joint_vel": data.qvel[self.arm_dof],
@@ -472,7 +455,7 @@ def sample_door(key: jax.Array, r: Randomization) -> dict:
     keys = jax.random.split(key, 9)
     u = lambda k, rng: jax.random.uniform(k, (), minval=rng[0], maxval=rng[1])
     return {
-        "mirror": (jax.random.uniform(keys[0]) < r.right_hinge_probability).astype(jnp.float32),
+        "right_hinged": (jax.random.uniform(keys[0]) < r.right_hinge_probability).astype(jnp.float32),
         "handle_height_m": u(keys[1], r.handle_height_m),
         "door_width_m": u(keys[2], r.door_width_m),
         "platform_distance_m": u(keys[3], r.platform_distance_m),

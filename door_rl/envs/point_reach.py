@@ -111,6 +111,14 @@ class PointReach(Env):
         s = self.obs_layout.slices
         return obs.at[..., s["gripper_to_target"]].set(desired_goal - obs[..., s["point_pos"]])
 
+    def goal_success(self, achieved_goal, desired_goal, info):
+        return self.goal_reward_terms(achieved_goal, desired_goal, info)["task"] > 0.5
+
+    def goal_record(self, state, next_state) -> dict:
+        """What `compute_reward` and `goal_success` need about the step from `state` to `next_state`."""
+        return {"achieved_goal": next_state.info["achieved_goal"], "desired_goal": next_state.info["desired_goal"],
+                "action": next_state.info["prev_action"], "prev_action": state.info["prev_action"]}
+
     # ----------------------------------------------------------------- pieces
     def _combine(self, terms):
         return rewards.combine(terms, self.reward_scales, self.config.sparse_reward)

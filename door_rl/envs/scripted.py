@@ -13,23 +13,13 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from door_rl import expert
+from door_rl.robot import scene_model
 
 
 def scene_state(env, data) -> dict:
     """The world-frame quantities `expert.make_plan` needs, read from one world's physics state."""
-    base_pose = data.qpos[env.base_qpos] if env.mobile_base else jnp.zeros(3)
-    panel = env.door_layout.panel_body_id
-    return {
-        "handle_grasp": data.site_xpos[env.handle_grasp_site],
-        "handle_pivot": data.xanchor[env.door_layout.handle_jnt],
-        "handle_axis": data.xaxis[env.door_layout.handle_jnt],
-        "hinge_point": data.xanchor[env.door_hinge_jnt],
-        "hinge_axis": data.xaxis[env.door_hinge_jnt],
-        "door_normal": data.xmat[panel].reshape(3, 3)[:, 0],
-        "base_pose": base_pose,
-        "frame0_pos": data.site_xpos[env.frame0_site],
-        "frame0_rot": data.site_xmat[env.frame0_site].reshape(3, 3),
-    }
+    return scene_model.scene_state(env.ids, data.site_xpos, data.xanchor, data.xaxis, data.xmat, data.qpos,
+                                   data.site_xmat)
 
 
 def plan(env, data, config: expert.ExpertConfig = expert.ExpertConfig()) -> expert.ExpertPlan:
@@ -50,9 +40,6 @@ def action(env, p: expert.ExpertPlan, t, state, config: expert.ExpertConfig = ex
     gripper = 2.0 * cmd.gripper_open - 1.0
     parts = [arm, gripper[None]]
     if env.mobile_base:
-        yaw = base_pose[2]
-        c, s = jnp.cos(yaw), jnp.sin(yaw)
-        v = cmd.base_velocity
-        v_body = jnp.stack([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]])
+        v_body = scene_model.planar_from_world(cmd.base_velocity, base_pose[2], xp=jnp)  # actions: the base's frame
         parts.append(jnp.clip(v_body / jnp.asarray(env.config.base_speed), -1.0, 1.0))
     return env.swap_action_frame(state.info, jnp.concatenate(parts))  # in the frame the env reads actions in

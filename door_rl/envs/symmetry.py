@@ -26,6 +26,8 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
+from door_rl.robot.kinematics import denormalize_joint_angles, normalize_joint_angles
+
 JOINT_SIGNS = np.array([-1.0, 1.0, 1.0, -1.0, 1.0, -1.0])
 JOINT_OFFSETS_RAD = np.array([0.0, 0.0, 0.0, 0.0, 0.0, math.pi])
 # Base velocity (x, y, yaw) in the base's own frame.
@@ -71,8 +73,8 @@ def mirror_observation(obs, layout, q_lo, q_hi):
         elif name in ("gripper_to_target", "ee_pos", "ee_linvel"):
             out = scale(name, _FLIP_Y)
         elif name == "joint_pos_normalized":
-            q = q_lo + 0.5 * (obs[..., s[name]] + 1.0) * (q_hi - q_lo)
-            out = out.at[..., s[name]].set(2.0 * (mirror_joint_angles(q) - q_lo) / (q_hi - q_lo) - 1.0)
+            q = denormalize_joint_angles(obs[..., s[name]], q_lo, q_hi)
+            out = out.at[..., s[name]].set(normalize_joint_angles(mirror_joint_angles(q), q_lo, q_hi))
         elif name == "joint_vel":
             out = scale(name, JOINT_SIGNS)
         elif name == "ee_rot6":

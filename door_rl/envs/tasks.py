@@ -9,6 +9,8 @@ import jax.numpy as jnp
 
 from door_rl.envs import observation, rewards
 from door_rl.envs.door_env import DoorEnv
+from door_rl.robot.kinematics import normalize_joint_angles
+from door_rl.robot.scene_model import planar_from_world
 
 
 class DoorReach(DoorEnv):
@@ -28,8 +30,7 @@ class DoorReach(DoorEnv):
         return self.obs_layout.flatten(self._common_obs(data, info))
 
     def _reward_terms(self, data, info, action, prev_q_target) -> dict:
-        q = data.qpos[self.arm_qpos]
-        q_norm = 2.0 * (q - self.q_lo) / (self.q_hi - self.q_lo) - 1.0
+        q_norm = normalize_joint_angles(data.qpos[self.arm_qpos], self.q_lo, self.q_hi)
         return self.goal_reward_terms(
             info["achieved_goal"], info["desired_goal"],
             {"fingers_closed": info["fingers_closed"], "collision": info["collision"],
@@ -49,7 +50,8 @@ class DoorReach(DoorEnv):
         }
 
     def compute_reward(self, achieved_goal, desired_goal, info):
-        """Reward for a (possibly substituted) goal. `info` needs the keys of `reward_info`."""
+        """Reward for a (possibly substituted) goal. `info` needs the keys `goal_reward_terms` reads:
+        fingers_closed, collision, q_normalized, q_target, prev_q_target."""
         terms = self.goal_reward_terms(achieved_goal, desired_goal, info)
         return rewards.combine(terms, self.reward_scales, self.config.sparse_reward)
 
@@ -68,6 +70,20 @@ class DoorReach(DoorEnv):
         s = self.obs_layout.slices
         achieved_world = obs[..., s["ee_pos"]] + self.frame0_pos
         return obs.at[..., s["gripper_to_target"]].set(desired_goal - achieved_world)
+
+    def goal_success(self, achieved_goal, desired_goal, info):
+        """Whether a step succeeds for `desired_goal` (the task term's test: near it, fingers closed)."""
+        return self.goal_reward_terms(achieved_goal, desired_goal, info)["task"] > 0.5
+
+    def goal_record(self, state, next_state) -> dict:
+        """What `compute_reward` and `goal_success` need about the step from `state` to
+        `next_state` (the state it reached, before any reset), with the goals it achieved and had."""
+        info = next_state.info
+        return {"achieved_goal": info["achieved_goal"], "desired_goal": info["desired_goal"],
+                "fingers_closed": info["fingers_closed"], "collision": info["collision"],
+                "q_normalized": normalize_joint_angles(next_state.pipeline_state.qpos[self.arm_qpos], self.q_lo,
+                                                       self.q_hi),
+                "q_target": info["q_target"], "prev_q_target": state.info["q_target"]}
 
 
 class DoorOpen(DoorEnv):
@@ -90,15 +106,11 @@ class DoorOpen(DoorEnv):
         parts["handle_angle"] = data.qpos[self.handle_qpos][None]
         parts["door_angle"] = data.qpos[self.door_qpos][None]
         parts["handle_door_vel"] = jnp.stack([data.qvel[self.handle_dof], data.qvel[self.door_dof]])
-        yaw = data.qpos[self.base_qpos[2]]
-        v = data.qvel[self.base_dof]
-        c, s = jnp.cos(yaw), jnp.sin(yaw)
-        parts["base_vel"] = jnp.stack([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]])
+        parts["base_vel"] = planar_from_world(data.qvel[self.base_dof], data.qpos[self.base_qpos[2]], xp=jnp)
         return self.obs_layout.flatten(parts)
 
     def _reward_terms(self, data, info, action, prev_q_target) -> dict:
-        q = data.qpos[self.arm_qpos]
-        q_norm = 2.0 * (q - self.q_lo) / (self.q_hi - self.q_lo) - 1.0
+        q_norm = normalize_joint_angles(data.qpos[self.arm_qpos], self.q_lo, self.q_hi)
         handle = data.qpos[self.handle_qpos]
         door_angle = data.qpos[self.door_qpos]
         grasped = info["fingers_closed"].astype(jnp.float32)

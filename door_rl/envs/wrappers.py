@@ -24,16 +24,20 @@ import jax.numpy as jnp
 from brax.envs.base import State, Wrapper
 
 class EpisodeAutoReset(Wrapper):
-    """Time limit and fresh auto-reset for one world (vmap it, or use `VmapEpisodeAutoReset`)."""
+    """Time limit and fresh auto-reset for one world (vmap it, or use `make_batched`)."""
 
-    def __init__(self, env, episode_length: int | None = None):
+    def __init__(self, env, episode_length: int | None = None, goal_record=None):
         super().__init__(env)
         self.episode_length = int(episode_length if episode_length is not None else env.config.episode_length)
         if self.episode_length < 1:
             raise ValueError(f"episode_length must be >= 1, got {self.episode_length}")
         self.start_curriculum = getattr(env, "start_curriculum", None)
+        # goal_record(state, next_state) -> dict: what goal relabelling needs about a step, taken
+        # before any reset (kept in info["goal_record"]); only for learners that ask for it.
+        self.goal_record = goal_record
         self._kept = ("reset_rng", "randomization", "steps", "episode_return", "truncation", "final_obs") + (
-            ("start_curriculum",) if self.start_curriculum is not None else ())
+            ("start_curriculum",) if self.start_curriculum is not None else ()) + (
+            ("goal_record",) if goal_record is not None else ())
 
     def reset(self, rng: jax.Array) -> State:
         return self._fresh(rng, self.env.randomization, self.start_curriculum)
@@ -55,6 +59,8 @@ class EpisodeAutoReset(Wrapper):
         )
         if curriculum is not None:
             info["start_curriculum"] = curriculum
+        if self.goal_record is not None:  # a placeholder of the record's structure (no step yet)
+            info["goal_record"] = self.goal_record(state, state)
         metrics = dict(state.metrics)
         metrics.update(episode_return=jnp.zeros(()), episode_length=jnp.zeros(()), episode_done=jnp.zeros(()),
                        episode_success=jnp.zeros(()))
@@ -89,7 +95,7 @@ class EpisodeAutoReset(Wrapper):
         def pick(new, old):
             return jnp.where(done > 0.5, new, old)
 
-        carried = {k: v for k, v in fresh.info.items()}
+        carried = {k: v for k, v in fresh.info.items() if k != "goal_record"}  # set below, from this step
         carried.update(randomization=keep["randomization"])
         if curriculum is not None:
             carried["start_curriculum"] = curriculum
@@ -99,15 +105,19 @@ class EpisodeAutoReset(Wrapper):
         # The observation the step reached, before any reset: a learner bootstraps a truncated
         # episode from it, and a relabeller needs the true next observation.
         new_info["final_obs"] = nxt.obs
+        if self.goal_record is not None:
+            new_info["goal_record"] = self.goal_record(inner, nxt)
         data = self.env.select_physics(done > 0.5, fresh.pipeline_state, nxt.pipeline_state, new_info)
         return stepped.replace(pipeline_state=data, obs=pick(fresh.obs, nxt.obs), info=new_info)
 
 
-def make_batched(env, num_envs: int, episode_length: int | None = None):
-    """(reset(key) -> State of `num_envs` worlds, step(State, actions [num_envs, act]) -> State), vmapped."""
+def make_batched(env, num_envs: int, episode_length: int | None = None, goal_record=None):
+    """(reset(key) -> State of `num_envs` worlds, step(State, actions [num_envs, act]) -> State), vmapped.
+
+    `goal_record`: see `EpisodeAutoReset` (goal relabelling's per-step record)."""
     if num_envs < 1:
         raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-    wrapped = EpisodeAutoReset(env, episode_length)
+    wrapped = EpisodeAutoReset(env, episode_length, goal_record)
 
     def reset(key):
         return jax.vmap(wrapped.reset)(jax.random.split(key, num_envs))

@@ -127,16 +127,26 @@ def grasp_orientation(door_normal):
     return jnp.stack([x6, y6, z6], axis=1)
 
 
+def plan_angles(t, config: ExpertConfig = ExpertConfig()):
+    """(handle angle, door angle, gripper opening fraction) the plan prescribes at time `t` [s].
+
+    Smooth in time: the handle turns from A (rest) to B during the turn phase and stays there,
+    the door swings from B to C during the swing phase, the gripper closes during the close phase.
+    """
+    _, e_appr, e_close, e_turn, _, _ = config.phase_ends_s
+    handle = config.handle_turn_rad * _smooth((t - e_close) / config.turn_s)
+    door = config.door_swing_rad * _smooth((t - e_turn) / config.swing_s)
+    gripper_open = jnp.where(t < e_appr, 1.0, 1.0 - _smooth((t - e_appr) / config.close_s))
+    return handle, door, gripper_open
+
+
 def expert_targets(plan: ExpertPlan, t, config: ExpertConfig = ExpertConfig()) -> ExpertTargets:
     """Desired gripper pose, base pose and gripper state at time `t` [s] of the episode."""
     c = config
     e_reach, e_appr, e_close, e_turn, e_swing, _ = c.phase_ends_s
 
-    # Handle angle A -> B and door angle B -> C along the episode, smooth in time.
-    u_turn = (t - e_close) / c.turn_s
+    handle_angle, door_angle, gripper_open = plan_angles(t, c)
     u_swing = (t - e_turn) / c.swing_s
-    handle_angle = c.handle_turn_rad * _smooth(u_turn)
-    door_angle = c.door_swing_rad * _smooth(u_swing)
     door_rate = c.door_swing_rad * _smooth_rate(u_swing, c.swing_s) * ((u_swing > 0) & (u_swing < 1))
 
     # Grasp pose: rest pose, turned about M, then swung about N (M swings with the door).
@@ -160,7 +170,6 @@ def expert_targets(plan: ExpertPlan, t, config: ExpertConfig = ExpertConfig()) -
     perp = jnp.array([-(base_xy - plan.hinge_point[:2])[1], (base_xy - plan.hinge_point[:2])[0]])
     base_velocity = jnp.concatenate([sign * door_rate * perp, (sign * door_rate)[None]])
 
-    gripper_open = jnp.where(t < e_appr, 1.0, 1.0 - _smooth((t - e_appr) / c.close_s))
     joint_space = t < e_reach
     q_joint = plan.q_start + _smooth(t / c.reach_s) * (plan.q_pregrasp - plan.q_start)
     return ExpertTargets(grasp_pos, grasp_rot, base_pose, base_velocity, gripper_open, joint_space, q_joint)
@@ -174,7 +183,8 @@ def world_to_frame0(pos_w, rot_w, frame0_pos, frame0_rot):
 def make_plan(scene_state: dict, q_start, config: ExpertConfig = ExpertConfig(), ik: IKConfig = IKConfig()) -> ExpertPlan:
     """Builds the plan from the scene at rest.
 
-    `scene_state` holds world-frame quantities read from the simulator: `handle_grasp` [3],
+    `scene_state` holds world-frame quantities read from the simulator
+    (`door_rl.robot.scene_model.scene_state` reads them): `handle_grasp` [3],
     `handle_pivot` [3], `handle_axis` [3], `hinge_point` [3], `hinge_axis` [3],
     `door_normal` [3] (the panel's outward normal), `base_pose` [3], `frame0_pos` [3],
     `frame0_rot` [3, 3] (the arm's frame 0 at the start).
@@ -183,7 +193,7 @@ def make_plan(scene_state: dict, q_start, config: ExpertConfig = ExpertConfig(),
     s = {k: jnp.asarray(v, dtype=jnp.float32) for k, v in scene_state.items()}
     pre_pos = plan.grasp_pos - config.pregrasp_backoff_m * plan.grasp_rot[:, 2]
     p0, r0 = world_to_frame0(pre_pos, plan.grasp_rot, s["frame0_pos"], s["frame0_rot"])
-    result = _multi_start_ik(p0, r0, plan.q_start, ik)
+    result = multi_start_ik(p0, r0, plan.q_start, ik)
     return plan._replace(q_pregrasp=result.q, pregrasp_ok=result.success)
 
 
@@ -209,14 +219,21 @@ def plan_without_pregrasp(scene_state: dict, q_start) -> ExpertPlan:
     )
 
 
-def _multi_start_ik(p0, r0, q_start, ik: IKConfig):
-    # IK is local: solve from the start pose, then polish both wrist solutions of the result
-    # and keep the one with wrist roll and rotate nearest the middle of their ranges, so the
-    # handle turn (about the approach axis) has room in either direction.
+def multi_start_ik(p0, r0, q_start, ik: IKConfig = IKConfig(),
+                   polish: IKConfig | None = None) -> kinematics.IKResult:
+    """IK of a gripper pose (frame 0) from `q_start`, keeping the wrist solution the expert wants.
+
+    IK is local: solve from the start pose (with `ik`), then polish both wrist solutions of the
+    result (with `polish`, default `ik`) and keep the one with wrist roll and rotate nearest the
+    middle of their ranges, so the handle turn (about the approach axis) has room in either
+    direction. The expert's pre-grasp pose (`make_plan`) and the curriculum's placed arm
+    (`door_rl.envs.curriculum`) both come from here.
+    """
+    polish = ik if polish is None else polish
     first = kinematics.solve_ik(p0, r0, q_start, ARM_DH, ik)
     seeds = jnp.stack([first.q, kinematics.wrist_flip(first.q)])
     results = kinematics.batched_solve_ik(
-        jnp.broadcast_to(p0, (2, 3)), jnp.broadcast_to(r0, (2, 3, 3)), seeds, ARM_DH, ik
+        jnp.broadcast_to(p0, (2, 3)), jnp.broadcast_to(r0, (2, 3, 3)), seeds, ARM_DH, polish
     )
     wrist_spin = results.q[:, 3] ** 2 + results.q[:, 5] ** 2
     cost = jnp.where(results.success, 0.0, 1e3) + results.position_error_m + 0.1 * wrist_spin

@@ -9,6 +9,13 @@ quaternions (w, x, y, z) become (w, -x, y, -z) and joint axes, being axial vecto
 (-x, y, -z), which keeps positive hinge angles opening toward the robot and positive handle
 angles turning the lever down.
 
+`door_model_writes` lists every model field a door changes, with its rows and values, and is
+the one description both writers iterate: `apply_door_params` (a CPU `MjModel`, in place) and
+`DoorEnv._world_model` (each MJX world's model). The family's limits (`DOOR_LIMITS`) and the
+ranges the tasks draw from (`DOOR_RANGES`, `RIGHT_HINGE_PROBABILITY`) are here too. The hinge
+side is one bit, `right_hinged`: 1.0 for a right-hinged door, 0.0 for a left one (`DoorParams`
+spells it "left" / "right" in `hinge_side`).
+
 The latch is not a MuJoCo element: `latch_torque` is a pure function of the joint state that a
 simulator adds to the panel's hinge every physics step (CPU: `door_rl.sim`; MJX: the envs).
 
@@ -42,6 +49,30 @@ _WIDTH_SHIFT_GEOMS = {"door_frame_latch_post": 1.0, "wall_latch_side": 1.0, "doo
 _WIDTH_GROW_GEOMS = {"door_panel_geom": 0.5, "door_frame_header": 0.5}
 _WIDTH_SHIFT_BODIES = {"handle": 1.0}
 
+# What a door of the family may be: `DoorParams` checks these, and the MJX tasks' ranges must lie
+# inside them (door_rl.envs.config.RANDOMIZATION_LIMITS).
+DOOR_LIMITS = {
+    "handle_height_m": (0.7, 1.3),
+    "door_width_m": (0.7, 1.0),
+    "door_damping": (0.0, 50.0),
+    "handle_stiffness": (0.2, 10.0),
+}
+# The doors the tasks draw (uniformly over each range; right-hinged with RIGHT_HINGE_PROBABILITY):
+# the defaults of the MJX tasks' `Randomization` (door_rl.envs.config) and of the CPU runner's
+# `EpisodeRanges` (door_rl.sim.scene), which keeps the nominal door's width, damping and stiffness.
+RIGHT_HINGE_PROBABILITY = 0.5
+DOOR_RANGES = {
+    "handle_height_m": (0.85, 1.15),
+    "door_width_m": (0.75, 0.95),
+    "door_damping": (1.0, 6.0),
+    "handle_stiffness": (1.0, 2.5),
+}
+# The CPU runner's handle heights, wider than DOOR_RANGES on purpose: the arm is sized for grasp
+# points 0.8-1.2 m above the floor (door_rl.robot.kinematics.ARM_DH), and the scripted expert is
+# checked over all of it (tests/test_expert.py, docs/robot_and_door.md); the tasks train on a
+# margin inside.
+ARM_SIZED_HANDLE_HEIGHT_M = (0.8, 1.2)
+
 
 @dataclasses.dataclass(frozen=True)
 class DoorParams:
@@ -64,10 +95,13 @@ class DoorParams:
     def __post_init__(self):
         if self.hinge_side not in HINGE_SIDES:
             raise ValueError(f"DoorParams.hinge_side must be one of {HINGE_SIDES}, got {self.hinge_side!r}")
-        check_range("DoorParams.handle_height_m", self.handle_height_m, 0.7, 1.3)
-        check_range("DoorParams.door_width_m", self.door_width_m, 0.7, 1.0)
-        check_range("DoorParams.door_damping", self.door_damping, 0.0, 50.0)
-        check_range("DoorParams.handle_stiffness", self.handle_stiffness, 0.2, 10.0)
+        for name, (lo, hi) in DOOR_LIMITS.items():
+            check_range(f"DoorParams.{name}", getattr(self, name), lo, hi)
+
+    @property
+    def right_hinged(self) -> float:
+        """1.0 for a right-hinged door, 0.0 for a left one (what `door_model_fields` and the envs read)."""
+        return 1.0 if self.hinge_side == "right" else 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -202,17 +236,19 @@ _MIRROR_QUAT = np.array([1.0, -1.0, 1.0, -1.0])
 _MIRROR_AXIS = np.array([-1.0, 1.0, -1.0])
 
 
-def door_model_fields(layout: DoorLayout, mirror, handle_height_m, door_width_m, door_damping, handle_stiffness) -> dict:
+def door_model_fields(layout: DoorLayout, right_hinged, handle_height_m, door_width_m, door_damping,
+                      handle_stiffness) -> dict:
     """New values of the door's model fields, indexed like the `layout` id arrays.
 
-    `mirror` is 1 for a right-hinged door and 0 for a left one (a number, so it can be traced);
+    `right_hinged` is 1 for a right-hinged door and 0 for a left one (a number, so it can be traced);
     the other arguments are as in `DoorParams`. Returns a dict from MuJoCo field name to the
     values for the rows `layout.<kind>_ids`, plus the panel's inertia and the two scalars.
-    Only broadcasting arithmetic is used, so numpy and (traced) jax inputs both work.
+    Only broadcasting arithmetic is used, so numpy and (traced) jax inputs both work. Where they
+    go in a model: `door_model_writes`.
     """
     def flip(x, pattern):
-        # 1 where not mirrored, `pattern` where mirrored; arithmetic keeps this traceable.
-        return x * (1.0 + mirror * (pattern - 1.0))
+        # 1 for a left-hinged door, `pattern` (the mirror image) for a right one; arithmetic keeps this traceable.
+        return x * (1.0 + right_hinged * (pattern - 1.0))
 
     y = np.array([0.0, 1.0, 0.0])
     z = np.array([0.0, 0.0, 1.0])
@@ -261,8 +297,9 @@ def geom_bounds(layout: DoorLayout, geom_size) -> dict:
     0.85 m panel's while the panel is widened (about its centre), MuJoCo Warp misses contacts
     with anything lying wholly in a strip of half the extra width along either vertical edge,
     and the arm passes through the door there. So every model that gets new door sizes gets
-    these with them: the CPU model (`apply_door_params`) and the MJX model of each world
-    (`DoorEnv._world_model`, which derives them from the sizes kept per world).
+    these with them: `door_model_writes` derives them from the sizes, for the CPU model
+    (`apply_door_params`) and the MJX model of each world (`DoorEnv._world_model`, from the sizes
+    kept per world) alike.
 
     A box's bounds follow from its half-sizes (sphere radius ‖size‖, box = the half-sizes about
     the geom's origin); the door's other geoms never change size (`DoorLayout.from_model` checks)
@@ -277,29 +314,45 @@ def geom_bounds(layout: DoorLayout, geom_size) -> dict:
     return {"geom_rbound": rbound, "geom_aabb": aabb}
 
 
+def door_model_writes(layout: DoorLayout, fields: dict) -> list:
+    """Every model field a door changes: [(MuJoCo field name, rows, values)], rows an index array or an int.
+
+    `fields` is `door_model_fields`'s dict (numpy, or jax as the envs keep it per world); the
+    bounds collision culling reads come with the sizes (`geom_bounds`). Both writers iterate
+    this list, the CPU's `apply_door_params` and each MJX world's `DoorEnv._world_model`, so a
+    field written for one is written for the other. `geom_aabb`'s values are in MuJoCo's layout
+    [n, 6] (MuJoCo Warp keeps the same numbers as [n, 2, 3]).
+    """
+    L = layout
+    bounds = geom_bounds(L, fields["geom_size"])  # what collision culling reads follows the sizes
+    return [
+        ("body_pos", L.body_ids, fields["body_pos"]),
+        ("body_quat", L.body_ids, fields["body_quat"]),
+        ("body_ipos", L.body_ids, fields["body_ipos"]),
+        ("body_iquat", L.body_ids, fields["body_iquat"]),
+        ("body_inertia", L.panel_body_id, fields["panel_inertia"]),
+        ("geom_pos", L.geom_ids, fields["geom_pos"]),
+        ("geom_quat", L.geom_ids, fields["geom_quat"]),
+        ("geom_size", L.geom_ids, fields["geom_size"]),
+        ("geom_rbound", L.geom_ids, bounds["geom_rbound"]),
+        ("geom_aabb", L.geom_ids, bounds["geom_aabb"]),
+        ("site_pos", L.site_ids, fields["site_pos"]),
+        ("site_quat", L.site_ids, fields["site_quat"]),
+        ("jnt_axis", L.joint_ids, fields["jnt_axis"]),
+        ("dof_damping", L.door_dof, fields["door_damping"]),
+        ("jnt_stiffness", L.handle_jnt, fields["handle_stiffness"]),
+    ]
+
+
 def apply_door_params(model: mujoco.MjModel, layout: DoorLayout, params: DoorParams) -> None:
     """Writes `params` into a CPU `MjModel` in place (from the nominal values in `layout`)."""
     f = door_model_fields(
         layout,
-        mirror=1.0 if params.hinge_side == "right" else 0.0,
+        right_hinged=params.right_hinged,
         handle_height_m=params.handle_height_m,
         door_width_m=params.door_width_m,
         door_damping=params.door_damping,
         handle_stiffness=params.handle_stiffness,
     )
-    model.body_pos[layout.body_ids] = f["body_pos"]
-    model.body_quat[layout.body_ids] = f["body_quat"]
-    model.body_ipos[layout.body_ids] = f["body_ipos"]
-    model.body_iquat[layout.body_ids] = f["body_iquat"]
-    model.geom_pos[layout.geom_ids] = f["geom_pos"]
-    model.geom_quat[layout.geom_ids] = f["geom_quat"]
-    model.geom_size[layout.geom_ids] = f["geom_size"]
-    bounds = geom_bounds(layout, f["geom_size"])  # what collision culling reads follows the sizes
-    model.geom_rbound[layout.geom_ids] = bounds["geom_rbound"]
-    model.geom_aabb[layout.geom_ids] = bounds["geom_aabb"]
-    model.body_inertia[layout.panel_body_id] = f["panel_inertia"]
-    model.site_pos[layout.site_ids] = f["site_pos"]
-    model.site_quat[layout.site_ids] = f["site_quat"]
-    model.jnt_axis[layout.joint_ids] = f["jnt_axis"]
-    model.dof_damping[layout.door_dof] = f["door_damping"]
-    model.jnt_stiffness[layout.handle_jnt] = f["handle_stiffness"]
+    for name, rows, values in door_model_writes(layout, f):
+        getattr(model, name)[rows] = values

@@ -151,6 +151,17 @@ ARM_DH = DHTable.from_rows(
 )
 
 
+def normalize_joint_angles(q, q_lo, q_hi):
+    """Joint angles [..., 6] mapped from their limits [q_lo, q_hi] to [-1, 1] (the observation's
+    `joint_pos_normalized`, and R_a's q̂)."""
+    return 2.0 * (q - q_lo) / (q_hi - q_lo) - 1.0
+
+
+def denormalize_joint_angles(q_normalized, q_lo, q_hi):
+    """The inverse of `normalize_joint_angles`: angles [rad] from their [-1, 1] image."""
+    return q_lo + 0.5 * (q_normalized + 1.0) * (q_hi - q_lo)
+
+
 def dh_transform(theta, d, a, alpha):
     """Homogeneous transform Rz(theta)·Tz(d)·Tx(a)·Rx(alpha), shape [4, 4]."""
     ct, st = jnp.cos(theta), jnp.sin(theta)

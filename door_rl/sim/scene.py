@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 
 from door_rl.robot import assets, door
-from door_rl.robot.scene_model import Placement, Q_HOME, SceneIds, door_root_pose
+from door_rl.robot.scene_model import PLACEMENT_RANGES, Placement, Q_HOME, SceneIds, door_root_pose
 
 
 class DoorScene:
@@ -51,7 +51,7 @@ class DoorScene:
         d.ctrl[ids.arm_act] = q_arm
         d.qpos[ids.finger_qpos] = m.jnt_range[m.actuator_trnid[ids.gripper_act, 0], 1]
         d.ctrl[ids.gripper_act] = d.qpos[ids.finger_qpos[0]]
-        waist_xy = m.body("arm_mount").pos[:2]  # base at its zero pose: base frame = world
+        waist_xy = m.body_pos[ids.arm_mount_body, :2]  # base at its zero pose: base frame = world
         pos, quat = door_root_pose(
             waist_xy, self.grasp_local_y(), placement.platform_distance_m, placement.lateral_offset_m, placement.yaw_error_rad
         )
@@ -103,6 +103,11 @@ class DoorScene:
 class EpisodeRanges:
     """Ranges of the randomized door and placement for CPU episodes (uniform draws).
 
+    The defaults are the tasks' (door_rl.robot.door, door_rl.robot.scene_model), but for the
+    handle height: the CPU runner checks the scripted expert over every height the arm is sized
+    for (`door.ARM_SIZED_HANDLE_HEIGHT_M`), wider than the tasks draw. Width, damping and
+    stiffness stay the nominal door's (`DoorParams`' defaults).
+
     Attributes:
       handle_height_m: handle pivot height above the floor [m].
       platform_distance_m: waist axis to door plane [m].
@@ -111,11 +116,11 @@ class EpisodeRanges:
       right_hinge_probability: chance of a right-hinged door.
     """
 
-    handle_height_m: tuple[float, float] = (0.8, 1.2)
-    platform_distance_m: tuple[float, float] = (0.4, 0.8)
-    lateral_offset_m: tuple[float, float] = (-0.15, 0.15)
-    yaw_error_rad: tuple[float, float] = (-0.15, 0.15)
-    right_hinge_probability: float = 0.5
+    handle_height_m: tuple[float, float] = door.ARM_SIZED_HANDLE_HEIGHT_M
+    platform_distance_m: tuple[float, float] = PLACEMENT_RANGES["platform_distance_m"]
+    lateral_offset_m: tuple[float, float] = PLACEMENT_RANGES["lateral_offset_m"]
+    yaw_error_rad: tuple[float, float] = PLACEMENT_RANGES["yaw_error_rad"]
+    right_hinge_probability: float = door.RIGHT_HINGE_PROBABILITY
 
     def sample(self, rng: np.random.Generator) -> tuple[door.DoorParams, Placement]:
         u = lambda r: float(rng.uniform(r[0], r[1]))

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from door_rl.expert.plan import ExpertConfig, expert_command, make_plan
+from door_rl.robot import scene_model
 from door_rl.robot.door import DoorParams
 from door_rl.robot.scene_model import Placement
 from door_rl.sim.scene import DoorScene
@@ -44,19 +45,10 @@ class EpisodeSummary:
 
 
 def scene_state(scene: DoorScene) -> dict:
-    """The world-frame quantities `make_plan` needs, read from a CPU scene."""
-    d, ids = scene.data, scene.ids
-    return {
-        "handle_grasp": d.site_xpos[ids.handle_grasp_site].copy(),
-        "handle_pivot": d.xanchor[ids.handle_jnt].copy(),
-        "handle_axis": d.xaxis[ids.handle_jnt].copy(),
-        "hinge_point": d.xanchor[ids.door_jnt].copy(),
-        "hinge_axis": d.xaxis[ids.door_jnt].copy(),
-        "door_normal": d.xmat[ids.door_panel_body].reshape(3, 3)[:, 0].copy(),
-        "base_pose": d.qpos[ids.base_qpos].copy(),
-        "frame0_pos": d.site_xpos[ids.frame0_site].copy(),
-        "frame0_rot": d.site_xmat[ids.frame0_site].reshape(3, 3).copy(),
-    }
+    """The world-frame quantities `make_plan` needs, read from a CPU scene (copies, not views)."""
+    d = scene.data
+    state = scene_model.scene_state(scene.ids, d.site_xpos, d.xanchor, d.xaxis, d.xmat, d.qpos, d.site_xmat)
+    return {k: np.array(v) for k, v in state.items()}
 
 
 _jit_plan = jax.jit(make_plan, static_argnames=("config", "ik"))
