@@ -1,0 +1,134 @@
+"""The three learners on DoorReach, several seeds each, in one call: success on 1000 evaluation
+episodes per seed, env steps and wall clock (compile included) to 95 % training success, and
+training throughput, all on the same device.
+
+    python experiments/learners_door_reach.py --out DIR [--algos ppo trpo improved_ppo] [--small]
+
+Each learner runs through `door_rl.training.run` (what `door-rl train` runs) from its config in
+experiments/door_reach_learners/{algo}.json, in DIR/runs/{algo}; DIR/learners_door_reach.json and .md
+hold the table. `--small` is a CPU smoke test of the same path (a few worlds and steps).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+
+
+def device_name() -> str:
+    try:
+        out = subprocess.run(["nvidia-smi", "--query-gpu=name,memory.total,driver_version", "--format=csv,noheader"],
+                             capture_output=True, text=True, timeout=30)
+        if out.returncode == 0 and out.stdout.strip():
+            return out.stdout.strip().splitlines()[0]
+    except (OSError, subprocess.SubprocessError):
+        pass
+    import jax
+
+    return jax.devices()[0].device_kind
+
+
+def time_to(rows: list[dict], threshold: float, seeds: int):
+    """(env steps per seed, wall s) at the first chunk whose mean training success over seeds >= threshold."""
+    by_chunk: dict[int, list[dict]] = {}
+    for r in rows:
+        if not math.isnan(r.get("train/success_rate", math.nan)):
+            by_chunk.setdefault(int(r["chunk"]), []).append(r)
+    for chunk in sorted(by_chunk):
+        rs = by_chunk[chunk]
+        if len(rs) == seeds and np.mean([r["train/success_rate"] for r in rs]) >= threshold:
+            return int(rs[0]["env_steps"]), float(rs[0]["wall_s"])
+    return None, None
+
+
+def run_one(algo: str, out: Path, small: bool, log) -> dict:
+    from door_rl import training
+    from door_rl.algos import registry
+    from door_rl.training.config import RunConfig
+    from door_rl.training.run_log import read_csv
+
+    spec = json.loads((HERE / "door_reach_learners" / f"{algo}.json").read_text())
+    fields, run_fields = dict(spec["learner"]), dict(spec["run"])
+    if small:
+        fields.update(num_envs=8, unroll_length=8, total_env_steps=8 * 8 * 3, policy_hidden=(16,), value_hidden=(16,))
+        for k in ("num_minibatches", "value_minibatches"):
+            if k in fields:
+                fields[k] = 2
+        fields["env_overrides"] = {"episode_length": 10}
+        run_fields.update(seeds=2, chunk_iterations=1, eval_episodes=8)
+    config = registry.config_class(algo).from_dict(fields)
+    run_config = RunConfig.from_dict(run_fields)
+    run_dir = out / "runs" / algo
+    t0 = time.perf_counter()
+    summary = training.run(config, run_config, run_dir, log=log)
+    wall = time.perf_counter() - t0
+    rows = read_csv(run_dir / "metrics.csv")
+    steps95, wall95 = time_to(rows, 0.95, run_config.seeds)
+    train_rows = [r for r in rows if not math.isnan(r.get("perf/sps", math.nan))]
+    chunks = sorted({int(r["chunk"]) for r in train_rows})
+    later = [r["perf/sps"] for r in train_rows if int(r["chunk"]) != chunks[0]] or [r["perf/sps"] for r in train_rows]
+    evals = summary["eval_per_seed"]
+    return {
+        "algo": algo, "seeds": run_config.seeds, "num_envs": config.num_envs,
+        "env_steps_per_seed": summary["env_steps_per_seed"], "wall_s": wall, "compile_s": summary["compile_s"],
+        "sps_after_first_chunk": float(np.median(later)),
+        "env_steps_to_95": steps95, "wall_s_to_95": wall95,
+        "eval_success_mean": float(np.mean([e["eval/success_rate"] for e in evals])),
+        "eval_success_per_seed": [e["eval/success_rate"] for e in evals],
+        "eval_final_distance_cm": float(np.mean([e["eval/final_distance_mean_m"] for e in evals]) * 100),
+        "eval_action_change_sq": float(np.mean([e["eval/action_change_sq_mean"] for e in evals])),
+        "eval_episodes_per_seed": run_config.eval_episodes,
+    }
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--out", required=True)
+    p.add_argument("--algos", nargs="+", default=["ppo", "trpo", "improved_ppo"])
+    p.add_argument("--small", action="store_true", help="a CPU smoke test of the same path")
+    p.add_argument("--keep", metavar="DIR", help="also keep each run's policy here as DIR/door_reach_{algo}")
+    a = p.parse_args(argv)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    device = device_name()
+    results = []
+    for algo in a.algos:
+        log_path = out / f"{algo}.log"
+        with open(log_path, "w") as f:
+            def log(line, f=f):
+                print(line, file=f, flush=True)
+                print(f"[{algo}] {line}", flush=True)
+            results.append(run_one(algo, out, a.small, log))
+        if a.keep:
+            from door_rl import training
+
+            training.keep_policy(out / "runs" / algo, Path(a.keep) / f"door_reach_{algo}")
+        record = {"device": device, "date": time.strftime("%Y-%m-%d"), "results": results,
+                  "command": "python experiments/learners_door_reach.py " + " ".join(argv or os.sys.argv[1:])}
+        (out / "learners_door_reach.json").write_text(json.dumps(record, indent=2))
+    lines = [f"{device}, {time.strftime('%Y-%m-%d')}", "",
+             "| learner | seeds × worlds | env steps / seed | eval success (1000 ep. / seed) | final dist. [cm] | "
+             "steps to 95 % | wall s to 95 % (compile incl.) | env steps/s | compile s |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        s95 = f"{r['env_steps_to_95']:,}" if r["env_steps_to_95"] else "not reached"
+        w95 = f"{r['wall_s_to_95']:.0f}" if r["wall_s_to_95"] else "—"
+        lines.append(f"| {r['algo']} | {r['seeds']} × {r['num_envs']} | {r['env_steps_per_seed']:,} | "
+                     f"{r['eval_success_mean']:.3f} ({', '.join(f'{v:.3f}' for v in r['eval_success_per_seed'])}) | "
+                     f"{r['eval_final_distance_cm']:.2f} | {s95} | {w95} | {r['sps_after_first_chunk']:,.0f} | "
+                     f"{r['compile_s']:.0f} |")
+    (out / "learners_door_reach.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
