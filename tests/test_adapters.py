@@ -33,14 +33,34 @@ def test_gymnasium_adapter_passes_env_checker():
 
     from door_rl.envs.gym_adapter import GymDoorEnv
 
-    g = GymDoorEnv(envs.make("DoorReach", impl="warp", max_worlds=1, episode_length=5))
+    env = envs.make("DoorReach", impl="warp", max_worlds=1, episode_length=3)
+    g = GymDoorEnv(env)
     check_env(g, skip_render_check=True)
-    obs, _ = g.reset(seed=3)
-    obs2, _ = g.reset(seed=3)
-    np.testing.assert_array_equal(obs, obs2)
-    truncated = False
-    for _ in range(5):
-        obs, reward, terminated, truncated, info = g.step(g.action_space.sample())
-    assert truncated and obs.shape == g.observation_space.shape
+    # The spaces have the env's sizes: actions in [-1, 1] (the range the env clips to), observations unbounded.
+    assert g.observation_space.shape == (env.observation_size,) and g.observation_space.dtype == np.float32
+    assert np.all(g.observation_space.low == -np.inf) and np.all(g.observation_space.high == np.inf)
+    assert g.action_space.shape == (env.action_size,) == (7,) and g.action_space.dtype == np.float32
+    assert np.all(g.action_space.low == -1.0) and np.all(g.action_space.high == 1.0)
+    # Reset and steps are the env's own for the same seed and actions: reset(seed=s) draws the world
+    # with the key PRNGKey(s) split once (the adapter's seeding), each step is env.step of the action.
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    obs, info = g.reset(seed=3)
+    ref = reset(jax.random.split(jax.random.PRNGKey(3))[1])
+    np.testing.assert_array_equal(obs, np.asarray(ref.obs))
+    np.testing.assert_array_equal(info["desired_goal"], np.asarray(ref.info["desired_goal"]))
+    assert not np.array_equal(g.reset(seed=4)[0], obs)  # another seed, another door
+    np.testing.assert_array_equal(g.reset(seed=3)[0], obs)
+    g.action_space.seed(0)
+    for t in range(1, 4):
+        a = g.action_space.sample()
+        obs, reward, terminated, truncated, info = g.step(a)
+        ref = step(ref, jnp.asarray(a))
+        assert obs.dtype == np.float32 and obs.shape == g.observation_space.shape
+        np.testing.assert_array_equal(obs, np.asarray(ref.obs))
+        assert type(reward) is float and reward == float(ref.reward)
+        assert info["reward/distance"] == float(ref.metrics["reward/distance"])
+        np.testing.assert_array_equal(info["achieved_goal"], np.asarray(ref.info["achieved_goal"]))
+        assert terminated is (float(ref.done) > 0.5) is False  # no success in 3 random steps: the time limit ends it
+        assert truncated is (t == 3)
     with pytest.raises(ValueError, match="action must have shape"):
         g.step(np.zeros(3))

@@ -146,7 +146,8 @@ def test_train_writes_config_logs_tensorboard_checkpoints(uninterrupted):
     out, proc = uninterrupted
     assert "steps/s" in proc.stdout and "done: eval success" in proc.stdout
     record = json.loads((out / "config.json").read_text())
-    assert record["ppo"]["env_name"] == "PointReach" and record["run"]["seeds"] == 2
+    assert record["format_version"] == 2 and record["algo"] == "ppo"
+    assert record["learner"]["env_name"] == "PointReach" and record["run"]["seeds"] == 2
     assert record["env"]["observation_layout"][0]["name"] == "point_pos"
     header = next(csv.reader(open(out / "metrics.csv")))
     for name in ("train/episode_return", "train/success_rate", "loss/approx_kl", "loss/clip_frac", "perf/sps",
@@ -198,12 +199,39 @@ def test_a_run_killed_before_its_first_checkpoint_resumes_without_duplicate_rows
 
 
 def test_eval_command(uninterrupted):
+    from door_rl import training
+
     out, _ = uninterrupted
     proc = _cli("eval", str(out), "--episodes", "20")
     assert proc.returncode == 0, proc.stderr[-3000:]
     record = json.loads((out / "eval_20x_seed0.json").read_text())
-    assert record["episodes_per_seed"] == 20 and len(record["per_seed"]) == 2
-    assert 0.0 <= record["mean_over_seeds"]["eval/success_rate"] <= 1.0
+    # The newest checkpoint was evaluated: its path and iteration, 20 episodes for each of the run's seeds.
+    _, meta, latest = checkpoint.restore_latest(out / "checkpoints")
+    assert record["checkpoint"] == str(latest) and latest.name == "step_000000008"
+    assert record["iteration"] == meta["iteration"] == 8
+    seeds = json.loads((out / "config.json").read_text())["run"]["seeds"]
+    assert seeds == 2 and len(record["per_seed"]) == seeds and record["seed"] == 0
+    assert record["episodes_per_seed"] == 20 and [r["eval/episodes"] for r in record["per_seed"]] == [20] * seeds
+    assert record["per_seed"][0] != record["per_seed"][1]  # each seed's own policy
+    for k, v in record["mean_over_seeds"].items():
+        assert v == pytest.approx(np.mean([r[k] for r in record["per_seed"]]), rel=1e-12), k
+    # The command's numbers are those of the same evaluation done in this process.
+    here = training.evaluate_run(out, episodes=20, log=lambda line: None)
+    assert (here["checkpoint"], here["iteration"], here["episodes_per_seed"]) == (str(latest), 8, 20)
+    assert len(here["per_seed"]) == seeds
+    for mine, theirs in zip(here["per_seed"], record["per_seed"]):
+        assert mine.keys() == theirs.keys()
+        for k in mine:
+            assert mine[k] == pytest.approx(theirs[k], rel=1e-6, abs=1e-9), k
+    # Another --seed: other episodes, so other final distances for every seed's policy.
+    from door_rl import cli
+
+    assert cli.main(["eval", str(out), "--episodes", "20", "--seed", "1"]) == 0
+    other = json.loads((out / "eval_20x_seed1.json").read_text())
+    assert other["seed"] == 1 and other["iteration"] == 8 and len(other["per_seed"]) == seeds
+    for a, b in zip(record["per_seed"], other["per_seed"]):
+        assert abs(a["eval/final_distance_mean_m"] - b["eval/final_distance_mean_m"]) > 1e-6
+        assert a["eval/final_distance_std_m"] != b["eval/final_distance_std_m"]
 
 
 def test_keep_policy_copies_the_policy_and_records_what_changed_after_training(uninterrupted, tmp_path, monkeypatch):
@@ -222,7 +250,7 @@ def test_keep_policy_copies_the_policy_and_records_what_changed_after_training(u
     original, copy = training.load_policy(out), training.load_policy(kept)
     for a, b in zip(jax.tree_util.tree_leaves(original[2:4]), jax.tree_util.tree_leaves(copy[2:4])):
         np.testing.assert_array_equal(a, b)
-    assert copy[4]["policy_only"]
+    assert copy[4]["kept"]
     # Evaluating the kept policy leaves its folder as it is: the result goes under runs/eval/.
     from door_rl import cli
 

@@ -97,9 +97,33 @@ def test_probability_one_starts_on_the_expert_path(cur, placed):
     assert np.all(base_moved[:3] < 1e-6) and base_moved[3] > 0.05
 
 
-def test_probability_zero_is_the_normal_reset_exactly_and_needs_no_recompile(cur, placed):
+def test_probability_zero_is_the_normal_reset_exactly_and_needs_no_recompile(cur, placed, monkeypatch):
     env = cur.env
-    s = cur.restart(placed, 0.0)
+    # The `placed` fixture ran the jitted step with probability 1; with 0 it must be that compiled
+    # program again. The wrapped step calls env.step and env.reset_with only while jax traces it (a
+    # Python side effect), and jax.monitoring reports every trace and backend compile.
+    traced, events = [], []
+
+    def counted(name, fn):
+        def call(*args, **kwargs):
+            traced.append(name)
+            return fn(*args, **kwargs)
+        return call
+
+    for name in ("step", "reset_with"):
+        monkeypatch.setattr(env, name, counted(name, getattr(env, name)))
+
+    def listener(event, duration_s, **kwargs):
+        if event in ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/backend_compile_duration"):
+            events.append(event)
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        s = cur.restart(placed, 0.0)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+        monkeypatch.undo()
+    assert traced == [] and events == [], (traced, events)
     normal = cur.normal_reset(fresh_keys(placed))
     np.testing.assert_array_equal(np.asarray(s.info["expert_start"]), 0.0)
     np.testing.assert_array_equal(np.asarray(s.obs), np.asarray(normal.obs))
@@ -112,7 +136,6 @@ def test_probability_zero_is_the_normal_reset_exactly_and_needs_no_recompile(cur
     # A normal start is parked far from the handle with the gripper open.
     assert np.all(np.asarray(normal.metrics["reward/distance"]) > 0.1)
     assert not np.any(np.asarray(normal.info["fingers_closed"]))
-    assert cur.wrapped_step._cache_size() == 1
 
 
 def test_evaluation_always_starts_normally(cur, monkeypatch):

@@ -144,7 +144,7 @@ def test_randomization_differs_by_key_and_respects_ranges(reach):
         v = np.asarray(params[name])
         assert v.min() >= lo and v.max() <= hi, name
         assert v.max() - v.min() > 0.8 * (hi - lo), name  # the range is actually covered
-    assert 0.4 < float(np.mean(np.asarray(params["mirror"]))) < 0.6
+    assert 0.4 < float(np.mean(np.asarray(params["right_hinged"]))) < 0.6
     s = reach.reset(reach.keys)
     mocap = np.asarray(s.pipeline_state.mocap_pos[:, 0])
     assert not np.allclose(mocap[0], mocap[1])
@@ -217,8 +217,51 @@ def test_auto_reset_gives_each_world_a_fresh_door(reach):
     m2 = np.asarray(s2.pipeline_state.mocap_pos[:, 0])
     assert not np.any(np.all(np.isclose(m0, m2), axis=-1))
     assert len({tuple(np.round(m, 6)) for m in m2}) == NUM_WORLDS
-    # The reset observation matches the new state, not the finished one.
-    assert np.all(np.asarray(s2.metrics["episode_length"]) == 2.0)
+    assert np.all(np.asarray(s2.metrics["episode_length"]) == 2.0)  # the finished episode's length is reported
+    # The observation is the new state's, read from its physics (MuJoCo's names), not the finished one's.
+    check_observation_against_physics(env, s2)
+    obs, final = np.asarray(s2.obs), np.asarray(s2.info["final_obs"])
+    sl = env.obs_layout.slices
+    np.testing.assert_allclose(obs[:, sl["gripper_opening"]], 1.0, atol=1e-6)  # a fresh start: gripper open
+    assert np.all(final[:, sl["gripper_opening"]] < 0.9)  # the finished episode's gripper was closing (action 0)
+    assert not np.any(np.all(np.isclose(obs[:, sl["gripper_to_target"]], final[:, sl["gripper_to_target"]], atol=1e-3),
+                             axis=-1))
+
+
+def check_observation_against_physics(env, s):
+    """Each named observation entry equals the quantity read from `s.pipeline_state` by MuJoCo name.
+
+    Positions and directions in the arm's frame 0 (site `arm_frame0`); joint angles mapped from
+    MuJoCo's joint ranges to [-1, 1]; the gripper opening as a fraction of the gripper's control range.
+    """
+    from door_rl.robot.kinematics import JOINT_NAMES
+
+    m, d = env.mj_model, s.pipeline_state
+    site_xpos, site_xmat = np.asarray(d.site_xpos, np.float64), np.asarray(d.site_xmat, np.float64)
+    qpos, qvel = np.asarray(d.qpos, np.float64), np.asarray(d.qvel, np.float64)
+    site = lambda name: m.site(name).id
+    joints = [m.joint(n).id for n in JOINT_NAMES]
+    lo, hi = m.jnt_range[joints, 0], m.jnt_range[joints, 1]
+    finger = m.jnt_qposadr[m.joint("finger_left").id]
+    travel = m.actuator_ctrlrange[m.actuator("gripper").id, 1]
+    obs = np.asarray(s.obs, np.float64)
+    for i in range(obs.shape[0]):
+        r0 = site_xmat[i, site("arm_frame0")].reshape(3, 3)
+        p0 = site_xpos[i, site("arm_frame0")]
+        grasp, handle = site_xpos[i, site("grasp_site")], site_xpos[i, site("handle_grasp")]
+        np.testing.assert_allclose(np.asarray(s.info["desired_goal"][i]), handle, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(s.info["achieved_goal"][i]), grasp, atol=1e-6)
+        grasp_rot = r0.T @ site_xmat[i, site("grasp_site")].reshape(3, 3)
+        expected = {
+            "gripper_to_target": r0.T @ (handle - grasp),
+            "ee_pos": r0.T @ (grasp - p0),
+            "ee_rot6": np.concatenate([grasp_rot[:, 0], grasp_rot[:, 1]]),
+            "joint_pos_normalized": 2.0 * (qpos[i, m.jnt_qposadr[joints]] - lo) / (hi - lo) - 1.0,
+            "joint_vel": qvel[i, m.jnt_dofadr[joints]],
+            "gripper_opening": [qpos[i, finger] / travel],
+        }
+        for name, value in expected.items():
+            np.testing.assert_allclose(obs[i, env.obs_layout.slices[name]], value, atol=2e-5, err_msg=f"{name}, world {i}")
 
 
 def test_jax_and_warp_implementations_agree_on_reset(reach):
@@ -233,13 +276,32 @@ def test_jax_and_warp_implementations_agree_on_reset(reach):
 
 
 def test_door_open_task_term_pays_the_change_of_its_progress_potential(task):
-    if not task.env.mobile_base:
+    """r_task = Φ(s') − Φ(s) + success on doors that swing (the potential moves every step), not only
+    from the parked start where every term is 0. World 0 is the normal start (latched, Φ = 0), world
+    1 swings open from 8°, world 2 shut from 14°, world 3 stands open at 65°, past the 60° success
+    angle (the bonus every step). None is grasped, so Φ = 0.5·min(door/60°, 1) from the door's
+    joint angle (the grasp and turn stages are not reached here)."""
+    env = task.env
+    if not env.mobile_base:
         pytest.skip("DoorOpen only")
     s = task.reset(task.keys)
-    prev = np.asarray(s.info["progress"])
+    d = s.pipeline_state
+    door0, door_vel = np.radians([0.0, 8.0, 14.0, 65.0]), np.array([0.0, 1.0, -1.5, 0.0])
+    s = s.replace(pipeline_state=d.replace(qpos=d.qpos.at[1:, env.door_qpos].set(door0[1:]),
+                                           qvel=d.qvel.at[:, env.door_dof].set(door_vel)))
+    s = task.step(s, random_actions(jax.random.PRNGKey(9), env))  # the stored potential now follows the moved doors
+    prev = start = np.asarray(s.info["progress"])
+    target = env.config.door_target_rad
     for i in range(3):
-        s = task.step(s, random_actions(jax.random.PRNGKey(10 + i), task.env))
+        s = task.step(s, random_actions(jax.random.PRNGKey(10 + i), env))
         m = {k: np.asarray(v) for k, v in s.metrics.items()}
+        door = np.asarray(s.pipeline_state.qpos[:, env.door_qpos], np.float64)
+        assert not np.any(np.asarray(s.info["fingers_closed"]))
+        np.testing.assert_allclose(m["reward/progress"], 0.5 * np.clip(door / target, 0.0, 1.0), atol=1e-6)
+        np.testing.assert_array_equal(m["reward/success"], (door >= target).astype(np.float32))
         np.testing.assert_allclose(m["reward/task"], m["reward/progress"] - prev + m["reward/success"], atol=1e-6)
         np.testing.assert_array_equal(np.asarray(s.info["progress"]), m["reward/progress"])
         prev = m["reward/progress"]
+        assert m["reward/success"][3] == 1.0 and m["reward/success"][:3].sum() == 0.0
+    change = prev - start
+    assert abs(change[0]) < 1e-6 and change[1] > 0.02 and change[2] < -0.03, change  # Φ moved, both ways
