@@ -136,3 +136,21 @@ def test_episode_stats_reads_the_hinge_side_under_either_name():
     bit = jnp.array([0.0, 1.0])
     assert episode_stats.right_hinged({"right_hinged": bit, "handle_height_m": bit}) is bit
     assert episode_stats.right_hinged({"mirror": bit, "handle_height_m": bit}) is bit
+
+
+# `door-rl eval trained/door_reach_ppo --episodes 64` (seed 0) on this workplace's CPU on
+# 2026-12-15, with the code as it was before the package moved into layers and gained the
+# learner interface (commit 01885ba). The kept policy must still give the same evaluation.
+KEPT_REACH_EVAL_64 = {"eval/success_rate": 1.0, "eval/final_distance_mean_m": 0.010060178119601915,
+                      "eval/final_distance_std_m": 0.003571837865720194, "eval/episode_length_mean": 18.359375,
+                      "eval/action_change_sq_mean": 0.42274169554002583}
+
+
+def test_the_kept_door_reach_policy_evaluates_as_it_did_before():
+    from door_rl import training
+
+    record = training.evaluate_run(ROOT / "trained" / "door_reach_ppo", episodes=64, seed=0, log=lambda line: None)
+    assert record["iteration"] == 228
+    got = record["mean_over_seeds"]
+    for k, v in KEPT_REACH_EVAL_64.items():
+        assert got[k] == pytest.approx(v, rel=1e-4, abs=1e-7), (k, got[k], v)
