@@ -14,7 +14,7 @@ from door_rl.algos import gae, networks, normalizer, ppo
 from door_rl.algos.config import PPOConfig
 from door_rl.training.config import RunConfig
 from door_rl.envs.wrappers import make_batched
-from door_rl.training.evaluate import make_evaluator, summarize
+from door_rl.training.evaluate import make_evaluator, summarize, random_policy_success_rate
 
 TINY = dict(env_name="PointReach", num_envs=64, unroll_length=16, num_minibatches=4, update_epochs=4,
             learning_rate=1e-3, policy_hidden=(64, 64), value_hidden=(64, 64))
@@ -156,17 +156,7 @@ def test_tiny_ppo_run_learns_to_reach(tiny_learner):
     ts, metrics = run(ts0)
     after = summarize(evaluate(ts.params, ts.obs_stats, jax.random.PRNGKey(7)))
     # A random-action policy for comparison, over the same number of steps.
-    reset, step, _ = make_batched(learner.vec_env.env, 256)
-
-    def random_rollout(key):
-        def body(s, k):
-            s = step(s, jax.random.uniform(k, (256, 3), minval=-1, maxval=1))
-            return s, (s.metrics["episode_done"].sum(), s.metrics["episode_success"].sum())
-
-        _, (done, succ) = jax.lax.scan(body, reset(key), jax.random.split(key, 200))
-        return succ.sum() / done.sum()
-
-    random_success = float(jax.jit(random_rollout)(jax.random.PRNGKey(3)))
+    random_success = random_policy_success_rate(learner.vec_env.env, 256, 200, jax.random.PRNGKey(3))
     assert before["eval/success_rate"] < 0.1 and random_success < 0.15
     assert after["eval/success_rate"] > 0.8, (before, after, random_success)
     assert after["eval/final_distance_mean_m"] < 0.5 * before["eval/final_distance_mean_m"]

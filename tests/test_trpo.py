@@ -11,9 +11,8 @@ from jax.flatten_util import ravel_pytree
 from door_rl import envs
 from door_rl.algos import networks, on_policy, trpo
 from door_rl.algos.config import TRPOConfig
-from door_rl.envs.wrappers import make_batched
 from door_rl.training import env_spec
-from door_rl.training.evaluate import make_evaluator, summarize
+from door_rl.training.evaluate import make_evaluator, summarize, random_policy_success_rate
 
 SMALL = dict(env_name="PointReach", num_envs=16, unroll_length=8, total_env_steps=16 * 8, policy_hidden=(16, 16),
              value_hidden=(16, 16), value_minibatches=4, value_epochs=2)
@@ -162,17 +161,7 @@ def test_tiny_trpo_run_learns_to_reach():
     before = summarize(evaluate(ts0.params, ts0.obs_stats, jax.random.PRNGKey(7)))
     after = summarize(evaluate(ts.params, ts.obs_stats, jax.random.PRNGKey(7)))
     # A random-action policy for comparison, over the same number of steps.
-    reset, step, _ = make_batched(env, 256)
-
-    def random_rollout(key):
-        def body(s, k):
-            s = step(s, jax.random.uniform(k, (256, 3), minval=-1, maxval=1))
-            return s, (s.metrics["episode_done"].sum(), s.metrics["episode_success"].sum())
-
-        _, (done, succ) = jax.lax.scan(body, reset(key), jax.random.split(key, 200))
-        return succ.sum() / done.sum()
-
-    random_success = float(jax.jit(random_rollout)(jax.random.PRNGKey(3)))
+    random_success = random_policy_success_rate(env, 256, 200, jax.random.PRNGKey(3))
     print(f"success before {before['eval/success_rate']:.3f}, after {after['eval/success_rate']:.3f}, "
           f"random {random_success:.3f}")
     assert before["eval/success_rate"] < 0.1 and random_success < 0.15

@@ -55,10 +55,11 @@ def segment_bounds(done):
     return start, end
 
 
-def substitute_steps(key, done, strategy: str):
+def substitute_steps(key, done, strategy: str, bounds=None):
     """(tau [T], cut: bool): the step whose achieved goal substitutes for step t's goal, one per
-    segment, and whether the copy ends at tau ("future") or not ("final", "episode")."""
-    start, end = segment_bounds(done)
+    segment, and whether the copy ends at tau ("future") or not ("final", "episode").
+    `bounds`: `segment_bounds(done)` where the caller has it already."""
+    start, end = segment_bounds(done) if bounds is None else bounds
     if strategy == "final":
         return end, False
     u = jax.random.uniform(key, done.shape)[start]  # one draw per segment (read at its first step)
@@ -78,8 +79,9 @@ def relabel_world(key, tr: Transition, goals, strategy: str):
     """One copy of one world's window [T] with substitute goals: (Transition, keep weight [T], success [T])."""
     x = tr.extras
     done = jnp.maximum(tr.termination, tr.truncation)
-    tau, cut = substitute_steps(key, done, strategy)
-    start, _ = segment_bounds(done)
+    bounds = segment_bounds(done)
+    tau, cut = substitute_steps(key, done, strategy, bounds)
+    start = bounds[0]
     goal = x["achieved_goal"][tau]  # [T, g]
     achieved = x["achieved_goal"]
     reward = jax.vmap(goals.reward)(achieved, goal, x)

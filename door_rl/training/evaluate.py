@@ -99,3 +99,21 @@ def summarize(per_episode: dict) -> dict:
         "eval/action_change_sq_mean": float(e["action_change_sq"].mean()),
         "eval/joint_accel_sq_mean": float(e["joint_accel_sq"].mean()),
     }
+
+
+def random_policy_success_rate(env, num_worlds: int, num_steps: int, key) -> float:
+    """Share of the episodes finished in `num_steps` steps of `num_worlds` auto-resetting worlds
+    that succeed under uniform random actions in [-1, 1]: the baseline a learned policy beats."""
+    from door_rl.envs.wrappers import make_batched
+
+    reset, step, _ = make_batched(env, num_worlds)
+
+    def rollout(key):
+        def body(s, k):
+            s = step(s, jax.random.uniform(k, (num_worlds, env.action_size), minval=-1, maxval=1))
+            return s, (s.metrics["episode_done"].sum(), s.metrics["episode_success"].sum())
+
+        _, (done, succ) = jax.lax.scan(body, reset(key), jax.random.split(key, num_steps))
+        return succ.sum() / done.sum()
+
+    return float(jax.jit(rollout)(key))
