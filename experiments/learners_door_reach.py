@@ -2,11 +2,13 @@
 episodes per seed, env steps and wall clock (compile included) to 95 % training success, and
 training throughput, all on the same device.
 
-    python experiments/learners_door_reach.py --out DIR [--algos ppo trpo improved_ppo] [--small]
+    python experiments/learners_door_reach.py --out DIR [--configs ppo trpo improved_ppo ...] [--small]
 
-Each learner runs through `door_rl.training.run` (what `door-rl train` runs) from its config in
-experiments/door_reach_learners/{algo}.json, in DIR/runs/{algo}; DIR/learners_door_reach.json and .md
-hold the table. `--small` is a CPU smoke test of the same path (a few worlds and steps).
+Each named config, experiments/door_reach_learners/NAME.json (its "algo" says the learner), runs
+through `door_rl.training.run` (what `door-rl train` runs) in DIR/runs/NAME;
+DIR/learners_door_reach.json and .md hold the table, and DIR/runs.tar.gz every run's files but
+its checkpoints (with `--keep`, DIR/kept.tar.gz the kept policies). `--small` is a CPU smoke
+test of the same path (a few worlds and steps).
 """
 
 from __future__ import annotations
@@ -50,13 +52,14 @@ def time_to(rows: list[dict], threshold: float, seeds: int):
     return None, None
 
 
-def run_one(algo: str, out: Path, small: bool, log) -> dict:
+def run_one(name: str, out: Path, small: bool, log) -> dict:
     from door_rl import training
     from door_rl.algos import registry
     from door_rl.training.config import RunConfig
     from door_rl.training.run_log import read_csv
 
-    spec = json.loads((HERE / "door_reach_learners" / f"{algo}.json").read_text())
+    spec = json.loads((HERE / "door_reach_learners" / f"{name}.json").read_text())
+    algo = spec["algo"]
     fields, run_fields = dict(spec["learner"]), dict(spec["run"])
     if small:
         fields.update(num_envs=8, unroll_length=8, total_env_steps=8 * 8 * 3, policy_hidden=(16,), value_hidden=(16,))
@@ -67,7 +70,7 @@ def run_one(algo: str, out: Path, small: bool, log) -> dict:
         run_fields.update(seeds=2, chunk_iterations=1, eval_episodes=8)
     config = registry.config_class(algo).from_dict(fields)
     run_config = RunConfig.from_dict(run_fields)
-    run_dir = out / "runs" / algo
+    run_dir = out / "runs" / name
     t0 = time.perf_counter()
     summary = training.run(config, run_config, run_dir, log=log)
     wall = time.perf_counter() - t0
@@ -77,11 +80,17 @@ def run_one(algo: str, out: Path, small: bool, log) -> dict:
     chunks = sorted({int(r["chunk"]) for r in train_rows})
     later = [r["perf/sps"] for r in train_rows if int(r["chunk"]) != chunks[0]] or [r["perf/sps"] for r in train_rows]
     evals = summary["eval_per_seed"]
+    by_chunk: dict[int, list[float]] = {}
+    for r in rows:
+        if not math.isnan(r.get("train/success_rate", math.nan)):
+            by_chunk.setdefault(int(r["chunk"]), []).append(r["train/success_rate"])
+    chunk_success = [float(np.mean(v)) for _, v in sorted(by_chunk.items())] or [math.nan]
     return {
-        "algo": algo, "seeds": run_config.seeds, "num_envs": config.num_envs,
+        "name": name, "algo": algo, "learner": config.to_dict(), "seeds": run_config.seeds, "num_envs": config.num_envs,
         "env_steps_per_seed": summary["env_steps_per_seed"], "wall_s": wall, "compile_s": summary["compile_s"],
         "sps_after_first_chunk": float(np.median(later)),
         "env_steps_to_95": steps95, "wall_s_to_95": wall95,
+        "train_success_last": chunk_success[-1], "train_success_best": max(chunk_success),
         "eval_success_mean": float(np.mean([e["eval/success_rate"] for e in evals])),
         "eval_success_per_seed": [e["eval/success_rate"] for e in evals],
         "eval_final_distance_cm": float(np.mean([e["eval/final_distance_mean_m"] for e in evals]) * 100),
@@ -93,42 +102,62 @@ def run_one(algo: str, out: Path, small: bool, log) -> dict:
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", required=True)
-    p.add_argument("--algos", nargs="+", default=["ppo", "trpo", "improved_ppo"])
+    p.add_argument("--configs", nargs="+", default=["ppo", "trpo", "improved_ppo"],
+                   help="names of experiments/door_reach_learners/NAME.json, run in this order")
     p.add_argument("--small", action="store_true", help="a CPU smoke test of the same path")
-    p.add_argument("--keep", metavar="DIR", help="also keep each run's policy here as DIR/door_reach_{algo}")
+    p.add_argument("--keep", metavar="DIR", help="also keep each run's policy here as DIR/door_reach_NAME")
     a = p.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     device = device_name()
     results = []
-    for algo in a.algos:
-        log_path = out / f"{algo}.log"
+    for name in a.configs:
+        log_path = out / f"{name}.log"
         with open(log_path, "w") as f:
             def log(line, f=f):
                 print(line, file=f, flush=True)
-                print(f"[{algo}] {line}", flush=True)
-            results.append(run_one(algo, out, a.small, log))
+                print(f"[{name}] {line}", flush=True)
+            results.append(run_one(name, out, a.small, log))
         if a.keep:
             from door_rl import training
 
-            training.keep_policy(out / "runs" / algo, Path(a.keep) / f"door_reach_{algo}")
+            training.keep_policy(out / "runs" / name, Path(a.keep) / f"door_reach_{name}")
         record = {"device": device, "date": time.strftime("%Y-%m-%d"), "results": results,
                   "command": "python experiments/learners_door_reach.py " + " ".join(argv or os.sys.argv[1:])}
         (out / "learners_door_reach.json").write_text(json.dumps(record, indent=2))
+        write_table(out, device, results)
+        # One archive each (the device tool brings back few files, none deeply nested); written
+        # after every run so a call cut short still returns what finished.
+        pack(out / "runs.tar.gz", out / "runs", skip="checkpoints")
+        if a.keep:
+            pack(out / "kept.tar.gz", Path(a.keep))
+    print((out / "learners_door_reach.md").read_text())
+
+
+def pack(archive: Path, folder: Path, skip: str | None = None):
+    import tarfile
+
+    tmp = archive.with_suffix(".tmp")
+    with tarfile.open(tmp, "w:gz") as tar:
+        tar.add(folder, arcname=folder.name, filter=lambda m: None if skip and f"/{skip}" in m.name else m)
+    tmp.replace(archive)
+
+
+def write_table(out: Path, device: str, results: list[dict]):
     lines = [f"{device}, {time.strftime('%Y-%m-%d')}", "",
              "| learner | seeds × worlds | env steps / seed | eval success (1000 ep. / seed) | final dist. [cm] | "
-             "steps to 95 % | wall s to 95 % (compile incl.) | env steps/s | compile s |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "steps to 95 % | wall s to 95 % (compile incl.) | train success last / best chunk | env steps/s | "
+             "compile s |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         s95 = f"{r['env_steps_to_95']:,}" if r["env_steps_to_95"] else "not reached"
         w95 = f"{r['wall_s_to_95']:.0f}" if r["wall_s_to_95"] else "—"
-        lines.append(f"| {r['algo']} | {r['seeds']} × {r['num_envs']} | {r['env_steps_per_seed']:,} | "
+        lines.append(f"| {r['name']} ({r['algo']}) | {r['seeds']} × {r['num_envs']} | {r['env_steps_per_seed']:,} | "
                      f"{r['eval_success_mean']:.3f} ({', '.join(f'{v:.3f}' for v in r['eval_success_per_seed'])}) | "
-                     f"{r['eval_final_distance_cm']:.2f} | {s95} | {w95} | {r['sps_after_first_chunk']:,.0f} | "
-                     f"{r['compile_s']:.0f} |")
+                     f"{r['eval_final_distance_cm']:.2f} | {s95} | {w95} | "
+                     f"{r['train_success_last']:.2f} / {r['train_success_best']:.2f} | "
+                     f"{r['sps_after_first_chunk']:,.0f} | {r['compile_s']:.0f} |")
     (out / "learners_door_reach.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-
 
 if __name__ == "__main__":
     main()

@@ -125,6 +125,11 @@ class PPOConfig(OnPolicyConfig):
         value's own scale); 0 turns it off.
       target_kl: stop an update's epochs once an epoch's mean approximate KL exceeds this
         (CleanRL's target_kl); 0 turns it off.
+      dual_clip: for samples with a negative advantage the surrogate is bounded below by
+        dual_clip x advantage (dual-clip PPO, Ye et al. 2020), so a sample whose ratio has grown
+        far past 1 + clip_eps stops pulling; 0 turns it off, otherwise it must exceed 1. Plain PPO
+        rarely needs it; improved PPO's relabelled samples, whose actions were drawn for another
+        goal, can have ratios that grow without bound (docs/improved_ppo.md).
       entropy_coef: weight of the entropy bonus.
       entropy_max_log_std: the bonus counts each action's log std only up to this value. The env
         clips actions to [-1, 1]; past a std of about 1 most samples sit on the bounds, so more
@@ -142,6 +147,7 @@ class PPOConfig(OnPolicyConfig):
     value_coef: float = 0.5
     value_clip: float = 0.0
     target_kl: float = 0.0
+    dual_clip: float = 0.0
     entropy_coef: float = 0.0
     entropy_max_log_std: float = 0.0
 
@@ -164,6 +170,9 @@ class PPOConfig(OnPolicyConfig):
         check_range(n("value_coef"), self.value_coef, 0.0, 1e3)
         check_range(n("value_clip"), self.value_clip, 0.0, 1e6)
         check_range(n("target_kl"), self.target_kl, 0.0, 10.0)
+        check_range(n("dual_clip"), self.dual_clip, 0.0, 100.0)
+        if 0.0 < self.dual_clip <= 1.0:
+            raise ValueError(f"{n('dual_clip')} must be 0 (off) or greater than 1, got {self.dual_clip}")
         check_range(n("entropy_coef"), self.entropy_coef, 0.0, 10.0)
         check_range(n("entropy_max_log_std"), self.entropy_max_log_std, -10.0, 2.0)
 

@@ -26,13 +26,15 @@ from door_rl.algos.rollout import VecEnv
 
 # ----------------------------------------------------------------------------- the loss
 def ppo_loss_terms(new_log_prob, old_log_prob, advantages, values, value_targets, entropy, clip_eps: float,
-                   old_values=None, value_clip: float = 0.0, weight=None):
+                   old_values=None, value_clip: float = 0.0, weight=None, dual_clip: float = 0.0):
     """The clipped surrogate of eq. (6), the value loss and diagnostics, from network outputs ([N] each).
 
     Returns a dict: policy (−mean min(ρA, clip(ρ, 1±ε)A)), value (½ mean (V − target)², or with
     `value_clip` > 0 ½ mean max((V − target)², (V_old + clip(V − V_old, ±c) − target)²)), entropy
     (mean), approx_kl (mean (ρ − 1) − log ρ), clip_frac (share of |ρ − 1| > ε). With `weight`
-    [N] every mean is the weighted one (improved PPO's relabelled samples).
+    [N] every mean is the weighted one (improved PPO's relabelled samples). With `dual_clip`
+    c > 1 a sample with A < 0 contributes max(min(ρA, clip(ρ)A), cA): bounded, and no
+    gradient once ρ > c.
     """
     if weight is None:
         mean = jnp.mean
@@ -41,6 +43,8 @@ def ppo_loss_terms(new_log_prob, old_log_prob, advantages, values, value_targets
     log_ratio = new_log_prob - old_log_prob
     ratio = jnp.exp(log_ratio)
     surrogate = jnp.minimum(ratio * advantages, jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps) * advantages)
+    if dual_clip > 0:
+        surrogate = jnp.where(advantages < 0, jnp.maximum(surrogate, dual_clip * advantages), surrogate)
     value_err = (values - value_targets) ** 2
     if value_clip > 0:
         clipped = old_values + jnp.clip(values - old_values, -value_clip, value_clip)
@@ -74,7 +78,7 @@ def ppo_loss(net: networks.ActorCritic, params, batch: dict, config: PPOConfig, 
     entropy = jnp.broadcast_to(networks.gaussian_entropy(log_std), new_log_prob.shape)
     terms = ppo_loss_terms(new_log_prob, batch["log_prob"], adv, values, batch["target"], entropy, config.clip_eps,
                            old_values=batch.get("value"), value_clip=config.value_clip,
-                           weight=batch["weight"] if weighted else None)
+                           weight=batch["weight"] if weighted else None, dual_clip=config.dual_clip)
     # The bonus sees the log std capped (PPOConfig.entropy_max_log_std); the logged entropy is the policy's.
     bonus = jnp.mean(networks.gaussian_entropy(jnp.minimum(log_std, config.entropy_max_log_std)))
     total = terms["policy"] + config.value_coef * terms["value"] - config.entropy_coef * bonus
