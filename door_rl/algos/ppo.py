@@ -25,6 +25,14 @@ from door_rl.algos.rollout import VecEnv
 
 
 # ----------------------------------------------------------------------------- the loss
+# log ρ is bounded before exp: a sample whose ratio passes e^±20 lies far outside any clip range,
+# where the clipped surrogate gives it no gradient anyway (or, for A > 0 and ρ → 0, a vanishing
+# one), but exp overflows to inf and inf · 0 in the backward pass turns every gradient to NaN.
+# Improved PPO's relabelled samples reach such ratios (actions drawn for another goal); plain
+# PPO's never come near it, so its arithmetic is unchanged.
+MAX_ABS_LOG_RATIO = 20.0
+
+
 def ppo_loss_terms(new_log_prob, old_log_prob, advantages, values, value_targets, entropy, clip_eps: float,
                    old_values=None, value_clip: float = 0.0, weight=None, dual_clip: float = 0.0):
     """The clipped surrogate of eq. (6), the value loss and diagnostics, from network outputs ([N] each).
@@ -40,7 +48,7 @@ def ppo_loss_terms(new_log_prob, old_log_prob, advantages, values, value_targets
         mean = jnp.mean
     else:
         mean = lambda x: jnp.sum(weight * x) / jnp.maximum(jnp.sum(weight), 1e-8)  # noqa: E731
-    log_ratio = new_log_prob - old_log_prob
+    log_ratio = jnp.clip(new_log_prob - old_log_prob, -MAX_ABS_LOG_RATIO, MAX_ABS_LOG_RATIO)
     ratio = jnp.exp(log_ratio)
     surrogate = jnp.minimum(ratio * advantages, jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps) * advantages)
     if dual_clip > 0:
@@ -132,10 +140,14 @@ def make_update(config: PPOConfig, tx: optax.GradientTransformation, weighted: b
             grads, aux = sh.mean((grads, aux))
             updates, new_opt_state = tx.update(grads, opt_state, params)
             new_params = optax.apply_updates(params, updates)
-            if config.target_kl > 0:  # once an epoch overshoots the KL target, the rest are skipped
-                keep = lambda new, old: jax.tree_util.tree_map(lambda a, b: jnp.where(stop, b, a), new, old)
-                new_params, new_opt_state = keep(new_params, params), keep(new_opt_state, opt_state)
-            return (new_params, new_opt_state, stop), {**aux, "skipped": stop.astype(jnp.float32)}
+            # A step with a non-finite gradient is dropped (and counted), not applied: one NaN in
+            # the parameters would end the run for good.
+            finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(g)) for g in jax.tree_util.tree_leaves(grads)]))
+            skip = stop | ~finite if config.target_kl > 0 else ~finite
+            keep = lambda new, old: jax.tree_util.tree_map(lambda a, b: jnp.where(skip, b, a), new, old)  # noqa: E731
+            new_params, new_opt_state = keep(new_params, params), keep(new_opt_state, opt_state)
+            return (new_params, new_opt_state, stop), {**aux, "skipped": stop.astype(jnp.float32),
+                                                       "nonfinite_steps": (~finite).astype(jnp.float32)}
 
         def epoch(carry, k):
             minibatches = jax.random.permutation(k, n).reshape(config.num_minibatches, mb)
@@ -147,6 +159,7 @@ def make_update(config: PPOConfig, tx: optax.GradientTransformation, weighted: b
         (params, opt_state, _), aux = jax.lax.scan(epoch, (params, opt_state, jnp.zeros((), bool)),
                                                    jax.random.split(key, config.update_epochs))
         losses = jax.tree_util.tree_map(jnp.mean, aux)
+        losses["nonfinite_steps"] = jnp.sum(aux["nonfinite_steps"])  # steps dropped this update
         skipped = losses.pop("skipped")
         if config.target_kl > 0:
             losses["epochs_done"] = config.update_epochs * (1.0 - skipped)
