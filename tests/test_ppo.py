@@ -79,6 +79,63 @@ def test_ppo_loss_terms_equal_hand_computed_values():
     assert float(t["clip_frac"]) == pytest.approx(0.5)  # 1.5 and 0.5 are outside [0.8, 1.2]
 
 
+def test_dual_clip_bounds_samples_with_a_negative_advantage():
+    old = jnp.zeros(4)
+    # ratios 5, 1.5, 5, 0.5 with advantages -1, -1, +1, -1
+    new = jnp.log(jnp.array([5.0, 1.5, 5.0, 0.5]))
+    adv = jnp.array([-1.0, -1.0, 1.0, -1.0])
+    z = jnp.zeros(4)
+
+    def policy(new_log_prob, dual_clip):
+        return ppo.ppo_loss_terms(new_log_prob, old, adv, z, z, z, 0.2, dual_clip=dual_clip)["policy"]
+
+    # min(ρA, clip(ρ)A): -5, -1.5, 1.2, -0.8; the dual clip raises the first to 3 x -1 only.
+    assert float(policy(new, 0.0)) == pytest.approx(-(-5 - 1.5 + 1.2 - 0.8) / 4, abs=1e-6)
+    assert float(policy(new, 3.0)) == pytest.approx(-(-3 - 1.5 + 1.2 - 0.8) / 4, abs=1e-6)
+    g = np.asarray(jax.grad(policy)(new, 3.0))
+    assert g[0] == 0.0 and g[2] == 0.0  # past the dual clip, and past 1 + ε with A > 0: no pull
+    assert g[1] != 0.0 and g[3] == 0.0  # 1.5 < 3 with A < 0 still pulls; 0.5 < 1 - ε with A < 0 is clipped
+    with pytest.raises(ValueError, match=r"PPOConfig.dual_clip must be 0 \(off\) or greater than 1"):
+        PPOConfig(**TINY, total_env_steps=10_000, dual_clip=0.5)
+
+
+def test_a_ratio_past_overflow_gives_finite_gradients():
+    # exp(200) is inf in float32; bounded, the sample sits far outside the clip range and pulls nothing.
+    old = jnp.array([-300.0, 0.0])
+    new = jnp.array([-100.0, 0.1])
+    adv, z = jnp.array([-1.0, 1.0]), jnp.zeros(2)
+    for dual_clip in (0.0, 3.0):
+        loss = lambda n: ppo.ppo_loss_terms(n, old, adv, z, z, z, 0.2, dual_clip=dual_clip)["policy"]  # noqa: E731
+        g = np.asarray(jax.grad(loss)(new))
+        assert np.all(np.isfinite(g)) and np.isfinite(float(loss(new)))
+        assert g[1] != 0.0
+
+
+def test_an_update_step_with_a_non_finite_gradient_is_dropped_and_counted():
+    from door_rl.algos import on_policy
+
+    config = PPOConfig(**TINY, total_env_steps=10_000)
+    net = ppo.make_network(config, 3, 2)
+    params = net.init(jax.random.PRNGKey(0), 3)
+    tx = ppo.make_optimizer(config)
+    update = ppo.make_update(config, tx)
+    ctx = on_policy.Context(config=config, net=net, sharding=on_policy.Sharding(None, 1), norm=None, make_batch=None)
+    T, B = 4, 16  # 64 samples, 4 minibatches of 16
+    k = jax.random.split(jax.random.PRNGKey(1), 3)
+    batch = {"obs": jax.random.normal(k[0], (T, B, 3)), "action": jax.random.normal(k[1], (T, B, 2)),
+             "log_prob": jnp.full((T, B), -2.0), "advantage": jax.random.normal(k[2], (T, B)),
+             "target": jnp.zeros((T, B)), "value": jnp.zeros((T, B)), "weight": jnp.ones((T, B))}
+    clean = update(ctx, params, tx.init(params), batch, jax.random.PRNGKey(2))
+    assert float(clean[2]["nonfinite_steps"]) == 0.0
+    poisoned = {**batch, "obs": batch["obs"].at[0, 0, 0].set(jnp.nan)}
+    new_params, _, losses = update(ctx, params, tx.init(params), poisoned, jax.random.PRNGKey(2))
+    # the poisoned sample lies in one minibatch per epoch: those steps are dropped, the rest taken
+    assert float(losses["nonfinite_steps"]) == config.update_epochs
+    leaves = jax.tree_util.tree_leaves(new_params)
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in leaves)
+    assert not all(np.array_equal(a, b) for a, b in zip(leaves, jax.tree_util.tree_leaves(params)))
+
+
 def test_gaussian_log_prob_and_entropy_match_the_formulas():
     mean, log_std, x = jnp.array([0.1, -0.3]), jnp.array([-0.5, 0.2]), jnp.array([0.4, 0.0])
     sd = np.exp(np.asarray(log_std))
