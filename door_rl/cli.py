@@ -310,6 +310,19 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    from door_rl.training import export
+
+    out = export.export_policy(args.run, args.out, seed_index=args.seed_index, onnx=not args.no_onnx)
+    from door_rl.deploy import load_policy
+
+    spec = load_policy(out).spec
+    files = ", ".join(sorted(p.name for p in Path(out).iterdir() if p.suffix in (".npz", ".json", ".onnx")))
+    print(f"exported {spec['env']['name']} / {spec['training']['algo']} seed {spec['training']['seed_index']} "
+          f"(iteration {spec['training']['iteration']}) to {out}: {files}")
+    return 0
+
+
 def cmd_detect(args: argparse.Namespace) -> int:
     from door_rl.perception import dataset, train_detector
     from door_rl.perception.config import DatasetConfig, DetectorTrainConfig
@@ -424,6 +437,15 @@ def build_parser(algo: str = "ppo") -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="folder for the result JSON (default: the run directory; "
                                                 "runs/eval/NAME for a kept policy, whose folder is left as it is)")
     p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("export", help="write a run's policy as policy.npz / policy.json / policy.onnx for the "
+                                      "numpy runner (door_rl.deploy)")
+    p.add_argument("run", help="run directory or kept policy (e.g. trained/door_reach_ppo)")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder to write the exported files to")
+    p.add_argument("--seed-index", type=int, default=None,
+                   help="which of the run's seeds to export (default: the best in its eval.json, else 0)")
+    p.add_argument("--no-onnx", action="store_true", help="skip policy.onnx (needs the [export] extra: jax2onnx)")
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("detect", help="the handle detector: dataset | train | eval | predict | protocol")
     dsub = p.add_subparsers(dest="detect_command", required=True)

@@ -12,6 +12,7 @@ door_rl.robot, door_rl.deploy, door_rl.validation).
 from __future__ import annotations
 
 import json
+import logging
 import time
 from pathlib import Path
 
@@ -60,7 +61,15 @@ def robot_spec(mobile_base: bool) -> dict:
     }
 
 
-def action_spec(action_size: int, env_fields: dict, joint_names) -> dict:
+def action_spec(action_size: int, env_fields: dict, joint_names, env_name: str = "DoorReach") -> dict:
+    if env_name == "PointReach":  # the learners' test task: a point moved by displacement commands
+        from door_rl.envs.point_reach import POINT_SPEED_M
+
+        entries = [{"index": i, "name": f"point_step_{c}", "unit": "m", "scale": POINT_SPEED_M,
+                    "meaning": f"the point's {c} displacement this step = a · {POINT_SPEED_M} m"}
+                   for i, c in enumerate("xyz")]
+        return {"size": action_size, "range": [-1.0, 1.0], "entries": entries,
+                "non_finite": "an entry that is not finite counts as 0 (no motion), as in training"}
     entries = [{"index": i, "name": f"joint_target_step_{n}", "unit": "rad", "scale": env_fields["joint_step_rad"][i],
                 "meaning": ACTION_JOINT.format(n, i)} for i, n in enumerate(joint_names)]
     entries.append({"index": 6, "name": "gripper_opening", "unit": "1", "scale": 1.0,
@@ -73,6 +82,12 @@ def action_spec(action_size: int, env_fields: dict, joint_names) -> dict:
             "non_finite": "an entry that is not finite counts as 0 (no motion), as in training"}
 
 
+def _normalizes(config, stats) -> bool:
+    """Whether the policy normalises its observations: as `normalizer.normalize`, only once the
+    running statistics have seen data (before, the identity, which the exported files say)."""
+    return bool(config.normalize_observations) and float(stats.count) > 0
+
+
 def _policy_numbers(config, params, stats, obs_size: int):
     """(kernels, biases, obs_mean, obs_std, log_std) of one seed as float32 numpy arrays."""
     mean_net = params["policy"]["mean"]
@@ -80,7 +95,7 @@ def _policy_numbers(config, params, stats, obs_size: int):
     layers = [mean_net[f"hidden_{i}"] for i in range(n_hidden)] + [mean_net["out"]]
     kernels = [np.asarray(layer["kernel"], np.float32) for layer in layers]
     biases = [np.asarray(layer["bias"], np.float32) for layer in layers]
-    if config.normalize_observations and float(stats.count) > 0:
+    if _normalizes(config, stats):
         obs_mean = np.asarray(stats.mean, np.float32)
         obs_std = np.asarray(normalizer.std(stats), np.float32)
     else:
@@ -109,9 +124,9 @@ def export_policy(run_dir, out_dir, seed_index: int | None = None, onnx: bool = 
                          "output": "clip(mean, -1, 1): the Gaussian policy's mean, deterministic"},
         "observation": {"size": obs_size, "layout": record["env"]["observation_layout"],
                         "frame": "positions and directions in the arm's D-H frame 0 (the waist, on the base)",
-                        "normalization": {"enabled": bool(config.normalize_observations), "clip": normalizer.CLIP,
+                        "normalization": {"enabled": _normalizes(config, stats), "clip": normalizer.CLIP,
                                           "formula": "clip((obs - obs_mean) / obs_std, -clip, clip)"}},
-        "action": action_spec(act_size, env_fields, robot["joint_names"]),
+        "action": action_spec(act_size, env_fields, robot["joint_names"], env_name),
         "robot": robot,
         "control": {"period_s": float(env_fields["control_dt_s"]), "rate_hz": 1.0 / float(env_fields["control_dt_s"])},
         "env": {"name": env_name, **{k: env_fields[k] for k in ("joint_step_rad", "base_speed", "control_dt_s",
@@ -132,6 +147,8 @@ def export_policy(run_dir, out_dir, seed_index: int | None = None, onnx: bool = 
     policy_file.save_policy(out_dir, spec, kernels, biases, obs_mean, obs_std, log_std)
     if onnx:
         write_onnx(config, params, stats, obs_size, act_size, out_dir / policy_file.ONNX_NAME)
+    else:  # a policy.onnx of an earlier export would not be this policy
+        (out_dir / policy_file.ONNX_NAME).unlink(missing_ok=True)
     return out_dir
 
 
@@ -141,6 +158,86 @@ def jax_policy(config, params, stats, obs_size: int, act_size: int):
     return deterministic
 
 
+def jax_actions(config, params, stats, obs_size: int, act_size: int, obs) -> np.ndarray:
+    """The JAX policy's deterministic actions [n, act] for observations [n, obs] (float32), as
+    training's jitted evaluation computes them: the parameters and statistics are arguments.
+    (Closed over as constants, XLA folds them and rounds otherwise, e.g. the normaliser's
+    division becomes a multiplication by a folded reciprocal; door_open_ppo, a policy of large
+    gain, then moves by 1.4e-5, beyond the parity tolerance.)"""
+    def act(params, stats, obs):
+        return jax_policy(config, params, stats, obs_size, act_size)(obs)
+
+    return np.asarray(jax.jit(act)(params, stats, jnp.asarray(obs, jnp.float32)))
+
+
+ONNX_OPSET = 21  # ONNX 1.16's opset: what onnxruntime >= 1.20 (the deploy extra's bound) runs
+ONNX_ATOL = 1e-5  # policy.onnx must equal the JAX policy to this, checked on writing
+ONNX_CHECK_OBS = 256  # observations that check
+
+
+def check_observations(obs_mean, obs_std, n: int, spread: float = 2.0, seed: int = 0) -> np.ndarray:
+    """[n, obs] float32 observations obs_mean + obs_std · N(0, spread²), for parity checks. With
+    spread 2 the normaliser's clip (±CLIP std) is almost never reached; a spread of 20 reaches it
+    in about 6 entries of 10."""
+    rng = np.random.default_rng(seed)
+    noise = rng.normal(0.0, spread, (n, len(obs_mean))).astype(np.float32)
+    return np.asarray(obs_mean, np.float32) + np.asarray(obs_std, np.float32) * noise
+
+
 def write_onnx(config, params, stats, obs_size: int, act_size: int, path: Path) -> Path:
-    """policy.onnx (filled in by the ONNX export)."""
-    raise NotImplementedError("ONNX export")
+    """Writes policy.onnx: the deterministic JAX policy of one seed (`jax_policy`: the observation
+    normaliser, the mean network, the clip to [-1, 1]) converted by jax2onnx, input "obs"
+    [batch, obs_size] float32 with a symbolic batch dimension, output "action" [batch, act_size].
+
+    Before it replaces `path` (it is written to a temporary file first) it is run with
+    onnxruntime on ONNX_CHECK_OBS observations and on a batch of one, and must give the JAX
+    policy's actions to ONNX_ATOL; otherwise a RuntimeError says by how much it differs.
+    """
+    try:
+        from jax2onnx import to_onnx
+        import onnxruntime as ort
+    except ImportError as err:
+        raise ImportError("the ONNX export needs jax2onnx and onnxruntime: pip install 'door_rl[export]'") from err
+    path = Path(path)
+    policy = jax_policy(config, params, stats, obs_size, act_size)
+    # jax2onnx loads all its plugins on first use and logs a traceback for each that fails to
+    # import with this jax (dm_pix's, which an MLP never uses); only errors are let through.
+    plugin_log = logging.getLogger("jax2onnx.plugins.plugin_system")
+    level = plugin_log.level
+    plugin_log.setLevel(max(level, logging.ERROR))
+    try:
+        model = to_onnx(policy, [("batch", obs_size)], model_name="door_rl_policy", opset=ONNX_OPSET,
+                        input_names=["obs"], output_names=["action"])
+    finally:
+        plugin_log.setLevel(level)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(model.SerializeToString())
+    try:
+        _check_onnx(tmp, config, params, stats, obs_size, act_size, ort)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    tmp.replace(path)
+    return path
+
+
+def _check_onnx(path: Path, config, params, stats, obs_size: int, act_size: int, ort) -> None:
+    options = ort.SessionOptions()
+    options.intra_op_num_threads, options.inter_op_num_threads = 1, 1
+    session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    (inp,), (out,) = session.get_inputs(), session.get_outputs()
+    if (inp.name, out.name) != ("obs", "action") or inp.shape[1:] != [obs_size] or out.shape[1:] != [act_size] \
+            or isinstance(inp.shape[0], int):
+        raise RuntimeError(f"policy.onnx: input {inp.name} {inp.shape}, output {out.name} {out.shape}; expected "
+                           f"obs ['batch', {obs_size}] -> action ['batch', {act_size}]")
+    _, _, obs_mean, obs_std, _ = _policy_numbers(config, params, stats, obs_size)
+    half = ONNX_CHECK_OBS // 2  # half within the normaliser's clip, half often beyond it
+    obs = np.concatenate([check_observations(obs_mean, obs_std, half),
+                          check_observations(obs_mean, obs_std, ONNX_CHECK_OBS - half, spread=20.0, seed=1)])
+    want = jax_actions(config, params, stats, obs_size, act_size, obs)
+    for batch in (obs, obs[:1]):
+        got = session.run(["action"], {"obs": batch})[0]
+        err = float(np.max(np.abs(got - want[: len(batch)]))) if got.shape == (len(batch), act_size) else np.inf
+        if not err <= ONNX_ATOL:
+            raise RuntimeError(f"policy.onnx does not match the JAX policy: max |difference| {err:.3g} > "
+                               f"{ONNX_ATOL:g} on {len(batch)} observation(s) (output shape {got.shape})")
