@@ -28,7 +28,8 @@ import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
 
-from door_rl.robot import assets, door
+from door_rl.robot import door
+from door_rl.robot.assets import build_model  # noqa: F401 (door_env.build_model: the scene, base welded unless mobile)
 from door_rl.envs import curriculum as start_states
 from door_rl.envs import observation, rewards, symmetry
 from door_rl.envs.config import EnvConfig, Randomization, RewardScales, StartCurriculum, check_randomization
@@ -38,19 +39,6 @@ from door_rl.robot.scene_model import BASE_JOINTS, Q_HOME, SceneIds, door_root_p
 # The fields of mjx.Data that make up the physics state (everything else is derived by forward).
 PHYSICS_STATE_FIELDS = ("qpos", "qvel", "act", "ctrl", "mocap_pos", "mocap_quat", "qacc_warmstart", "qfrc_applied",
                         "xfrc_applied", "time")
-
-
-def build_model(mobile_base: bool) -> mujoco.MjModel:
-    """The scene, with the base's planar joints removed (welded in place) unless `mobile_base`.
-
-    A welded base makes the kinematic tree three joints shallower, which MJX's cost depends on.
-    """
-    spec = mujoco.MjSpec.from_file(str(assets.xml_path(assets.SCENE_XML)))
-    if not mobile_base:
-        for name in BASE_JOINTS:
-            spec.delete(spec.joint(name))
-            spec.delete(spec.actuator(name))
-    return spec.compile()
 
 
 class DoorEnv(Env):

@@ -56,3 +56,20 @@ def load_model(path: str | os.PathLike | None = None) -> mujoco.MjModel:
         return mujoco.MjModel.from_xml_path(str(path))
     except ValueError as err:
         raise ModelLoadError(f"could not load MJCF file {path}: {err}") from err
+
+
+def build_model(mobile_base: bool) -> mujoco.MjModel:
+    """The scene, with the base's planar joints removed (welded in place) unless `mobile_base`.
+
+    A welded base makes the kinematic tree three joints shallower, which MJX's cost depends on.
+    The MJX tasks (door_rl.envs.door_env: DoorReach welded, DoorOpen mobile) and the CPU stand-in
+    robot (door_rl.sim.standin) build their models with it.
+    """
+    from door_rl.robot.scene_model import BASE_JOINTS  # scene_model's imports stay off this module's import
+
+    spec = mujoco.MjSpec.from_file(str(xml_path(SCENE_XML)))
+    if not mobile_base:
+        for name in BASE_JOINTS:
+            spec.delete(spec.joint(name))
+            spec.delete(spec.actuator(name))
+    return spec.compile()
