@@ -323,6 +323,141 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from door_rl.training import sweep
+
+    plan = sweep.load_sweep(args.file)  # every point checked before anything runs
+    out = Path(args.out) if args.out else Path("runs") / "sweeps" / plan.name
+    rows = sweep.run_sweep(plan, out, log=print, backend=args.backend)
+    print(f"{len(rows)} point(s) done; summary in {out / 'summary.md'}")
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from door_rl.training import sweep_plots
+
+    paths = sweep_plots.plot_sweep(args.sweep_dir)
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+class _FilmedDriver:
+    """The stand-in with a frame rendered after every `every`-th period it runs (for the GIF)."""
+
+    def __init__(self, driver, renderer, camera, every: int = 2):
+        self.driver, self.renderer, self.camera, self.every, self.frames, self._n = driver, renderer, camera, every, [], 0
+
+    def read(self):
+        return self.driver.read()
+
+    def _film(self):
+        self._n += 1
+        if self._n % self.every == 0:
+            self.renderer.update_scene(self.driver.data, camera=self.camera)
+            self.frames.append(self.renderer.render().copy())
+
+    def send(self, command):
+        self.driver.send(command)
+        self._film()
+
+    def hold(self):
+        self.driver.hold()
+        self._film()
+
+    def stop(self):
+        self.driver.stop()
+
+
+def _policy_dirs(items) -> dict:
+    out = {}
+    for item in items or []:
+        if "=" not in item or not item.split("=", 1)[0]:
+            raise ValueError(f"--policies takes NAME=DIR items (e.g. ppo=exported/door_reach_ppo), got {item!r}")
+        name, d = item.split("=", 1)
+        out[name] = d
+    return out
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    if args.video:
+        _choose_gl_backend()  # before MuJoCo is first imported
+    from door_rl.deploy import load_policy
+    from door_rl.deploy.safety import SafetyConfig
+
+    out = Path(args.out)
+    if args.protocol == "paper":
+        from door_rl.sim import standin_eval
+
+        policies = _policy_dirs(args.policies)
+        if not policies:
+            raise ValueError("--protocol paper needs --policies NAME=DIR [NAME=DIR ...] (exported DoorReach policies)")
+        for d in policies.values():
+            load_policy(d)  # every file checked before anything moves
+        record = standin_eval.paper_protocol(policies, targets=args.targets, trials=args.trials, seed=args.seed,
+                                             perturbed=args.perturbations == "on", log=print)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "protocol.json").write_text(json.dumps(record, indent=2))
+        png = standin_eval.plot_protocol(record, out / "figure17_standin.png")
+        for name, v in record["policies"].items():
+            print(f"{name}: final distance {v['final_distance_mean_m'] * 100:.2f} ± {v['final_distance_std_m'] * 100:.2f} "
+                  f"cm over {args.targets} targets x {args.trials} trials, success {v['success_rate']:.3f}, "
+                  f"envelope stepped in on {v['episodes_with_intervention']:.0%} of episodes")
+        print(f"written to {out / 'protocol.json'} and {png}")
+        return 0
+    if not args.policy:
+        raise ValueError("door-rl run needs --policy DIR (an exported policy: door-rl export RUN --out DIR)")
+    policy = load_policy(args.policy)
+    from door_rl.deploy.runner import Runner
+
+    out.mkdir(parents=True, exist_ok=True)
+    if args.driver == "replay":
+        from door_rl.deploy.replay import ReplayDriver
+
+        if not args.replay:
+            raise ValueError("--driver replay needs --replay LOG (a runner log, JSON lines)")
+        driver = ReplayDriver(args.replay)
+        runner = Runner(policy, driver, backend=args.backend, clock=driver.clock, sleep=driver.sleep,
+                        log_path=out / "replay.jsonl")
+        result = runner.run_episode()
+        print(f"replayed {result.steps} steps: end {result.end_reason}; {len(driver.mismatches())} command(s) differ "
+              f"from the log; written to {out / 'replay.jsonl'}")
+        return 0
+    from door_rl.sim import standin_eval
+    from door_rl.sim.standin import StandInDriver
+
+    driver = StandInDriver(standin_eval.standin_config(policy, args.perturbations == "on"), seed=args.seed)
+    filmed = None
+    if args.video:
+        made, reason = _make_renderer(driver.model, 480, 360)
+        if made is None:
+            print(f"rendering unavailable ({reason}); no video will be written")
+        else:
+            filmed = _FilmedDriver(driver, *made)
+    max_steps = int(policy.spec["env"]["episode_length"])
+    rows = []
+    for k in range(args.episodes):
+        runner = Runner(policy, filmed or driver, safety=SafetyConfig(), backend=args.backend, clock=driver.clock,
+                        sleep=driver.sleep, log_path=out / f"episode_{k:04d}.jsonl")
+        row = standin_eval.run_episode(runner, driver, max_steps, episode_seed=k)
+        rows.append(row)
+        print(f"episode {k}: {'success' if row['success'] else 'no success'} after {row['steps']} steps "
+              f"({row['end_reason']}), final distance {row['final_distance_m'] * 100:.2f} cm, envelope stepped in "
+              f"{row['stepped_in']} time(s)")
+        if filmed is not None and k == 0 and filmed.frames:
+            from PIL import Image
+
+            images = [Image.fromarray(f) for f in filmed.frames]
+            gif = out / "episode_0000.gif"
+            images[0].save(gif, save_all=True, append_images=images[1:], duration=int(40 * filmed.every), loop=0)
+            print(f"    wrote {gif}")
+            filmed = None  # one filmed episode is enough
+    summary = standin_eval.summarize(rows)
+    (out / "summary.json").write_text(json.dumps({"policy": args.policy, "perturbations": args.perturbations,
+                                                  "seed": args.seed, "summary": summary, "episodes": rows}, indent=2))
+    print(f"success {summary['success_rate']:.3f} over {len(rows)} episode(s); logs and summary.json in {out}")
+    return 0
+
+
 def cmd_detect(args: argparse.Namespace) -> int:
     from door_rl.perception import dataset, train_detector
     from door_rl.perception.config import DatasetConfig, DetectorTrainConfig
@@ -438,6 +573,17 @@ def build_parser(algo: str = "ppo") -> argparse.ArgumentParser:
                                                 "runs/eval/NAME for a kept policy, whose folder is left as it is)")
     p.set_defaults(func=cmd_eval)
 
+    p = sub.add_parser("sweep", help="run a sweep file: algorithms x config fields x seeds, each point a run")
+    p.add_argument("file", help="sweep file (TOML or JSON, e.g. experiments/sweeps/pointreach_demo.toml)")
+    p.add_argument("--out", metavar="DIR", help="sweep folder (default runs/sweeps/NAME); rerun to resume")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local: points one after another here; ray: one Ray task per point (the [ray] extra)")
+    p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("plot", help="a sweep's learning curves (IQM, 95 %% bootstrap CIs) and final distances")
+    p.add_argument("sweep_dir", help="sweep folder written by door-rl sweep")
+    p.set_defaults(func=cmd_plot)
+
     p = sub.add_parser("export", help="write a run's policy as policy.npz / policy.json / policy.onnx for the "
                                       "numpy runner (door_rl.deploy)")
     p.add_argument("run", help="run directory or kept policy (e.g. trained/door_reach_ppo)")
@@ -446,6 +592,25 @@ def build_parser(algo: str = "ppo") -> argparse.ArgumentParser:
                    help="which of the run's seeds to export (default: the best in its eval.json, else 0)")
     p.add_argument("--no-onnx", action="store_true", help="skip policy.onnx (needs the [export] extra: jax2onnx)")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("run", help="run an exported policy with the robot runner on the stand-in robot (or a "
+                                   "replayed log); --protocol paper runs the Figure 17 protocol")
+    p.add_argument("--policy", metavar="DIR", help="exported policy folder (door-rl export)")
+    p.add_argument("--driver", choices=("sim", "replay"), default="sim",
+                   help="sim: the MuJoCo stand-in robot (CPU); replay: play a runner log back (--replay)")
+    p.add_argument("--replay", metavar="LOG", help="runner log (JSON lines) for --driver replay")
+    p.add_argument("--episodes", type=_positive_int, default=1, help="stand-in episodes (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the stand-in's doors and perturbations")
+    p.add_argument("--perturbations", choices=("on", "off"), default="on",
+                   help="the stand-in's noise, delay and model errors (default on)")
+    p.add_argument("--backend", choices=("numpy", "onnx"), default="numpy", help="policy evaluation (default numpy)")
+    p.add_argument("--video", action="store_true", help="a GIF of the first episode where the machine can render")
+    p.add_argument("--protocol", choices=("paper",), help="paper: 18 target coordinates x 50 trials per policy")
+    p.add_argument("--policies", nargs="+", metavar="NAME=DIR", help="the policies of --protocol paper")
+    p.add_argument("--targets", type=_positive_int, default=18, help="target coordinates of --protocol paper")
+    p.add_argument("--trials", type=_positive_int, default=50, help="trials per target of --protocol paper")
+    p.add_argument("--out", default="runs/deploy", help="folder for logs, summary and figures (default runs/deploy)")
+    p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("detect", help="the handle detector: dataset | train | eval | predict | protocol")
     dsub = p.add_subparsers(dest="detect_command", required=True)

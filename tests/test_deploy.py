@@ -72,3 +72,31 @@ def test_the_action_decoder_moves_targets_as_the_environment_does():
     np.testing.assert_allclose(target_l, np.clip(np.nan_to_num(a[:6]).clip(-1, 1) * symmetry.JOINT_SIGNS
                                                  * spec["env"]["joint_step_rad"], ARM_DH.q_min_rad, ARM_DH.q_max_rad))
     np.testing.assert_allclose(base_l, [0.25, -0.25, 1.0])
+
+
+def test_door_rl_run_reaches_targets_on_the_stand_in_and_runs_a_small_protocol(tmp_path):
+    import json
+    from pathlib import Path
+
+    from door_rl import cli
+
+    root = Path(__file__).resolve().parent.parent
+    exported = tmp_path / "reach"
+    assert cli.main(["export", str(root / "trained" / "door_reach_ppo"), "--out", str(exported), "--no-onnx"]) == 0
+    out = tmp_path / "run"
+    assert cli.main(["run", "--policy", str(exported), "--episodes", "3", "--perturbations", "off",
+                     "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())["summary"]
+    assert summary["success_rate"] >= 2 / 3 and summary["final_distance_mean_m"] < 0.03
+    assert len(list(out.glob("episode_*.jsonl"))) == 3
+    proto = tmp_path / "proto"
+    assert cli.main(["run", "--protocol", "paper", "--policies", f"ppo={exported}", "--targets", "2", "--trials", "3",
+                     "--perturbations", "off", "--out", str(proto)]) == 0
+    record = json.loads((proto / "protocol.json").read_text())
+    ppo = record["policies"]["ppo"]
+    assert len(ppo["per_target"]) == 2 and all(len(t["final_distances_m"]) == 3 for t in ppo["per_target"])
+    assert ppo["final_distance_mean_m"] < 0.03 and ppo["success_rate"] >= 0.5
+    assert (proto / "figure17_standin.png").stat().st_size > 1000
+    # bad input: one clear error, no traceback
+    assert cli.main(["run", "--protocol", "paper", "--policies", "ppo", "--out", str(proto)]) == 2
+    assert cli.main(["run", "--policy", str(tmp_path / "missing"), "--out", str(out)]) == 2

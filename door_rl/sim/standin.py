@@ -292,10 +292,14 @@ class StandInDriver:
         self.reset()
 
     # ------------------------------------------------------------------ episode
-    def reset(self, episode_seed: int | None = None) -> RobotState:
+    def reset(self, episode_seed: int | None = None, scene_seed: int | None = None) -> RobotState:
         """A new episode: a door and placement drawn, the episode's perturbations drawn, the arm
         parked at the home pose (± arm_start_noise_rad, uniform per joint) with the gripper
-        open, as `DoorEnv.reset` does. Returns the first reported state."""
+        open, as `DoorEnv.reset` does. Returns the first reported state.
+
+        `scene_seed`: take the door, placement and start pose of episode `scene_seed` instead,
+        the perturbations and noise still those of `episode_seed` (repeated trials at one target,
+        as the paper's Figure 17 protocol runs them)."""
         c, m, ids = self.config, self.model, self.ids
         if episode_seed is None:
             episode_seed = self._episodes
@@ -305,6 +309,9 @@ class StandInDriver:
         if hasattr(self, "episode"):  # a later episode starts after the last one's reports (a fresh history)
             self._clock_offset += float(self.data.time) + (c.observation_latency_steps + 1) * c.control_dt_s
         k_door, k_pert, k_noise = np.random.SeedSequence([self.seed, int(episode_seed)]).spawn(3)
+        if scene_seed is not None:
+            check_int("StandInDriver.reset scene_seed", int(scene_seed), 0, 2**63 - 1)
+            k_door = np.random.SeedSequence([self.seed, int(scene_seed)]).spawn(3)[0]
         rd, rp = np.random.default_rng(k_door), np.random.default_rng(k_pert)
         self._noise_rng = np.random.default_rng(k_noise)
 

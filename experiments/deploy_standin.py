@@ -1,0 +1,84 @@
+"""The kept policies, exported, run by the robot runner on the stand-in robot (CPU): 100 episodes
+each with the perturbations off and on, with the default safety envelope and with its motion
+limits lifted (to tell the envelope's share from the perturbations'), and the paper's Figure 17
+protocol (18 targets × 50 trials) for every DoorReach learner kept.
+
+    python experiments/deploy_standin.py --out docs/data/deploy [--episodes 100] [--trials 50]
+
+Writes standin.json, standin.md, protocol.json, protocol.md and figure17_standin.png in --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+KEPT = {"door_reach_ppo": "ppo", "door_reach_trpo": "trpo", "door_reach_improved_ppo": "improved_ppo",
+        "door_open_ppo": "ppo"}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--out", required=True)
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--targets", type=int, default=18)
+    p.add_argument("--trials", type=int, default=50)
+    a = p.parse_args(argv)
+    from door_rl.deploy.safety import SafetyConfig
+    from door_rl.sim import standin_eval
+    from door_rl.training import export
+
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    exported = {}
+    for name in KEPT:
+        if (ROOT / "trained" / name).is_dir():
+            exported[name] = export.export_policy(ROOT / "trained" / name, out / "exported" / name, onnx=False)
+    # The largest motion limits SafetyConfig accepts: above anything the policies command (2–4 rad/s,
+    # 0.5 m/s), so only the finite, limit, watchdog, workspace and reach rules remain.
+    lifted = SafetyConfig(joint_vel_limit_rad_s=(10.0,) * 6, joint_accel_limit_rad_s2=(1000.0,) * 6,
+                          base_vel_limit=(5.0, 5.0, 5.0), base_accel_limit=(100.0, 100.0, 100.0))
+    rows = []
+    for name, d in exported.items():
+        for perturbed in (False, True):
+            for label, safety in (("default", SafetyConfig()), ("limits lifted", lifted)):
+                t0 = time.perf_counter()
+                r = standin_eval.evaluate(d, episodes=a.episodes, perturbed=perturbed, safety=safety)
+                s = r["summary"]
+                rows.append({"policy": name, "perturbed": perturbed, "envelope": label, "wall_s": time.perf_counter() - t0,
+                             **{k: v for k, v in s.items()}})
+                print(f"{name:24s} perturbed={perturbed!s:5s} envelope={label:13s} success {s['success_rate']:.2f} "
+                      f"distance {s['final_distance_mean_m'] * 100:.2f} cm, door vel {s['max_door_vel_mean_rad_s']:.2f}, "
+                      f"collisions {s['collision_rate']:.2f}, ends {s['end_reasons']}", flush=True)
+    record = {"date": time.strftime("%Y-%m-%d"), "machine": "CPU (this workplace's 2-core machine)",
+              "command": "python experiments/deploy_standin.py " + " ".join(argv or __import__("sys").argv[1:]),
+              "rows": rows}
+    (out / "standin.json").write_text(json.dumps(record, indent=2))
+    lines = ["| policy | perturbations | envelope | success | final distance [cm] | collision | peak door vel [rad/s] | "
+             "episodes with an intervention | ends |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['policy']} | {'on' if r['perturbed'] else 'off'} | {r['envelope']} | {r['success_rate']:.2f} | "
+                     f"{r['final_distance_mean_m'] * 100:.2f} ± {r['final_distance_std_m'] * 100:.2f} | "
+                     f"{r['collision_rate']:.2f} | {r['max_door_vel_mean_rad_s']:.2f} | "
+                     f"{r['episodes_with_intervention']:.2f} | {r['end_reasons']} |")
+    (out / "standin.md").write_text("\n".join(lines) + "\n")
+    reach = {KEPT[n]: d for n, d in exported.items() if n.startswith("door_reach")}
+    proto = standin_eval.paper_protocol(reach, targets=a.targets, trials=a.trials)
+    proto.update(date=record["date"], machine=record["machine"], command=record["command"])
+    (out / "protocol.json").write_text(json.dumps(proto, indent=2))
+    standin_eval.plot_protocol(proto, out / "figure17_standin.png")
+    lines = ["| learner | final distance mean ± std [cm] | 10–90 % [cm] | success | episodes with an intervention |",
+             "|---|---|---|---|---|"]
+    for name, v in proto["policies"].items():
+        lines.append(f"| {name} | {v['final_distance_mean_m'] * 100:.2f} ± {v['final_distance_std_m'] * 100:.2f} | "
+                     f"{v['final_distance_p10_m'] * 100:.2f}–{v['final_distance_p90_m'] * 100:.2f} | "
+                     f"{v['success_rate']:.3f} | {v['episodes_with_intervention']:.2f} |")
+    (out / "protocol.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
