@@ -26,6 +26,7 @@ def main(argv=None):
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--targets", type=int, default=18)
     p.add_argument("--trials", type=int, default=50)
+    p.add_argument("--protocol-only", action="store_true", help="redraw the protocol's table and figure from protocol.json")
     a = p.parse_args(argv)
     from door_rl.deploy.safety import SafetyConfig
     from door_rl.sim import standin_eval
@@ -42,7 +43,7 @@ def main(argv=None):
     lifted = SafetyConfig(joint_vel_limit_rad_s=(10.0,) * 6, joint_accel_limit_rad_s2=(1000.0,) * 6,
                           base_vel_limit=(5.0, 5.0, 5.0), base_accel_limit=(100.0, 100.0, 100.0))
     rows = []
-    for name, d in exported.items():
+    for name, d in ({} if a.protocol_only else exported).items():
         for perturbed in (False, True):
             for label, safety in (("default", SafetyConfig()), ("limits lifted", lifted)):
                 t0 = time.perf_counter()
@@ -56,7 +57,8 @@ def main(argv=None):
     record = {"date": time.strftime("%Y-%m-%d"), "machine": "CPU (this workplace's 2-core machine)",
               "command": "python experiments/deploy_standin.py " + " ".join(argv or __import__("sys").argv[1:]),
               "rows": rows}
-    (out / "standin.json").write_text(json.dumps(record, indent=2))
+    if not a.protocol_only:
+        (out / "standin.json").write_text(json.dumps(record, indent=2))
     lines = ["| policy | perturbations | envelope | success | final distance [cm] | collision | peak door vel [rad/s] | "
              "episodes with an intervention | ends |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -64,11 +66,15 @@ def main(argv=None):
                      f"{r['final_distance_mean_m'] * 100:.2f} ± {r['final_distance_std_m'] * 100:.2f} | "
                      f"{r['collision_rate']:.2f} | {r['max_door_vel_mean_rad_s']:.2f} | "
                      f"{r['episodes_with_intervention']:.2f} | {r['end_reasons']} |")
-    (out / "standin.md").write_text("\n".join(lines) + "\n")
+    if not a.protocol_only:
+        (out / "standin.md").write_text("\n".join(lines) + "\n")
     reach = {KEPT[n]: d for n, d in exported.items() if n.startswith("door_reach")}
-    proto = standin_eval.paper_protocol(reach, targets=a.targets, trials=a.trials)
-    proto.update(date=record["date"], machine=record["machine"], command=record["command"])
-    (out / "protocol.json").write_text(json.dumps(proto, indent=2))
+    if a.protocol_only and (out / "protocol.json").is_file():
+        proto = json.loads((out / "protocol.json").read_text())
+    else:
+        proto = standin_eval.paper_protocol(reach, targets=a.targets, trials=a.trials)
+        proto.update(date=record["date"], machine=record["machine"], command=record["command"])
+        (out / "protocol.json").write_text(json.dumps(proto, indent=2))
     standin_eval.plot_protocol(proto, out / "figure17_standin.png")
     lines = ["| learner | final distance mean ± std [cm] | 10–90 % [cm] | success | episodes with an intervention |",
              "|---|---|---|---|---|"]

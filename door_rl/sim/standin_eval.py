@@ -146,7 +146,9 @@ def plot_protocol(record: dict, path) -> Path:
         mean = np.array([t["final_distance_mean_m"] for t in pts]) * 100
         lo = np.array([t["final_distance_p10_m"] for t in pts]) * 100
         hi = np.array([t["final_distance_p90_m"] for t in pts]) * 100
-        ax.errorbar(x, mean, yerr=[mean - lo, hi - mean], fmt="o", ms=4, capsize=2, label=name)
+        # The band is the trials' 10–90 % range; a skewed target's mean can lie outside it.
+        ax.vlines(x, lo, hi, color=f"C{n}", lw=2, alpha=0.5)
+        ax.plot(x, mean, "o", ms=4, color=f"C{n}", label=name)
     ax.set_xlabel("target coordinate")
     ax.set_ylabel("final gripper-to-target distance [cm]\n(mean, 10–90 % of trials)")
     ax.set_xticks(np.arange(record["targets"]))
