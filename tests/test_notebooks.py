@@ -19,6 +19,20 @@ def test_notebooks_exist():
 
 
 @pytest.mark.parametrize("notebook", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
+def test_committed_notebook_carries_its_outputs_and_no_error(notebook: Path):
+    # A reader on the repository page sees the figures without running anything
+    # (notebooks/execute.py saves them), and never a traceback.
+    nb = nbformat.read(notebook, as_version=4)
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    assert outputs, f"{notebook.name} is committed without outputs: run python notebooks/execute.py {notebook.name}"
+    errors = [o for o in outputs if o.get("output_type") == "error"]
+    assert not errors, f"{notebook.name} carries the output of a failing cell: {errors[0].get('ename')}"
+    record = nb.cells[0]
+    assert "run-record" in record.get("metadata", {}).get("tags", []), \
+        f"{notebook.name}: the first cell must say where its outputs came from (notebooks/execute.py writes it)"
+
+
+@pytest.mark.parametrize("notebook", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
 def test_notebook_runs(notebook: Path, monkeypatch: pytest.MonkeyPatch):
     # The kernel inherits this process's environment (and so its door_rl): small mode.
     monkeypatch.setenv("DOOR_RL_SMALL", "1")

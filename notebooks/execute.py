@@ -1,0 +1,67 @@
+"""Executes notebooks and saves them with their outputs, a first cell saying where they ran.
+
+    python notebooks/execute.py [NOTEBOOK ...] [--small] [--machine "this workplace's 2-core CPU"]
+
+Each notebook runs in its own kernel from the notebooks/ folder; with --small under
+DOOR_RL_SMALL=1 (its small mode). The first cell (markdown, tagged "run-record") is written or
+replaced with the machine, the date and the mode; images stay PNGs as matplotlib wrote them. A
+notebook whose cell fails is not saved (the error is printed). tests/test_notebooks.py checks
+that every committed notebook carries outputs and none from a failing cell.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import nbformat
+from nbclient import NotebookClient
+
+HERE = Path(__file__).resolve().parent
+TAG = "run-record"
+
+
+def execute(path: Path, small: bool, machine: str) -> bool:
+    nb = nbformat.read(path, as_version=4)
+    nb.cells = [c for c in nb.cells if TAG not in c.get("metadata", {}).get("tags", [])]
+    mode = "its small mode (DOOR_RL_SMALL=1)" if small else "full mode"
+    record = nbformat.v4.new_markdown_cell(
+        f"*Outputs below are from a run on {machine}, {time.strftime('%Y-%m-%d')}, in {mode} "
+        f"(`python notebooks/execute.py {path.name}{' --small' if small else ''}`).*")
+    record.metadata["tags"] = [TAG]
+    nb.cells.insert(0, record)
+    env_small = os.environ.pop("DOOR_RL_SMALL", None)
+    if small:
+        os.environ["DOOR_RL_SMALL"] = "1"
+    t0 = time.perf_counter()
+    try:
+        NotebookClient(nb, timeout=3600, kernel_name="python3", resources={"metadata": {"path": str(HERE)}}).execute()
+    except Exception as err:  # noqa: BLE001 (any failing cell: report it, keep the committed file)
+        print(f"{path.name}: FAILED ({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})")
+        return False
+    finally:
+        os.environ.pop("DOOR_RL_SMALL", None)
+        if env_small is not None:
+            os.environ["DOOR_RL_SMALL"] = env_small
+    nbformat.write(nb, path)
+    images = sum(1 for c in nb.cells for o in c.get("outputs", []) if "image/png" in o.get("data", {}))
+    print(f"{path.name}: {time.perf_counter() - t0:.0f} s, {images} figure(s), {path.stat().st_size / 1e3:.0f} kB")
+    return True
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("notebooks", nargs="*", help="default: every notebook here")
+    p.add_argument("--small", action="store_true", help="run in small mode (DOOR_RL_SMALL=1)")
+    p.add_argument("--machine", default="this workplace's 2-core CPU machine")
+    a = p.parse_args(argv)
+    paths = [Path(n) for n in a.notebooks] or sorted(HERE.glob("*.ipynb"))
+    ok = [execute(p if p.is_absolute() else Path.cwd() / p, a.small, a.machine) for p in paths]
+    return 0 if all(ok) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
