@@ -32,22 +32,6 @@ def _choose_gl_backend() -> None:
         os.environ["MUJOCO_GL"] = "egl"
 
 
-def _make_renderer(model, width: int, height: int):
-    """An offscreen renderer and a camera framing the robot and the door, or (None, reason)."""
-    import mujoco
-
-    try:
-        renderer = mujoco.Renderer(model, height=height, width=width)
-    except Exception as err:  # no OpenGL on this machine: rendering is optional
-        return None, f"{type(err).__name__}: {err}".splitlines()[0]
-    camera = mujoco.MjvCamera()
-    camera.type = mujoco.mjtCamera.mjCAMERA_FREE
-    camera.distance = 3.2
-    camera.azimuth = -40.0
-    camera.elevation = -22.0
-    return (renderer, camera), None
-
-
 def cmd_scripted(args: argparse.Namespace) -> int:
     _choose_gl_backend()
     import numpy as np
@@ -68,11 +52,14 @@ def cmd_scripted(args: argparse.Namespace) -> int:
     ranges = EpisodeRanges()
     target = math.radians(args.target_deg)
 
-    render = None
+    video = None
     if args.render:
-        render, reason = _make_renderer(scene.model, 320, 240)
-        if render is None:
-            print(f"rendering unavailable ({reason}); no GIF will be written")
+        from door_rl.sim import video
+
+        reason = video.gl_unavailable_reason()
+        if reason is not None:
+            print(f"rendering unavailable ({reason}); no video will be written")
+            video = None
 
     summaries = []
     print(f"{'ep':>3} {'hinge':>5} {'handle_h':>8} {'dist':>5} {'door_deg':>8} {'handle_deg':>10} "
@@ -85,28 +72,21 @@ def cmd_scripted(args: argparse.Namespace) -> int:
             door_params = DoorParams(hinge_side=door_params.hinge_side, handle_height_m=args.handle_height)
         if args.distance is not None:
             placement = Placement(args.distance, placement.lateral_offset_m, placement.yaw_error_rad)
-        render_fn = None
-        if render is not None and ep == 0:
-            renderer, camera = render
-
-            def render_fn(sc, renderer=renderer, camera=camera):
-                camera.lookat[:] = 0.5 * (sc.data.site_xpos[sc.ids.frame0_site] + sc.data.site_xpos[sc.ids.handle_grasp_site])
-                renderer.update_scene(sc.data, camera=camera)
-                return renderer.render().copy()
-
-        s = run_scripted_opening(scene, door_params, placement, ExpertConfig(), target, render_fn=render_fn)
+        render_fn = video.scene_snapshot if video is not None and ep == 0 else None
+        s = run_scripted_opening(scene, door_params, placement, ExpertConfig(), target, render_fn=render_fn,
+                                 render_every=2)
         summaries.append(s)
         print(f"{ep:>3} {door_params.hinge_side:>5} {door_params.handle_height_m:>8.3f} "
               f"{placement.platform_distance_m:>5.2f} {s.final_door_angle_deg:>8.1f} {s.max_handle_angle_deg:>10.1f} "
               f"{s.collision_contact_steps:>10d} {s.wall_time_s:>6.2f}  {'yes' if s.success else 'NO'}")
         if s.frames:
-            from PIL import Image
-
-            images = [Image.fromarray(f) for f in s.frames]
-            gif = out / "episode_000.gif"
-            frame_ms = int(round(1000 * ExpertConfig().control_dt * 5))
-            images[0].save(gif, save_all=True, append_images=images[1:], duration=frame_ms, loop=0)
-            print(f"    wrote {gif}")
+            rollout = video.rollout_from_scene_frames(s.frames, config=ExpertConfig(), target_angle_rad=target,
+                                                      title=("scripted expert",))
+            try:
+                path = video.render_rollout(rollout, out / "episode_000.mp4", log=print)
+                print(f"    wrote {path}")
+            except video.RenderUnavailable as err:
+                print(f"rendering unavailable ({err}); no video written")
 
     n_ok = sum(s.success for s in summaries)
     result = {
@@ -305,6 +285,16 @@ def cmd_eval(args: argparse.Namespace) -> int:
     tag = "".join(f"_{k}={json.dumps(v)}" for k, v in sorted(overrides.items()))
     out = _write_result(args.run, args.out, f"{args.episodes}x_seed{args.seed}{tag}", record)
     m = record["mean_over_seeds"]
+    if args.video:
+        from door_rl.sim import video
+        from door_rl.training import video_eval
+
+        try:
+            for path in video_eval.record_eval_videos(args.run, args.video, episodes=args.video_episodes,
+                                                      seed=args.seed, env_overrides=overrides, log=lambda line: None):
+                print(f"wrote {path}")
+        except video.RenderUnavailable as err:
+            print(f"rendering unavailable ({err}); no video written")
     print(f"success {m['eval/success_rate']:.3f}, final distance {m['eval/final_distance_mean_m'] * 100:.2f} "
           f"± {m['eval/final_distance_std_m'] * 100:.2f} cm (mean over seeds); written to {out}")
     return 0
@@ -339,33 +329,6 @@ def cmd_plot(args: argparse.Namespace) -> int:
     paths = sweep_plots.plot_sweep(args.sweep_dir)
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
-
-
-class _FilmedDriver:
-    """The stand-in with a frame rendered after every `every`-th period it runs (for the GIF)."""
-
-    def __init__(self, driver, renderer, camera, every: int = 2):
-        self.driver, self.renderer, self.camera, self.every, self.frames, self._n = driver, renderer, camera, every, [], 0
-
-    def read(self):
-        return self.driver.read()
-
-    def _film(self):
-        self._n += 1
-        if self._n % self.every == 0:
-            self.renderer.update_scene(self.driver.data, camera=self.camera)
-            self.frames.append(self.renderer.render().copy())
-
-    def send(self, command):
-        self.driver.send(command)
-        self._film()
-
-    def hold(self):
-        self.driver.hold()
-        self._film()
-
-    def stop(self):
-        self.driver.stop()
 
 
 def _policy_dirs(items) -> dict:
@@ -428,11 +391,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     driver = StandInDriver(standin_eval.standin_config(policy, args.perturbations == "on"), seed=args.seed)
     filmed = None
     if args.video:
-        made, reason = _make_renderer(driver.model, 480, 360)
-        if made is None:
+        from door_rl.sim import video
+
+        reason = video.gl_unavailable_reason()
+        if reason is not None:
             print(f"rendering unavailable ({reason}); no video will be written")
         else:
-            filmed = _FilmedDriver(driver, *made)
+            filmed = video.StandInRecorder(driver)
     max_steps = int(policy.spec["env"]["episode_length"])
     rows = []
     for k in range(args.episodes):
@@ -443,13 +408,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"episode {k}: {'success' if row['success'] else 'no success'} after {row['steps']} steps "
               f"({row['end_reason']}), final distance {row['final_distance_m'] * 100:.2f} cm, envelope stepped in "
               f"{row['stepped_in']} time(s)")
-        if filmed is not None and k == 0 and filmed.frames:
-            from PIL import Image
-
-            images = [Image.fromarray(f) for f in filmed.frames]
-            gif = out / "episode_0000.gif"
-            images[0].save(gif, save_all=True, append_images=images[1:], duration=int(40 * filmed.every), loop=0)
-            print(f"    wrote {gif}")
+        if filmed is not None and k == 0:
+            title = (f"{policy.spec['env']['name']} / {policy.spec['training']['algo']} on the stand-in",)
+            try:
+                path = video.render_rollout(video.rollout_from_standin(filmed, title=title), out / "episode_0000.mp4",
+                                            log=print)
+                print(f"    wrote {path}")
+            except video.RenderUnavailable as err:
+                print(f"rendering unavailable ({err}); no video written")
             filmed = None  # one filmed episode is enough
     summary = standin_eval.summarize(rows)
     (out / "summary.json").write_text(json.dumps({"policy": args.policy, "perturbations": args.perturbations,
@@ -571,6 +537,9 @@ def build_parser(algo: str = "ppo") -> argparse.ArgumentParser:
                         "observe_as_right_hinged=true (repeatable; recorded in the result)")
     p.add_argument("--out", metavar="DIR", help="folder for the result JSON (default: the run directory; "
                                                 "runs/eval/NAME for a kept policy, whose folder is left as it is)")
+    p.add_argument("--video", metavar="DIR", help="also write the first evaluation episodes as videos into DIR "
+                                                  "(MP4 with imageio-ffmpeg, else GIF; needs offscreen OpenGL)")
+    p.add_argument("--video-episodes", type=_positive_int, default=3, help="episodes to film with --video (default 3)")
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("sweep", help="run a sweep file: algorithms x config fields x seeds, each point a run")

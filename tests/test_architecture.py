@@ -21,8 +21,9 @@ ALLOWED = {
     "door_rl.sim": {"door_rl.deploy", "door_rl.expert", "door_rl.robot", "door_rl.validation"},
     "door_rl.envs": {"door_rl.expert", "door_rl.robot", "door_rl.validation"},
     "door_rl.algos": {"door_rl.validation"},
+    # training.video_eval renders MJX rollouts with the CPU scene's renderer (door_rl.sim.video).
     "door_rl.training": {"door_rl.algos", "door_rl.deploy", "door_rl.envs", "door_rl.expert", "door_rl.robot",
-                         "door_rl.validation"},
+                         "door_rl.sim", "door_rl.validation"},
     # The detector's training keeps its checkpoints with the training layer's atomic writer.
     "door_rl.perception": {"door_rl.robot", "door_rl.training.checkpoint", "door_rl.validation"},
     # The robot runner: the exported files and numpy, never the training stack.
