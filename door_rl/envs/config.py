@@ -24,6 +24,11 @@ from door_rl.robot.scene_model import PLACEMENT_LIMITS, PLACEMENT_RANGES
 from door_rl.validation import check_range
 
 IMPLS = ("jax", "warp")
+SUCCESS_RULES = ("strict", "door_angle")
+# EnvConfig fields added after runs were saved, per environment, with the value that gives a
+# saved run (whose config.json lacks the field) its old meaning: `training.loop.load_configs`
+# fills them in. (DoorReach ignores the success rule, so its runs need nothing.)
+ENV_FIELDS_ADDED_LATER = {"DoorOpen": {"success_rule": "door_angle"}}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,7 +44,21 @@ class EnvConfig:
         only, the setting goal relabelling is meant for.
       success_distance_m: DoorReach succeeds when the grasp point is this close to the target
         with the fingers closed on the handle.
-      door_target_rad: DoorOpen succeeds when the door is open this far.
+      door_target_rad: DoorOpen succeeds when the door is open this far (and, under the "strict"
+        rule, the episode was clean: see `success_rule`).
+      success_rule: DoorOpen's success test. "strict" (the default of new configs): the door at
+        or past `door_target_rad` AND, over the whole episode so far (its start included), no
+        arm-panel contact (the collision term's probe test, `info["collision"]`), the door's
+        angular speed |qvel| never above `success_max_door_vel_rad_s`, and the grasp point's
+        world speed never above `success_max_grasp_speed_m_s` (`info["episode_violations"]`
+        keeps the episode's flags). "door_angle": the door angle alone (the definition before
+        2027; a saved run whose config has no `success_rule` is loaded with it, so old runs and
+        kept policies keep their meaning). DoorReach ignores the rule and its two limits (its
+        success is the grasp test of `success_distance_m`).
+      success_max_door_vel_rad_s: the strict rule's limit on the door's angular speed [rad/s];
+        also the limit of the `door_overspeed` reward term.
+      success_max_grasp_speed_m_s: the strict rule's limit on the grasp point's speed [m/s]; also
+        the limit of the `grasp_overspeed` reward term.
       joint_step_rad: the largest change of each arm joint's target per step (action ±1).
       base_speed: DoorOpen's base velocity at action ±1: x, y [m/s] (base frame), yaw [rad/s].
       terminate_on_success: end the episode when the task succeeds.
@@ -74,6 +93,9 @@ class EnvConfig:
     sparse_reward: bool = False
     success_distance_m: float = 0.02
     door_target_rad: float = math.radians(60.0)
+    success_rule: str = "strict"
+    success_max_door_vel_rad_s: float = 1.0
+    success_max_grasp_speed_m_s: float = 1.0
     joint_step_rad: tuple[float, ...] = (0.04, 0.04, 0.04, 0.08, 0.08, 0.08)
     base_speed: tuple[float, float, float] = (0.5, 0.5, 1.0)
     terminate_on_success: bool = True
@@ -97,6 +119,10 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.episode_length must be an integer in [1, 100000], got {self.episode_length!r}")
         check_range("EnvConfig.success_distance_m", self.success_distance_m, 1e-4, 0.2)
         check_range("EnvConfig.door_target_rad", self.door_target_rad, 0.05, math.radians(95.0))
+        if self.success_rule not in SUCCESS_RULES:
+            raise ValueError(f"EnvConfig.success_rule must be one of {SUCCESS_RULES}, got {self.success_rule!r}")
+        check_range("EnvConfig.success_max_door_vel_rad_s", self.success_max_door_vel_rad_s, 1e-3, 100.0)
+        check_range("EnvConfig.success_max_grasp_speed_m_s", self.success_max_grasp_speed_m_s, 1e-3, 100.0)
         if len(self.joint_step_rad) != 6:
             raise ValueError(f"EnvConfig.joint_step_rad must have 6 values, got {len(self.joint_step_rad)}")
         for i, v in enumerate(self.joint_step_rad):
@@ -184,7 +210,11 @@ def check_randomization(r: Randomization) -> None:
 class RewardScales:
     """Weights of the named reward terms (a pytree, changeable without recompiling).
 
-    reward = distance·R_d + action·R_a + motion·R_m + task·R_t - collision·R_c; see docs/rewards.md.
+    reward = distance·R_d + action·R_a + motion·R_m + task·R_t - collision·R_c
+             - door_overspeed·R_dv - grasp_overspeed·R_gv - action_rate·R_ar; see docs/rewards.md.
+    The last three are DoorOpen's (DoorReach has no such terms) and weigh 0 by default, so a
+    config that does not set them rewards as before; docs/rewards.md gives the weights for a
+    new DoorOpen run. Sparse mode uses only the task and collision terms.
     """
 
     distance: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(-1.0))  # ω of eq. (7) [1/m]
@@ -192,6 +222,12 @@ class RewardScales:
     motion: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.05))
     task: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(10.0))
     collision: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(1.0))
+    # max(0, |door angular velocity| - EnvConfig.success_max_door_vel_rad_s) [rad/s], a penalty
+    door_overspeed: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.0))
+    # max(0, grasp-point speed - EnvConfig.success_max_grasp_speed_m_s) [m/s], a penalty
+    grasp_overspeed: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.0))
+    # ||a_t - a_{t-1}||² of the clipped actions (a_{-1} = 0), a penalty
+    action_rate: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.0))
 
 
 # The expert's default schedule lasts 9.6 s (door_rl.expert.ExpertConfig); a start time is a point of it.

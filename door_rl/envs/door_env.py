@@ -49,6 +49,9 @@ class DoorEnv(Env):
     # Env-state keys renamed since older checkpoints were written ({old: new}, dotted paths under
     # state.info); the training loop applies them when it restores a run.
     renamed_info_keys = {"door_params.mirror": "door_params.right_hinged"}
+    # Top-level state.info keys added since older checkpoints were written: a restore that finds
+    # none of a key's entries fills them with zeros (`training.loop.Trainer.restore`).
+    added_info_keys: tuple = ()
 
     def __init__(
         self,
@@ -276,9 +279,15 @@ class DoorEnv(Env):
         return mjx.forward(self._world_model(info["door"]), template.replace(**saved))
 
     def eval_signals(self, state: State) -> dict:
-        """Per-world quantities an evaluation reports: gripper-to-target distance [m], joint velocities [rad/s]."""
+        """Per-world quantities an evaluation reports: gripper-to-target distance [m], joint velocities [rad/s],
+        the door's angular speed [rad/s], the grasp point's speed [m/s] and the arm-panel contact flag."""
+        data = state.pipeline_state
         return {"distance_m": jnp.linalg.norm(state.info["achieved_goal"] - state.info["desired_goal"]),
-                "joint_vel": state.pipeline_state.qvel[self.arm_dof]}
+                "joint_vel": data.qvel[self.arm_dof],
+                "door_speed": jnp.abs(data.qvel[self.door_dof]),
+                "grasp_speed": jnp.linalg.norm(_site_linear_velocity(data, self.grasp_site, self.mj_model)),
+                "contact": jnp.asarray(state.info["collision"], bool),
+                "fingers_closed": jnp.asarray(state.info["fingers_closed"], bool)}
 
     # ----------------------------------------------------------------- per-world door model
     @functools.cached_property

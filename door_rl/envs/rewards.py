@@ -72,10 +72,32 @@ def arm_touches_panel(probe_points, panel_pos, panel_rot, panel_half_size, radiu
     return jnp.any(jnp.all(jnp.abs(local) < panel_half_size + radius, axis=-1))
 
 
+def overspeed_term(speed, limit):
+    """max(0, speed - limit): how far a speed (>= 0) exceeds its limit (>= 0; a penalty's raw term)."""
+    return jnp.maximum(speed - limit, 0.0)
+
+
+def action_rate_term(action, prev_action):
+    """||a_t - a_{t-1}||² of the (clipped) actions (>= 0; a penalty's raw term)."""
+    return jnp.sum((action - prev_action) ** 2, axis=-1)
+
+
+# Penalty terms some tasks add (DoorOpen's), each subtracted with its scale (RewardScales' field of the same name).
+EXTRA_PENALTIES = ("door_overspeed", "grasp_overspeed", "action_rate")
+
+
 def combine(terms: dict, scales, sparse: bool):
-    """Weighted sum of the raw terms; in sparse mode only the task bonus and the collision penalty."""
+    """Weighted sum of the raw terms; in sparse mode only the task bonus and the collision penalty.
+
+    The `EXTRA_PENALTIES` present in `terms` are subtracted with their scales (dense mode only);
+    a task without them rewards exactly as before they existed.
+    """
     r_t = scales.task * terms["task"]
     r_c = scales.collision * terms["collision"]
     if sparse:
         return r_t - r_c
-    return scales.distance * terms["distance"] + scales.action * terms["action"] + scales.motion * terms["motion"] + r_t - r_c
+    reward = scales.distance * terms["distance"] + scales.action * terms["action"] + scales.motion * terms["motion"] + r_t - r_c
+    for name in EXTRA_PENALTIES:
+        if name in terms:
+            reward = reward - getattr(scales, name) * terms[name]
+    return reward

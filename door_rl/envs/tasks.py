@@ -8,7 +8,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from door_rl.envs import observation, rewards
-from door_rl.envs.door_env import DoorEnv
+from door_rl.envs.door_env import DoorEnv, _site_linear_velocity
 from door_rl.robot.kinematics import normalize_joint_angles
 from door_rl.robot.scene_model import planar_from_world
 
@@ -96,10 +96,54 @@ class DoorOpen(DoorEnv):
     pays the change of a progress potential (grasping, turning, swinging) and a bonus at success.
     With `EnvConfig.expert_start_probability` > 0 some training episodes start part-way along the
     scripted expert's plan (`door_rl.envs.curriculum`); `reset` never does.
+
+    Success (`EnvConfig.success_rule`): "strict" (default) asks for the door at the target with
+    a clean episode: `info["episode_violations"]` holds three flags (1.0 once seen this episode,
+    fresh at every reset): "contact" (the collision test), "door_speed" (|door velocity| over
+    `success_max_door_vel_rad_s`) and "grasp_speed" (grasp-point speed over
+    `success_max_grasp_speed_m_s`); any of them set means no success. "door_angle": the door
+    angle alone.
     """
 
     mobile_base = True
     layout_fields = observation.OPEN_FIELDS
+    # Env-state keys added since older checkpoints were written: a restore fills a missing one
+    # with zeros (no violation seen), see `training.loop.Trainer.restore`.
+    added_info_keys = ("episode_violations", "door_speed", "grasp_speed")
+    VIOLATIONS = ("contact", "door_speed", "grasp_speed")
+
+    def _door_speed(self, data):
+        return jnp.abs(data.qvel[self.door_dof])
+
+    def _grasp_speed(self, data):
+        return jnp.linalg.norm(_site_linear_velocity(data, self.grasp_site, self.mj_model))
+
+    def _goal_info(self, data, info) -> dict:
+        out = super()._goal_info(data, info)
+        # This step's speeds [rad/s], [m/s] (the overspeed terms read them here, as the potential reads angles).
+        out["door_speed"], out["grasp_speed"] = self._door_speed(data), self._grasp_speed(data)
+        now = {"contact": jnp.asarray(out["collision"], jnp.float32),
+               "door_speed": (out["door_speed"] > self.config.success_max_door_vel_rad_s).astype(jnp.float32),
+               "grasp_speed": (out["grasp_speed"] > self.config.success_max_grasp_speed_m_s).astype(jnp.float32)}
+        before = info.get("episode_violations")  # absent at reset: a fresh episode
+        out["episode_violations"] = now if before is None else {k: jnp.maximum(before[k], now[k]) for k in now}
+        return out
+
+    def success_test(self, door_angle, violations):
+        """Whether the door counts as opened (float 1/0) under `EnvConfig.success_rule`:
+        `door_angle` [rad] at or past the target, and under "strict" no episode violation."""
+        at_target = door_angle >= self.config.door_target_rad
+        if self.config.success_rule == "strict":
+            clean = sum(violations[k] for k in self.VIOLATIONS) < 0.5
+            at_target = at_target & clean
+        return at_target.astype(jnp.float32)
+
+    def eval_signals(self, state) -> dict:
+        out = super().eval_signals(state)
+        data = state.pipeline_state
+        out["latch_released"] = ((data.qpos[self.handle_qpos] >= self.latch.unlatch_angle_rad)
+                                 | (data.qpos[self.door_qpos] >= self.latch.closed_tolerance_rad))
+        return out
 
     def _observe(self, data, info):
         parts = self._common_obs(data, info)
@@ -116,7 +160,10 @@ class DoorOpen(DoorEnv):
         grasped = info["fingers_closed"].astype(jnp.float32)
         turned = jnp.clip(handle / self.latch.unlatch_angle_rad, 0.0, 1.0)
         swung = jnp.clip(door_angle / self.config.door_target_rad, 0.0, 1.0)
-        success = (door_angle >= self.config.door_target_rad).astype(jnp.float32)
+        # (An info without the flags or speeds, as a caller of the potential alone may pass: none seen.)
+        zero = jnp.zeros(())
+        violations = info.get("episode_violations", {k: zero for k in self.VIOLATIONS})
+        success = self.success_test(door_angle, violations)
         # Stages as a potential: grasp (0.2), turn while grasped (0.3), swing (0.5). The task term
         # pays its *change* each step, plus 1 at success (which ends the episode): paying the
         # level instead would make holding the door half open worth more than opening it.
@@ -135,6 +182,11 @@ class DoorOpen(DoorEnv):
             "motion": rewards.motion_term(info["q_target"], prev_q_target),
             "task": task,
             "collision": jnp.asarray(info["collision"], jnp.float32),
+            "door_overspeed": rewards.overspeed_term(info.get("door_speed", zero),
+                                                     self.config.success_max_door_vel_rad_s),
+            "grasp_overspeed": rewards.overspeed_term(info.get("grasp_speed", zero),
+                                                      self.config.success_max_grasp_speed_m_s),
+            "action_rate": rewards.action_rate_term(action, info.get("prev_action", jnp.zeros_like(action))),
             "success": success,
             "progress": progress,
         }

@@ -272,13 +272,15 @@ def _ignore_reads_orphaned_by_a_failed_restore() -> None:
     sys.unraisablehook = hook
 
 
-def restore_latest(directory, template=None, renamed: dict[str, str] | None = None) -> tuple[Any, dict, Path]:
+def restore_latest(directory, template=None, renamed: dict[str, str] | None = None,
+                   defaults: dict[str, np.ndarray] | None = None) -> tuple[Any, dict, Path]:
     """(state, meta, path) of the newest usable checkpoint under `directory`.
 
     With a `template` the arrays are put into its structure (and checked against it); without,
     the flat {path: array} dict is returned. Damaged checkpoints are skipped with a warning.
     `renamed`: {old key: new key} of leaves whose name changed since the checkpoint was written
     (so a run started by an older version still resumes).
+    `defaults`: {key: array} of leaves added since: a checkpoint without one gets this value.
     """
     directory = Path(directory)
     steps = list_steps(directory)
@@ -290,6 +292,7 @@ def restore_latest(directory, template=None, renamed: dict[str, str] | None = No
         try:
             arrays, meta = read(path)
             arrays = {(renamed or {}).get(k, k): v for k, v in arrays.items()}
+            arrays = {**(defaults or {}), **arrays}
             state = unflatten(template, arrays) if template is not None else arrays
             return state, meta, path
         except CheckpointError as err:

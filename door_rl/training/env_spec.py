@@ -13,6 +13,7 @@ from __future__ import annotations
 from door_rl import envs
 from door_rl.algos import on_policy, registry
 from door_rl.algos.rollout import GoalInterface, VecEnv
+from door_rl.envs.config import ENV_FIELDS_ADDED_LATER  # noqa: F401 (the run layer reads it from here)
 
 
 def check_env_fields(env_name: str, overrides) -> None:

@@ -5,7 +5,12 @@ terminates or reaches the episode length. Reported per episode: success, the gri
 distance when the episode ended [m], and two jitter measures over its steps: the mean squared
 change of the action between consecutive steps, and the mean squared joint acceleration
 [rad²/s⁴], estimated from joint velocities one control step apart (the paper claims improved PPO
-moves more smoothly).
+moves more smoothly). For the door tasks also: the time to success [s] (NaN without one), the
+peak door angular speed [rad/s] and grasp-point speed [m/s] over the episode (its start
+included), the number of steps with arm-panel contact, the share of action entries at saturation
+(|a| >= 0.99), and for DoorOpen whether the fingers, once closed on the handle, stayed closed
+until the latch released (handle past the unlatch angle or door off the latch; False if the latch
+never released or the handle was never grasped before).
 
 Layer: training (may import door_rl.algos, door_rl.envs, door_rl.expert, door_rl.robot, door_rl.validation).
 """
@@ -51,7 +56,17 @@ def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int
             "prev_joint_vel": sig0["joint_vel"],
             "action_change_sq": zeros,
             "joint_accel_sq": zeros,
+            "time_to_success": jnp.full(num_episodes, jnp.nan),
+            "saturated": zeros,
         }
+        door = "door_speed" in sig0  # the door tasks' extra signals (PointReach has none)
+        latch = "latch_released" in sig0  # DoorOpen's
+        if door:
+            carry0.update(peak_door_speed=sig0["door_speed"], peak_grasp_speed=sig0["grasp_speed"],
+                          contact_steps=sig0["contact"].astype(jnp.float32))
+        if latch:
+            carry0.update(released=sig0["latch_released"], grasped=sig0["fingers_closed"] & ~sig0["latch_released"],
+                          grasp_broken=jnp.zeros(num_episodes, bool))
 
         def body(c, t):
             action = jnp.clip(policy(params, obs_stats, c["state"].obs), -1.0, 1.0)
@@ -62,7 +77,25 @@ def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int
             change = jnp.sum((action - c["prev_action"]) ** 2, axis=-1) * (t > 0)
             accel = jnp.sum(((sig["joint_vel"] - c["prev_joint_vel"]) / dt) ** 2, axis=-1)
             ended = alive & ((nxt.done > 0.5) | (t == horizon - 1))
+            first_success = alive & success_of(nxt) & ~c["success"]
+            out = {
+                "time_to_success": jnp.where(first_success, (c["length"] + 1.0) * dt, c["time_to_success"]),
+                "saturated": c["saturated"] + a * jnp.mean((jnp.abs(action) >= 0.99).astype(jnp.float32), axis=-1),
+            }
+            if door:
+                out.update(peak_door_speed=jnp.where(alive, jnp.maximum(c["peak_door_speed"], sig["door_speed"]),
+                                                     c["peak_door_speed"]),
+                           peak_grasp_speed=jnp.where(alive, jnp.maximum(c["peak_grasp_speed"], sig["grasp_speed"]),
+                                                      c["peak_grasp_speed"]),
+                           contact_steps=c["contact_steps"] + a * sig["contact"])
+            if latch:
+                before = alive & ~c["released"]  # a step that starts with the latch engaged
+                let_go = before & c["grasped"] & ~sig["fingers_closed"] & ~sig["latch_released"]
+                out.update(released=c["released"] | (alive & sig["latch_released"]),
+                           grasped=c["grasped"] | (before & sig["fingers_closed"]),
+                           grasp_broken=c["grasp_broken"] | let_go)
             return {
+                **out,
                 "state": nxt,
                 "alive": alive & (nxt.done < 0.5),
                 "success": c["success"] | (alive & success_of(nxt)),
@@ -76,12 +109,20 @@ def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int
 
         c, _ = jax.lax.scan(body, carry0, jnp.arange(horizon))
         n = jnp.maximum(c["length"], 1.0)
+        extra = {"time_to_success_s": c["time_to_success"],
+                 "saturated_action_share": c["saturated"] / n}
+        if door:
+            extra.update(peak_door_vel_rad_s=c["peak_door_speed"], peak_grasp_speed_m_s=c["peak_grasp_speed"],
+                         contact_steps=c["contact_steps"])
+        if latch:
+            extra["grasp_held_until_unlatch"] = c["released"] & c["grasped"] & ~c["grasp_broken"]
         return {
             "success": c["success"],
             "final_distance_m": c["final_distance"],
             "episode_length": c["length"],
             "action_change_sq": c["action_change_sq"] / jnp.maximum(c["length"] - 1.0, 1.0),
             "joint_accel_sq": c["joint_accel_sq"] / n,
+            **extra,
         }
 
     return jax.jit(evaluate)
@@ -98,7 +139,32 @@ def summarize(per_episode: dict) -> dict:
         "eval/episode_length_mean": float(e["episode_length"].mean()),
         "eval/action_change_sq_mean": float(e["action_change_sq"].mean()),
         "eval/joint_accel_sq_mean": float(e["joint_accel_sq"].mean()),
+        **_added_summaries(e),
     }
+
+
+def _added_summaries(e: dict) -> dict:
+    """The summaries of the per-episode metrics added in 2027 (those `e` holds; none of the keys above)."""
+    out = {}
+    if "time_to_success_s" in e:
+        t = e["time_to_success_s"][np.isfinite(e["time_to_success_s"])]
+        # Over the successful episodes only; -1 when none succeeded (a summary stays finite, so
+        # evaluations compare and average as numbers).
+        out["eval/time_to_success_mean_s"] = float(t.mean()) if t.size else -1.0
+    if "saturated_action_share" in e:
+        out["eval/saturated_action_share_mean"] = float(e["saturated_action_share"].mean())
+    if "peak_door_vel_rad_s" in e:
+        out.update({
+            "eval/peak_door_vel_mean_rad_s": float(e["peak_door_vel_rad_s"].mean()),
+            "eval/peak_door_vel_max_rad_s": float(e["peak_door_vel_rad_s"].max()),
+            "eval/peak_grasp_speed_mean_m_s": float(e["peak_grasp_speed_m_s"].mean()),
+            "eval/peak_grasp_speed_max_m_s": float(e["peak_grasp_speed_m_s"].max()),
+            "eval/contact_steps_mean": float(e["contact_steps"].mean()),
+            "eval/contact_episode_rate": float((e["contact_steps"] > 0).mean()),
+        })
+    if "grasp_held_until_unlatch" in e:
+        out["eval/grasp_held_until_unlatch_rate"] = float(e["grasp_held_until_unlatch"].mean())
+    return out
 
 
 def random_policy_success_rate(env, num_worlds: int, num_steps: int, key) -> float:

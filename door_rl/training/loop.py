@@ -35,6 +35,7 @@ from door_rl.algos.config import OnPolicyConfig
 from door_rl.training import checkpoint, env_spec, parallel
 from door_rl.training.checkpoint import CHECKPOINTS_DIR, CONFIG_FILE, EVAL_FILE, SUMMARY_FILE
 from door_rl.training.config import RunConfig
+from door_rl.training.env_spec import ENV_FIELDS_ADDED_LATER
 from door_rl.training.evaluate import make_evaluator, summarize
 from door_rl.training.run_log import RunLog
 from door_rl.validation import read_json
@@ -71,6 +72,10 @@ def _jsonable(x):
 
 def _config_hash(config, run_config: RunConfig) -> str:
     fields = {k: v for k, v in config.to_dict().items() if _FIELDS_ADDED_LATER.get(k, object()) != v}
+    # Env fields an old run gets filled in when loaded (`_old_env_fields`) hash as if absent.
+    later = ENV_FIELDS_ADDED_LATER.get(config.env_name, {})
+    if isinstance(fields.get("env_overrides"), dict) and later:
+        fields["env_overrides"] = {k: v for k, v in fields["env_overrides"].items() if later.get(k, object()) != v}
     algo = registry.name_of(config)
     key = "ppo" if algo == "ppo" else f"learner:{algo}"  # PPO's as it always was
     blob = json.dumps({key: fields, "seeds": run_config.seeds, "seed": run_config.seed}, sort_keys=True, default=str)
@@ -121,12 +126,30 @@ def change_env_fields(out_dir, fields: dict) -> None:
     checkpoint.write_json(path, record)
 
 
+def _old_env_fields(record: dict, section: dict) -> dict:
+    """The learner section with the env fields added since the run was saved (config.env's
+    ENV_FIELDS_ADDED_LATER) set to the values that keep its old meaning, where its config.json
+    has neither them in its env config nor in its env overrides."""
+    later = ENV_FIELDS_ADDED_LATER.get(section.get("env_name"), {})
+    env = record.get("env")
+    saved = env.get("config") if isinstance(env, dict) and isinstance(env.get("config"), dict) else {}
+    overrides = section.get("env_overrides")
+    overrides = dict(overrides) if isinstance(overrides, dict) else overrides
+    if not isinstance(overrides, dict):
+        return section  # malformed: left to the config's own checks
+    missing = {k: v for k, v in later.items() if k not in saved and k not in overrides}
+    return {**section, "env_overrides": {**overrides, **missing}} if missing else section
+
+
 def load_configs(out_dir) -> tuple:
-    """(learner config, run config) saved in a run directory (config.json version 1 or 2)."""
+    """(learner config, run config) saved in a run directory (config.json version 1 or 2).
+
+    EnvConfig fields added since the run was saved get the value of their old meaning
+    (`_old_env_fields`: a DoorOpen run without `success_rule` is "door_angle")."""
     record, path = _read_record(out_dir)
     try:
         cls = registry.config_class(record["algo"])
-        config = cls.from_dict(record[_learner_section(record)])
+        config = cls.from_dict(_old_env_fields(record, record[_learner_section(record)]))
         run_config = RunConfig.from_dict(record["run"])
         env_spec.check_config(config)
     except ValueError as err:
@@ -149,6 +172,17 @@ def run_env_fields(out_dir, overrides: dict | None = None) -> tuple[str, dict]:
 def _saveable(env, ts: on_policy.TrainState) -> on_policy.TrainState:
     es = ts.env_state
     return ts.replace(env_state=es.replace(pipeline_state=env.physics_checkpoint(es.pipeline_state)))
+
+
+def added_info_defaults(env, saveable_template) -> dict:
+    """{checkpoint key: zeros} of the env-state leaves under the info keys the env added since
+    older checkpoints were written (env.added_info_keys; DoorOpen's episode violation flags): a
+    checkpoint without them restores with zeros there (no violation seen so far)."""
+    added = tuple(f"env_state.info.{k}" for k in getattr(env, "added_info_keys", ()))
+    if not added:
+        return {}
+    return {k: np.zeros_like(v) for k, v in checkpoint.flatten(saveable_template).items()
+            if any(k == a or k.startswith(a + ".") for a in added)}
 
 
 def _restore_physics(env):
@@ -231,7 +265,9 @@ class Trainer:
         # Env-state leaves an environment has renamed since (env.renamed_info_keys: {old: new}).
         renamed = {f"env_state.info.{old}": f"env_state.info.{new}"
                    for old, new in getattr(self.env, "renamed_info_keys", {}).items()}
-        restored, meta, path = checkpoint.restore_latest(directory, jax.device_get(saveable_template), renamed)
+        defaults = added_info_defaults(self.env, saveable_template)
+        restored, meta, path = checkpoint.restore_latest(directory, jax.device_get(saveable_template), renamed,
+                                                         defaults)
         restored = jax.tree_util.tree_map(jnp.asarray, restored)
         physics = _restore_physics(self.env)(template.env_state.pipeline_state, restored.env_state.pipeline_state,
                                               restored.env_state.info)

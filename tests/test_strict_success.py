@@ -1,0 +1,190 @@
+"""DoorOpen's strict success (no contact, door and grasp speeds within limits), its reward terms
+(door_overspeed, grasp_overspeed, action_rate), the evaluation's added metrics, and old runs
+keeping the door-angle rule."""
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from door_rl import envs, expert
+from door_rl.envs import rewards, scripted
+from door_rl.envs.config import EnvConfig, RewardScales
+from door_rl.training import checkpoint, loop
+from door_rl.training.evaluate import summarize
+
+NUM_WORLDS = 8
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def env():
+    return envs.make("DoorOpen", impl="warp", terminate_on_success=False, max_worlds=NUM_WORLDS)
+
+
+@pytest.fixture(scope="module")
+def world(env):
+    """One world's reset state (eager, no batch)."""
+    return jax.jit(env.reset)(jax.random.PRNGKey(3))
+
+
+def _opened(env, data, door_vel=0.0):
+    """`data` with the door at 70 deg (past the 60 deg target), turning at `door_vel` rad/s."""
+    return data.replace(qpos=data.qpos.at[env.door_qpos].set(math.radians(70.0)),
+                        qvel=data.qvel.at[env.door_dof].set(door_vel))
+
+
+def _success(env, data, info):
+    return float(env._reward_terms(data, info, jnp.zeros(env.action_size), info["q_target"])["success"])
+
+
+def test_defaults_and_config_checks():
+    assert EnvConfig().success_rule == "strict"
+    assert EnvConfig().success_max_door_vel_rad_s == 1.0 and EnvConfig().success_max_grasp_speed_m_s == 1.0
+    with pytest.raises(ValueError, match="success_rule"):
+        EnvConfig(success_rule="door")
+    with pytest.raises(ValueError, match="success_max_door_vel_rad_s"):
+        EnvConfig(success_max_door_vel_rad_s=-1.0)
+    s = RewardScales()
+    assert float(s.door_overspeed) == float(s.grasp_overspeed) == float(s.action_rate) == 0.0
+
+
+def test_strict_rule_rejects_contact_door_speed_and_grasp_speed(env, world):
+    data, info = _opened(env, world.pipeline_state), dict(world.info)
+    clean = {k: jnp.zeros(()) for k in env.VIOLATIONS}
+    assert _success(env, data, {**info, "episode_violations": clean}) == 1.0
+    for k in env.VIOLATIONS:  # one violation anywhere in the episode is enough
+        assert _success(env, data, {**info, "episode_violations": {**clean, k: jnp.ones(())}}) == 0.0, k
+    # The old rule ignores them.
+    old = envs.make("DoorOpen", impl="warp", success_rule="door_angle", max_worlds=1)
+    assert _success(old, data, {**info, "episode_violations": {k: jnp.ones(()) for k in env.VIOLATIONS}}) == 1.0
+    # Below the target nothing succeeds.
+    assert _success(env, world.pipeline_state, {**info, "episode_violations": clean}) == 0.0
+
+
+def test_violation_flags_are_detected_and_kept_for_the_episode(env, world, monkeypatch):
+    data, info = world.pipeline_state, dict(world.info)
+    assert all(float(v) == 0.0 for v in info["episode_violations"].values())  # a fresh start
+    flags = lambda d, i: {k: float(v) for k, v in env._goal_info(d, i)["episode_violations"].items()}
+    assert flags(data, info) == {"contact": 0.0, "door_speed": 0.0, "grasp_speed": 0.0}
+    # Door faster than 1 rad/s (either direction).
+    assert flags(_opened(env, data, -1.5), info)["door_speed"] == 1.0
+    assert flags(_opened(env, data, 0.9), info)["door_speed"] == 0.0
+    # Grasp point faster than 1 m/s: the gripper body's linear velocity (cvel's last three).
+    body = int(env.mj_model.site_bodyid[env.grasp_site])
+    fast = data.replace(cvel=data.cvel.at[body].set(jnp.array([0.0, 0.0, 0.0, 1.2, 0.0, 0.0])))
+    assert flags(fast, info)["grasp_speed"] == 1.0
+    # Contact: the collision test's flag.
+    monkeypatch.setattr(env, "_arm_touches_panel", lambda d, i: jnp.asarray(True))
+    assert flags(data, info)["contact"] == 1.0
+    monkeypatch.undo()
+    # A flag once set stays set for the rest of the episode.
+    seen = {**info, "episode_violations": {"contact": jnp.ones(()), "door_speed": jnp.zeros(()),
+                                           "grasp_speed": jnp.zeros(())}}
+    assert flags(data, seen)["contact"] == 1.0
+
+
+def test_new_reward_terms_equal_hand_values(env, world):
+    assert float(rewards.overspeed_term(jnp.asarray(1.7), 1.0)) == pytest.approx(0.7)
+    assert float(rewards.overspeed_term(jnp.asarray(0.4), 1.0)) == 0.0
+    a, b = jnp.array([0.5, -1.0, 0.0]), jnp.array([0.0, 1.0, 0.25])
+    assert float(rewards.action_rate_term(a, b)) == pytest.approx(0.25 + 4.0 + 0.0625)
+
+    data = _opened(env, world.pipeline_state, door_vel=-1.75)
+    body = int(env.mj_model.site_bodyid[env.grasp_site])
+    data = data.replace(cvel=data.cvel.at[body].set(jnp.array([0.0, 0.0, 0.0, 0.0, 1.5, 0.0])))
+    action = jnp.zeros(env.action_size).at[0].set(0.5).at[9].set(-1.0)
+    info = dict(world.info)
+    info.update(env._goal_info(data, info), prev_action=jnp.zeros(env.action_size).at[0].set(-0.5))
+    terms = env._reward_terms(data, info, action, info["q_target"])
+    assert float(terms["door_overspeed"]) == pytest.approx(0.75, abs=1e-6)
+    assert float(terms["grasp_overspeed"]) == pytest.approx(0.5, abs=1e-6)
+    assert float(terms["action_rate"]) == pytest.approx(1.0 + 1.0)
+    # Weighed into the reward as penalties; at the default scales (0) the reward is unchanged.
+    t = {k: v for k, v in terms.items() if k not in ("success", "progress")}
+    base = rewards.combine(t, RewardScales(), False)
+    scaled = rewards.combine(t, RewardScales(door_overspeed=jnp.asarray(2.0), grasp_overspeed=jnp.asarray(3.0),
+                                             action_rate=jnp.asarray(0.1)), False)
+    assert float(base - scaled) == pytest.approx(2.0 * 0.75 + 3.0 * 0.5 + 0.1 * 2.0, rel=1e-5)
+    without = {k: v for k, v in t.items() if k not in rewards.EXTRA_PENALTIES}
+    assert float(rewards.combine(without, RewardScales(), False)) == float(base)
+
+
+def test_scripted_expert_opens_under_the_strict_rule(env):
+    cfg = expert.ExpertConfig(reach_s=2.0, approach_s=0.8, close_s=0.4, turn_s=0.8, swing_s=2.6, hold_s=0.4)
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(5), NUM_WORLDS))
+    plans = jax.jit(jax.vmap(lambda d: scripted.plan(env, d, cfg)))(state.pipeline_state)
+    signals = jax.vmap(env.eval_signals)
+
+    def body(st, k):
+        a = jax.vmap(lambda p, s: scripted.action(env, p, k * env.dt, s, cfg))(plans, st)
+        st = jax.vmap(env.step)(st, a)
+        s = signals(st)
+        return st, (st.metrics["reward/success"], s["door_speed"], s["grasp_speed"], s["contact"])
+
+    n_steps = int(math.ceil(cfg.duration_s / env.dt))
+    final, (success, door_speed, grasp_speed, contact) = jax.jit(
+        lambda st: jax.lax.scan(body, st, jnp.arange(n_steps)))(state)
+    rate = float(np.mean(np.asarray(success).max(0) > 0.5))
+    print(f"strict success {rate:.3f}, peak door vel {float(door_speed.max()):.3f} rad/s, peak grasp speed "
+          f"{float(grasp_speed.max()):.3f} m/s, contact steps {int(contact.sum())}")
+    assert rate >= 0.95
+    assert float(door_speed.max()) <= 1.0 and float(grasp_speed.max()) <= 1.0 and int(contact.sum()) == 0
+    assert all(float(np.max(v)) == 0.0 for v in final.info["episode_violations"].values())
+
+
+def test_summaries_of_the_added_metrics():
+    per = {"success": np.array([True, False]), "final_distance_m": np.zeros(2), "episode_length": np.array([10., 20.]),
+           "action_change_sq": np.zeros(2), "joint_accel_sq": np.zeros(2),
+           "time_to_success_s": np.array([0.2, np.nan]), "saturated_action_share": np.array([0.1, 0.3]),
+           "peak_door_vel_rad_s": np.array([0.5, 1.5]), "peak_grasp_speed_m_s": np.array([0.2, 0.4]),
+           "contact_steps": np.array([0.0, 3.0]), "grasp_held_until_unlatch": np.array([True, False])}
+    s = summarize(per)
+    assert s["eval/time_to_success_mean_s"] == pytest.approx(0.2)
+    assert s["eval/peak_door_vel_max_rad_s"] == 1.5 and s["eval/contact_episode_rate"] == 0.5
+    assert s["eval/saturated_action_share_mean"] == pytest.approx(0.2)
+    assert s["eval/grasp_held_until_unlatch_rate"] == 0.5
+    assert summarize({**per, "time_to_success_s": np.full(2, np.nan)})["eval/time_to_success_mean_s"] == -1.0
+    assert all(math.isfinite(v) for v in s.values())
+
+
+def test_an_old_run_config_loads_with_the_door_angle_rule(tmp_path):
+    run = tmp_path / "old"
+    run.mkdir()
+    shutil.copy(ROOT / "trained/door_open_ppo/config.json", run / "config.json")
+    record = json.loads((run / "config.json").read_text())
+    assert "success_rule" not in record["env"]["config"]  # the format this is about
+    config, run_config = loop.load_configs(run)
+    assert dict(config.env_overrides)["success_rule"] == "door_angle"
+    assert loop.run_env_fields(run)[1]["success_rule"] == "door_angle"
+    assert loop.run_env_fields(run, {"success_rule": "strict"})[1]["success_rule"] == "strict"
+    # The config hash of its checkpoints is the one it was saved with (the filled field hashes as absent).
+    saved = config.replace(env_overrides={k: v for k, v in dict(config.env_overrides).items() if k != "success_rule"})
+    assert loop._config_hash(config, run_config) == loop._config_hash(saved, run_config)
+    # A config.json that names the rule keeps it.
+    record["env"]["config"]["success_rule"] = "strict"
+    (run / "config.json").write_text(json.dumps(record))
+    assert "success_rule" not in dict(loop.load_configs(run)[0].env_overrides)
+
+
+def test_a_checkpoint_without_the_violation_flags_restores_with_zeros(env, tmp_path):
+    template = {"env_state": {"info": {"progress": np.ones(2, np.float32),
+                                       "episode_violations": {k: np.ones(2, np.float32) for k in env.VIOLATIONS}}}}
+    old = {"env_state": {"info": {"progress": np.full(2, 0.5, np.float32)}}}
+    checkpoint.save(tmp_path, 1, old)
+    with pytest.raises(checkpoint.CheckpointError):
+        checkpoint.restore_latest(tmp_path, template)
+    defaults = loop.added_info_defaults(env, template)
+    assert sorted(defaults) == [f"env_state.info.episode_violations.{k}" for k in sorted(env.VIOLATIONS)]
+    state, _, _ = checkpoint.restore_latest(tmp_path, template, None, defaults)
+    np.testing.assert_array_equal(state["env_state"]["info"]["progress"], 0.5)
+    assert all(np.all(v == 0) for v in state["env_state"]["info"]["episode_violations"].values())
+    # A checkpoint that has them keeps its values.
+    checkpoint.save(tmp_path, 2, template)
+    state, _, _ = checkpoint.restore_latest(tmp_path, template, None, defaults)
+    assert all(np.all(v == 1) for v in state["env_state"]["info"]["episode_violations"].values())
