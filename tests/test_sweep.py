@@ -283,3 +283,13 @@ def test_the_ray_backend_runs_a_point_per_task(tmp_path):
     assert [r["status"] for r in rows] == ["finished"] and rows[0]["point"] == NAMES[0]
     assert any("1 CPU" in m for m in logs)
     assert (tmp_path / "out" / "points" / NAMES[0] / "summary.json").is_file()
+
+
+def test_every_sweep_file_in_experiments_loads():
+    # The GPU sweeps are checked here, on the CPU, so a typo never costs a lent machine.
+    from pathlib import Path
+
+    files = sorted((Path(__file__).resolve().parent.parent / "experiments" / "sweeps").glob("*.toml"))
+    assert len(files) >= 5
+    for f in files:
+        assert sweep.load_sweep(f).points, f
