@@ -75,11 +75,9 @@ def main(argv=None):
         runner = Runner(policy, LiveReplay(states), backend=backend, clock=time.perf_counter, sleep=lambda dt: None)
         runner.run_episode(max_steps=200)  # warm-up
         r = runner.run_episode(max_steps=a.steps)
-        lat = [None]
         rows.append({"backend": backend, "steps": r.steps, "end_reason": r.end_reason,
                      "latency_median_us": r.latency_median_s * 1e6, "latency_p99_us": r.latency_p99_s * 1e6,
                      "overruns": r.overruns})
-        del lat
     record = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.processor() or platform.machine()}, one core",
               "cpu_count": os.cpu_count(), "policy": a.policy,
               "network": {"hidden": policy.spec["architecture"]["hidden"], "obs": policy.observation_size,

@@ -39,13 +39,18 @@ def device_name() -> str:
     return jax.devices()[0].device_kind
 
 
-def time_to(rows: list[dict], threshold: float, seeds: int):
-    """(env steps per seed, wall s) at the first chunk whose mean training success over seeds >= threshold."""
+def rows_by_chunk(rows: list[dict]) -> dict[int, list[dict]]:
+    """The training rows (those with a training success rate) of each chunk, one per seed."""
     by_chunk: dict[int, list[dict]] = {}
     for r in rows:
         if not math.isnan(r.get("train/success_rate", math.nan)):
             by_chunk.setdefault(int(r["chunk"]), []).append(r)
-    for chunk in sorted(by_chunk):
+    return dict(sorted(by_chunk.items()))
+
+
+def time_to(by_chunk: dict[int, list[dict]], threshold: float, seeds: int):
+    """(env steps per seed, wall s) at the first chunk whose mean training success over seeds >= threshold."""
+    for chunk in by_chunk:
         rs = by_chunk[chunk]
         if len(rs) == seeds and np.mean([r["train/success_rate"] for r in rs]) >= threshold:
             return int(rs[0]["env_steps"]), float(rs[0]["wall_s"])
@@ -75,16 +80,13 @@ def run_one(name: str, out: Path, small: bool, log) -> dict:
     summary = training.run(config, run_config, run_dir, log=log)
     wall = time.perf_counter() - t0
     rows = read_csv(run_dir / "metrics.csv")
-    steps95, wall95 = time_to(rows, 0.95, run_config.seeds)
+    by_chunk = rows_by_chunk(rows)
+    steps95, wall95 = time_to(by_chunk, 0.95, run_config.seeds)
     train_rows = [r for r in rows if not math.isnan(r.get("perf/sps", math.nan))]
     chunks = sorted({int(r["chunk"]) for r in train_rows})
     later = [r["perf/sps"] for r in train_rows if int(r["chunk"]) != chunks[0]] or [r["perf/sps"] for r in train_rows]
     evals = summary["eval_per_seed"]
-    by_chunk: dict[int, list[float]] = {}
-    for r in rows:
-        if not math.isnan(r.get("train/success_rate", math.nan)):
-            by_chunk.setdefault(int(r["chunk"]), []).append(r["train/success_rate"])
-    chunk_success = [float(np.mean(v)) for _, v in sorted(by_chunk.items())] or [math.nan]
+    chunk_success = [float(np.mean([r["train/success_rate"] for r in rs])) for rs in by_chunk.values()] or [math.nan]
     return {
         "name": name, "algo": algo, "learner": config.to_dict(), "seeds": run_config.seeds, "num_envs": config.num_envs,
         "env_steps_per_seed": summary["env_steps_per_seed"], "wall_s": wall, "compile_s": summary["compile_s"],

@@ -458,7 +458,7 @@ class StandInDriver:
         d, ids = self.data, self.ids
         return {
             "success": bool(self._success_ever),
-            "success_now": bool(self._success_now()),
+            "success_now": bool(self.success_now()),
             "distance_m": float(self._distance()),
             "fingers_closed": bool(self._fingers_closed()),
             "door_angle_rad": float(d.qpos[ids.door_qpos]),
@@ -535,7 +535,7 @@ class StandInDriver:
     def _update_scores(self) -> None:
         if self._diverged:
             return
-        self._success_ever |= self._success_now()
+        self._success_ever |= self.success_now()
         self._probe_collision_ever |= self._probes_touch_panel()
 
     def _frame0(self):
@@ -599,7 +599,9 @@ class StandInDriver:
         on_axis = np.linalg.norm(p - t * axis) < self.lever_radius_m + 0.006
         return bool(commanded_closed and stopped_by_bar and on_axis)
 
-    def _success_now(self) -> bool:
+    def success_now(self) -> bool:
+        """The env's success test for this state (what `status()["success_now"]` reports, without
+        the rest of the status: cheap enough to ask every control step)."""
         if self.config.task == "DoorReach":
             return self._distance() < self.config.success_distance_m and self._fingers_closed()
         return float(self.data.qpos[self.ids.door_qpos]) >= self.config.door_target_rad

@@ -40,7 +40,7 @@ def run_episode(runner: Runner, driver: StandInDriver, max_steps: int, episode_s
     """One stand-in episode through the runner, ended at the task's success (as the training env
     ends it) or after `max_steps`; scored by the stand-in's ground truth."""
     driver.reset(episode_seed=episode_seed, scene_seed=scene_seed)
-    result = runner.run_episode(max_steps=max_steps, until=lambda state: driver.status()["success_now"])
+    result = runner.run_episode(max_steps=max_steps, until=lambda state: driver.success_now())
     st = driver.status()
     kinds = collections.Counter(i.kind for i in result.interventions)
     return {
@@ -113,7 +113,7 @@ def paper_protocol(policies: dict, targets: int = 18, trials: int = 50, seed: in
         for i in range(targets):
             rows = [run_episode(runner, driver, max_steps, episode_seed=1_000_000 + i * trials + j, scene_seed=i)
                     for j in range(trials)]
-            per_target.append({"target": i, "target_in_frame0_m": None, **summarize(rows),
+            per_target.append({"target": i, **summarize(rows),
                                "final_distances_m": [r["final_distance_m"] for r in rows]})
             log(f"{name}: target {i + 1}/{targets}, success {per_target[-1]['success_rate']:.2f}, "
                 f"distance {per_target[-1]['final_distance_mean_m'] * 100:.2f} cm")
