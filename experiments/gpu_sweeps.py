@@ -95,6 +95,58 @@ def parse_keep(items: list[str]) -> list[tuple[str, str, str]]:
     return keeps
 
 
+def run_concurrent(s, sdir: Path, a, t0: float, stopped_for_time: list) -> None:
+    """Runs a sweep's unfinished points `a.concurrent` at a time, each in its own process on the
+    same device: for points too small to fill it (a few worlds per seed), whose time goes to
+    launching kernels one env step after another, so several share the device at little cost to
+    each. A process still running at the deadline is stopped (its point resumes next call)."""
+    import os
+    import subprocess
+
+    from door_rl.training import sweep as sweep_mod
+
+    sweep_mod.run_sweep(s, sdir, stop_after_points=0, log=lambda m: print(m, flush=True))  # checks, points.json
+    todo = [pt for pt in s.points if sweep_mod._point_state(pt, sdir) != "done"]
+    env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")  # the processes share the device memory
+    running: dict = {}
+    while todo or running:
+        left = a.deadline_s - (time.perf_counter() - t0)
+        while todo and len(running) < a.concurrent and left > a.first_point_s:
+            pt = todo.pop(0)
+            log = open(sdir / f"{pt.name}.log", "a")
+            cmd = [sys.executable, __file__, "--one-point", str(s.path), pt.name, "--state", str(sdir),
+                   "--out", str(sdir), "--deadline-s", "0", "x"]
+            running[pt.name] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env), log)
+            print(f"started {s.name}:{pt.name} ({len(running)} running)", flush=True)
+        if todo and len(running) < a.concurrent:
+            stopped_for_time.extend(f"{s.name}:{pt.name} (not started: {left:.0f} s left)" for pt in todo)
+            todo = []
+        for name, (proc, log) in list(running.items()):
+            if proc.poll() is not None:
+                log.close()
+                del running[name]
+                print(f"finished {s.name}:{name} (exit {proc.returncode}) at {time.perf_counter() - t0:.0f} s", flush=True)
+        if left <= 0:
+            for name, (proc, log) in running.items():
+                proc.kill()
+                log.close()
+                stopped_for_time.append(f"{s.name}:{name} (stopped at the deadline)")
+            running = {}
+        time.sleep(2.0)
+    sweep_mod.write_summary(sdir, s.points)
+
+
+def one_point(sweep_file: str, name: str, sdir: str) -> int:
+    from door_rl.training import loop
+    from door_rl.training import sweep as sweep_mod
+
+    s = sweep_mod.load_sweep(sweep_file)
+    pt = next(p for p in s.points if p.name == name)
+    partial = sweep_mod._point_state(pt, sdir) == "partial"
+    loop.run(pt.config, pt.run_config, pt.run_dir(sdir), resume=partial, log=lambda m: print(m, flush=True))
+    return 0
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("sweeps", nargs="+", help="sweep files, run in this order")
@@ -106,7 +158,12 @@ def main(argv=None) -> int:
     p.add_argument("--compile-s", type=float, default=45.0, help="compile and evaluation time added to an estimate")
     p.add_argument("--keep", action="append", default=[], metavar="SWEEP:POINT=DEST",
                    help="keep this finished point's policy as DEST (in kept.tar.gz); repeatable")
+    p.add_argument("--concurrent", type=int, default=1,
+                   help="run this many points at once, each in its own process (for small points)")
+    p.add_argument("--one-point", nargs=2, metavar=("SWEEP_FILE", "POINT"), help=argparse.SUPPRESS)
     a = p.parse_args(argv)
+    if a.one_point:
+        return one_point(a.one_point[0], a.one_point[1], a.state)
     t0 = time.perf_counter()
     command = "python experiments/gpu_sweeps.py " + " ".join(argv if argv is not None else sys.argv[1:])
 
@@ -147,7 +204,16 @@ def main(argv=None) -> int:
             "device": device, "elapsed_s": time.perf_counter() - t0, "stopped_for_time": stopped_for_time,
             "finished": [f"{r['sweep']}:{r['point']}" for r in rows]}, indent=2))
 
-    for s in sweeps:
+    if a.concurrent > 1:
+        for s in sweeps:
+            run_concurrent(s, state / s.name, a, t0, stopped_for_time)
+            write_outputs()
+            if stopped_for_time:
+                break
+        sweeps_left = []
+    else:
+        sweeps_left = sweeps
+    for s in sweeps_left:
         sdir = state / s.name
         rate = None  # env steps (all seeds) per second of the last point of this sweep in this call
         while True:
