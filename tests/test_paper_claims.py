@@ -65,3 +65,16 @@ def test_eval_difference_from_eval_files(tmp_path):
     r = pc.eval_difference(tmp_path / "a", tmp_path / "b", "eval/action_change_sq_mean", reps=300)
     assert r["difference"] == pytest.approx(-0.5)
     assert pc.verdict_lower(r) == "holds"
+
+
+def test_protocol_difference_resamples_within_targets():
+    rng = np.random.default_rng(1)
+    record = {"policies": {
+        "near": {"per_target": [{"final_distances_m": list(0.01 + 0.002 * rng.standard_normal(50))} for _ in range(18)]},
+        "far": {"per_target": [{"final_distances_m": list(0.03 + 0.01 * rng.standard_normal(50))} for _ in range(18)]}}}
+    r = pc.protocol_difference(record, "near", "far", reps=300)
+    assert r["difference"] == pytest.approx(-0.02, abs=0.002)
+    assert pc.verdict_lower(r) == "holds"
+    assert r["band_10_90_m"]["near"] < r["band_10_90_m"]["far"]
+    with pytest.raises(ValueError, match="no policy 'other'"):
+        pc.protocol_difference(record, "other", "far")

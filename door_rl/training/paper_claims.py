@@ -198,3 +198,31 @@ def verdict_lower(result: dict, value_key: str = "difference") -> str:
 
 __all__ = ["learning_curves", "episodes_to_match", "stable_means", "stable_band", "trpo_converged", "eval_values",
            "eval_difference", "verdict_lower"]
+
+
+def protocol_difference(record: dict, candidate: str, reference: str, reps: int = 2000, seed: int = 0) -> dict:
+    """Claim 5 (Figure 17): mean final distance over all trials of a `paper_protocol` record,
+    candidate minus reference, with an interval from resampling trials within each target; and
+    both policies' 10–90 % bands."""
+    def per_target(name):
+        try:
+            return [np.asarray(t["final_distances_m"], float) for t in record["policies"][name]["per_target"]]
+        except KeyError:
+            raise ValueError(f"the protocol record has no policy {name!r} (it has {sorted(record['policies'])})") from None
+
+    a, b = per_target(reference), per_target(candidate)
+    if len(a) != len(b):
+        raise ValueError("the two policies were run on different numbers of targets")
+    rng = np.random.default_rng(seed)
+
+    def mean_of(groups, resample):
+        return float(np.mean(np.concatenate([g[_resample(rng, len(g))] if resample else g for g in groups])))
+
+    boot = [mean_of(b, True) - mean_of(a, True) for _ in range(reps)]
+    band = {n: float(np.subtract(*np.percentile(np.concatenate(g), [90, 10]))) for n, g in ((reference, a), (candidate, b))}
+    return {"reference": reference, "candidate": candidate, "reference_mean_m": mean_of(a, False),
+            "candidate_mean_m": mean_of(b, False), "difference": mean_of(b, False) - mean_of(a, False),
+            "ci": _percentile_ci(boot), "band_10_90_m": band, "reps": reps}
+
+
+__all__ += ["protocol_difference"]
