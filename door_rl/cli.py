@@ -237,6 +237,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     fields = {**base, **_picked(args, cls)}
     env_overrides = {**dict(base.get("env_overrides", {}) or {}), **parse_assignments(args.env_set, "--env-set")}
     fields["env_overrides"] = env_overrides
+    reward_overrides = {**dict(base.get("reward_overrides", {}) or {}), **parse_assignments(args.reward_set, "--reward-set")}
+    if reward_overrides:
+        fields["reward_overrides"] = reward_overrides
     try:
         config = cls.from_dict(fields)
         env_spec.check_config(config)
@@ -517,13 +520,15 @@ def build_parser(algo: str = "ppo") -> argparse.ArgumentParser:
                                     "experiments/*.json; options given here win")
     p.add_argument("--env-set", action="append", metavar="NAME=VALUE",
                    help="override an EnvConfig field, e.g. --env-set episode_length=100 (repeatable)")
+    p.add_argument("--reward-set", action="append", metavar="NAME=VALUE",
+                   help="override a reward weight (RewardScales), e.g. --reward-set action_rate=0.01 (repeatable)")
     p.add_argument("--devices", default="all",
                    help="devices to split the worlds over: 'all' (default) or the first N")
     p.add_argument("--distributed", action="store_true",
                    help="multi-host: call jax.distributed.initialize() first (see door_rl/parallel.py)")
     p.add_argument("--stop-after-chunks", type=_positive_int, default=None,
                    help="stop with a checkpoint after this many chunks (continue later with --resume)")
-    _add_dataclass_args(p, registry.config_class(algo), skip=("env_overrides",),
+    _add_dataclass_args(p, registry.config_class(algo), skip=("env_overrides", "reward_overrides"),
                         renames={"env_name": "env", "total_env_steps": "total_steps"})
     _add_dataclass_args(p, RunConfig)
     p.set_defaults(func=cmd_train)

@@ -1,9 +1,10 @@
 """DoorOpen's start-state curriculum (training starts along the scripted expert's plan) and its reward option.
 
 One DoorOpen env with the curriculum on (probability 1, episodes of one step, so every step
-restarts every world) and the auto-reset wrapper's jitted reset and step are shared by the
-module: the curriculum is edited in `state.info` between steps, as a schedule would, without
-recompiling.
+restarts every world) and the auto-reset wrapper's jitted reset, refresh and step are shared by
+the module: the curriculum is edited in `state.info` between steps, as a schedule would, without
+recompiling, and takes effect at the next refresh of the starts (`EnvConfig.reset_refresh` =
+"iteration", the default; a learner refreshes once per iteration).
 """
 
 import math
@@ -29,21 +30,25 @@ class Compiled:
     def __init__(self):
         self.env = envs.make("DoorOpen", impl="warp", max_worlds=NUM_WORLDS, episode_length=1,
                              expert_start_probability=1.0, stages_done_when_door_open=True)
-        reset, step, _ = make_batched(self.env, NUM_WORLDS)
-        self.wrapped_reset, self.wrapped_step = jax.jit(reset), jax.jit(step)
+        batched = make_batched(self.env, NUM_WORLDS)
+        assert batched.wrapper.reset_refresh == "iteration"
+        self.wrapped_reset, self.wrapped_step = jax.jit(batched.reset), jax.jit(batched.step)
+        self.wrapped_refresh = jax.jit(batched.refresh)
         self.normal_reset = jax.jit(jax.vmap(self.env.reset))  # what evaluation uses
         self.zeros = jnp.zeros((NUM_WORLDS, self.env.action_size))
 
     def restart(self, state, probability, times=None):
-        """One step (every episode ends) with the curriculum set to `probability` (and per-world `times`)."""
+        """One step (every episode ends) with the curriculum set to `probability` (and per-world
+        `times`), the starts refreshed after the edit (as the next training iteration would)."""
         c = state.info["start_curriculum"].replace(probability=jnp.full(NUM_WORLDS, probability, jnp.float32))
         if times is not None:
             c = c.replace(plan_time_s=jnp.stack([jnp.asarray(times)] * 2, axis=-1))
-        return self.wrapped_step(state.replace(info={**state.info, "start_curriculum": c}), self.zeros)
+        edited = self.wrapped_refresh(state.replace(info={**state.info, "start_curriculum": c}))
+        return self.wrapped_step(edited, self.zeros)
 
 
 def fresh_keys(state):
-    """The keys the wrapper's next restart gives `env.reset_with` (EpisodeAutoReset._fresh)."""
+    """The keys the wrapper's next refresh of the starts gives `env.reset_with` (EpisodeAutoReset._fresh)."""
     return jax.vmap(lambda r: jax.random.split(r)[1])(state.info["reset_rng"])
 
 
@@ -99,9 +104,9 @@ def test_probability_one_starts_on_the_expert_path(cur, placed):
 
 def test_probability_zero_is_the_normal_reset_exactly_and_needs_no_recompile(cur, placed, monkeypatch):
     env = cur.env
-    # The `placed` fixture ran the jitted step with probability 1; with 0 it must be that compiled
-    # program again. The wrapped step calls env.step and env.reset_with only while jax traces it (a
-    # Python side effect), and jax.monitoring reports every trace and backend compile.
+    # The `placed` fixture ran the jitted refresh and step with probability 1; with 0 they must be
+    # those compiled programs again. They call env.step and env.reset_with only while jax traces
+    # them (a Python side effect), and jax.monitoring reports every trace and backend compile.
     traced, events = [], []
 
     def counted(name, fn):

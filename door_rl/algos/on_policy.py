@@ -1,8 +1,8 @@
-"""What every on-policy learner here shares: the training state, one iteration (rollout,
-normalisation, GAE, the algorithm's update, the normaliser's update, metrics) and the
-deterministic policy. An algorithm (PPO, TRPO, improved PPO) supplies only an `Algorithm`:
-its optimiser state, its update of the parameters on a batch, and optionally a hook that
-extends the batch (the relabelled goals of improved PPO).
+"""What every on-policy learner here shares: the training state, one iteration (the env's
+refresh of its next starts, rollout, normalisation, GAE, the algorithm's update, the
+normaliser's update, metrics) and the deterministic policy. An algorithm (PPO, TRPO, improved
+PPO) supplies only an `Algorithm`: its optimiser state, its update of the parameters on a
+batch, and optionally a hook that extends the batch (the relabelled goals of improved PPO).
 
     learner = make_learner(config, vec_env, algorithm)
     ts = learner.init(key)                          # TrainState
@@ -171,7 +171,9 @@ def make_learner(config, vec_env: VecEnv, algorithm: Algorithm, axis_name: str |
             return networks.action_from_noise(mean, log_std, noise)
 
         goals = vec_env.goals if algorithm.extra_fields else None
-        env_state, tr = rollout.collect(vec_env.step, act, ts.env_state, k_roll, config.unroll_length, goals=goals)
+        # New starts for the worlds that finish during this rollout (once per iteration, not per step).
+        env_state = vec_env.refresh(ts.env_state)
+        env_state, tr = rollout.collect(vec_env.step, act, env_state, k_roll, config.unroll_length, goals=goals)
         batch = make_batch(ts.params, stats, tr)
         extra_metrics = {}
         if algorithm.extend_batch is not None:

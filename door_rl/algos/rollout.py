@@ -12,11 +12,18 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+def _no_refresh(state):
+    return state
+
+
 class VecEnv(NamedTuple):
     """What a learner needs of an environment: `num_envs` worlds with time limit and fresh auto-reset.
 
     reset: key -> State of the worlds; step: (State, actions [num_envs, action_size]) -> State,
     whose `info` carries "truncation" and "final_obs" and whose `metrics` the EPISODE_KEYS below.
+    refresh: State -> State, called once per training iteration before the rollout: it redraws
+    the starts that worlds finishing during the rollout continue from (the auto-reset's
+    `EnvConfig.reset_refresh` = "iteration"); the identity by default.
     """
 
     reset: Callable
@@ -26,6 +33,7 @@ class VecEnv(NamedTuple):
     action_size: int
     env: Any = None  # the single-world environment behind it (for tools; learners do not use it)
     goals: "GoalInterface | None" = None  # for learners that relabel goals
+    refresh: Callable = _no_refresh
 
 
 class GoalInterface(NamedTuple):

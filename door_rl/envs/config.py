@@ -25,10 +25,15 @@ from door_rl.validation import check_range
 
 IMPLS = ("jax", "warp")
 SUCCESS_RULES = ("strict", "door_angle")
+RESET_REFRESHES = ("iteration", "step")
 # EnvConfig fields added after runs were saved, per environment, with the value that gives a
 # saved run (whose config.json lacks the field) its old meaning: `training.loop.load_configs`
-# fills them in. (DoorReach ignores the success rule, so its runs need nothing.)
-ENV_FIELDS_ADDED_LATER = {"DoorOpen": {"success_rule": "door_angle"}}
+# fills them in. (DoorReach and PointReach ignore the success rule, so their runs need none.)
+ENV_FIELDS_ADDED_LATER = {
+    "DoorOpen": {"success_rule": "door_angle", "reset_refresh": "step"},
+    "DoorReach": {"reset_refresh": "step"},
+    "PointReach": {"reset_refresh": "step"},
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,6 +90,33 @@ class EnvConfig:
         (`door_rl.envs.symmetry`), so one behaviour serves both sides. Rewards, metrics and
         `info` stay in the world's own frame. False: the raw observation, with hinge_sign
         telling the sides apart.
+      reset_refresh: when the training auto-reset (`wrappers.EpisodeAutoReset`, every task)
+        computes the fresh randomized start a finished world continues from. "iteration" (the
+        default of new configs): each world keeps its next start precomputed in the state, and
+        the learner redraws it (a new door, a new key) once per training iteration, before the
+        rollout. "step": a fresh start is computed for every world at every step and selected
+        where a world finished (vmap computes both branches), the behaviour before this option;
+        a saved run whose config has no `reset_refresh` is loaded with it, so old runs resume
+        exactly. Why: the reset costs a door draw and an `mjx.forward`, and with
+        `expert_start_probability` > 0 an expert start placed by IK; per step it took a third
+        of DoorOpen's training throughput with the start curriculum. The consequence of
+        "iteration": a world that finishes twice within one unroll starts both episodes from
+        the same precomputed state (same door, same placement, same expert start), and edits
+        of the randomization or start curriculum in `state.info` reach the starts at the next
+        refresh. Evaluation (`env.reset`) is the same under both.
+      obs_latency_steps, obs_target_noise_std_m, obs_target_error_std_m,
+      obs_joint_pos_noise_std_rad, obs_joint_vel_noise_std_rad_s: domain randomisation of what
+        the robot reads, as the stand-in robot perturbs it (`door_rl.sim.standin.StandInConfig`,
+        same names and meanings): the policy sees the observation of `obs_latency_steps` control
+        steps ago (0-3; the episode's first reports repeat the start's); the target it is shown
+        is off by an error drawn once per episode (std per axis [0, 0.05] m) plus noise per
+        reading (std per axis [0, 0.05] m); joint angles and velocities carry noise per reading
+        (std [0, 0.1] rad, [0, 1] rad/s). Rewards, success and metrics use the true state. All 0
+        (the default) is the exact observation, computed as before. Goal relabelling needs them
+        at 0 (a relabelled observation is rebuilt from the true goal).
+      act_latency_steps: the servos act on the command sent this many control steps earlier
+        (0-3; until the first arrives they hold the start: joint targets kept, gripper as it
+        was). The action's reward terms are on what the policy sent.
     """
 
     impl: str = "warp"
@@ -106,6 +138,13 @@ class EnvConfig:
     expert_start_time_s: tuple[float, float] = (3.0, 7.6)
     stages_done_when_door_open: bool = False
     observe_as_right_hinged: bool = False
+    reset_refresh: str = "iteration"
+    obs_latency_steps: int = 0
+    act_latency_steps: int = 0
+    obs_target_noise_std_m: float = 0.0
+    obs_target_error_std_m: float = 0.0
+    obs_joint_pos_noise_std_rad: float = 0.0
+    obs_joint_vel_noise_std_rad_s: float = 0.0
 
     def __post_init__(self):
         if self.impl not in IMPLS:
@@ -121,6 +160,8 @@ class EnvConfig:
         check_range("EnvConfig.door_target_rad", self.door_target_rad, 0.05, math.radians(95.0))
         if self.success_rule not in SUCCESS_RULES:
             raise ValueError(f"EnvConfig.success_rule must be one of {SUCCESS_RULES}, got {self.success_rule!r}")
+        if self.reset_refresh not in RESET_REFRESHES:
+            raise ValueError(f"EnvConfig.reset_refresh must be one of {RESET_REFRESHES}, got {self.reset_refresh!r}")
         check_range("EnvConfig.success_max_door_vel_rad_s", self.success_max_door_vel_rad_s, 1e-3, 100.0)
         check_range("EnvConfig.success_max_grasp_speed_m_s", self.success_max_grasp_speed_m_s, 1e-3, 100.0)
         if len(self.joint_step_rad) != 6:
@@ -136,6 +177,14 @@ class EnvConfig:
         for i, v in enumerate(self.base_speed):
             check_range(f"EnvConfig.base_speed[{i}]", v, 0.0, 2.0)
         check_range("EnvConfig.expert_start_probability", self.expert_start_probability, 0.0, 1.0)
+        for field in ("obs_latency_steps", "act_latency_steps"):
+            value = getattr(self, field)
+            if not (isinstance(value, int) and 0 <= value <= 3):
+                raise ValueError(f"EnvConfig.{field} must be an integer in [0, 3], got {value!r}")
+        check_range("EnvConfig.obs_target_noise_std_m", self.obs_target_noise_std_m, 0.0, 0.05)
+        check_range("EnvConfig.obs_target_error_std_m", self.obs_target_error_std_m, 0.0, 0.05)
+        check_range("EnvConfig.obs_joint_pos_noise_std_rad", self.obs_joint_pos_noise_std_rad, 0.0, 0.1)
+        check_range("EnvConfig.obs_joint_vel_noise_std_rad_s", self.obs_joint_vel_noise_std_rad_s, 0.0, 1.0)
         check_start_times("EnvConfig.expert_start_time_s", self.expert_start_time_s)
         for name in ("stages_done_when_door_open", "observe_as_right_hinged"):
             if not isinstance(getattr(self, name), bool):

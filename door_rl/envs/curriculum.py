@@ -13,10 +13,11 @@ Such a state is *placed*, not simulated: the expert's plan gives, for a time t, 
 pose, the handle and door angles and the base pose (which follows the panel rigidly while the
 door swings); the arm's joints come from damped-least-squares IK of that pose from the arm's
 frame 0 at the moved base. Rolling the expert inside `reset` would be too dear: the auto-reset
-wrapper computes a fresh reset for every world at every step (selected with `where`), so a
-k-step expert rollout there would cost k physics steps per environment step. Placing costs one
-more `mjx.forward` and 24 small IK iterations (6 joints) per world and step. The placed state has
-zero velocities; the fingers touch the lever where the expert has closed them.
+wrapper computes a fresh reset for every world (selected with `where`), once per training
+iteration (`EnvConfig.reset_refresh` = "iteration") or at every step ("step", the older runs),
+so a k-step expert rollout there would cost k physics steps per world and reset. Placing costs
+one more `mjx.forward` and 24 small IK iterations (6 joints) per world and reset. The placed
+state has zero velocities; the fingers touch the lever where the expert has closed them.
 
 Everything here is a pure function of one world (vmap it); the reset in `door_env.DoorEnv`
 calls `expert_start` and keeps the normal state wherever the coin says no or the IK fails.

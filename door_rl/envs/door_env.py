@@ -194,8 +194,17 @@ class DoorEnv(Env):
         }
         if curriculum is not None:
             info["expert_start"] = from_expert
+        if self.observation_perturbed:
+            k_err, k_obs = jax.random.split(jax.random.fold_in(key_in, 2))
+            info["obs_rng"] = k_obs
+            info["target_offset"] = self.config.obs_target_error_std_m * jax.random.normal(k_err, (3,))
         info.update(self._goal_info(data, info))
         obs = self._observe_for_policy(data, info)
+        if self.config.obs_latency_steps > 0:  # until the first reports arrive, the policy sees the start
+            info["obs_history"] = jnp.tile(obs[None], (self.config.obs_latency_steps, 1))
+        if self.config.act_latency_steps > 0:  # until the first command arrives, the servos hold the start
+            hold = jnp.zeros(self.action_size).at[6].set(2.0 * data.ctrl[self.gripper_act] / self.finger_travel_m - 1.0)
+            info["action_history"] = jnp.tile(hold[None], (self.config.act_latency_steps, 1))
         terms = self._reward_terms(data, info, jnp.zeros(self.action_size), q_target)
         info["progress"] = terms.get("progress", info["progress"])  # staged tasks' potential
         metrics = self._metrics(terms, jnp.zeros(()), jnp.zeros(()))
@@ -228,12 +237,16 @@ class DoorEnv(Env):
         info = dict(state.info)
         model = self._world_model(info["door"])
         data = state.pipeline_state
-        q_target = jnp.clip(info["q_target"] + action[:6] * jnp.asarray(self.config.joint_step_rad), self.q_lo, self.q_hi)
+        applied = action
+        if self.config.act_latency_steps > 0:  # the servos act on the command of `act_latency_steps` steps ago
+            applied = info["action_history"][0]
+            info["action_history"] = jnp.concatenate([info["action_history"][1:], action[None]])
+        q_target = jnp.clip(info["q_target"] + applied[:6] * jnp.asarray(self.config.joint_step_rad), self.q_lo, self.q_hi)
         ctrl = data.ctrl.at[self.arm_act].set(q_target)
-        ctrl = ctrl.at[self.gripper_act].set(0.5 * (action[6] + 1.0) * self.finger_travel_m)
+        ctrl = ctrl.at[self.gripper_act].set(0.5 * (applied[6] + 1.0) * self.finger_travel_m)
         if self.mobile_base:  # the action's base velocity is in the base's frame, the servos' in the world's
             yaw = data.qpos[self.base_qpos[2]]
-            v = action[7:10] * jnp.asarray(self.config.base_speed)
+            v = applied[7:10] * jnp.asarray(self.config.base_speed)
             ctrl = ctrl.at[self.base_act].set(planar_to_world(v, yaw, xp=jnp))
         data = data.replace(ctrl=ctrl)
 
@@ -252,8 +265,14 @@ class DoorEnv(Env):
         info["prev_action"] = action
         info["progress"] = terms.get("progress", info["progress"])
         reward, success = self._reward(terms, info)
+        if self.observation_perturbed:
+            info["obs_rng"] = jax.random.split(info["obs_rng"])[0]
         obs = self._observe_for_policy(data, info)
         obs = jnp.where(finite, jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0), jnp.zeros_like(obs))
+        if self.config.obs_latency_steps > 0:  # the policy acts on the report of `obs_latency_steps` steps ago
+            history = info["obs_history"]
+            info["obs_history"] = jnp.concatenate([history[1:], obs[None]])
+            obs = history[0]
         reward = jnp.where(finite, reward, 0.0)
         done = jnp.where(finite, success * self.config.terminate_on_success, 1.0).astype(jnp.float32)
         # Keys that wrappers added to the metrics (Brax's EvalWrapper does) are carried through.
@@ -377,6 +396,24 @@ class DoorEnv(Env):
     def _observe(self, data, info):
         raise NotImplementedError
 
+    @property
+    def observation_perturbed(self) -> bool:
+        """Whether the observation carries sensor noise or a target error (EnvConfig.obs_*);
+        when not, none of it is traced and the observation is the exact one."""
+        c = self.config
+        return (c.obs_target_noise_std_m > 0 or c.obs_target_error_std_m > 0 or c.obs_joint_pos_noise_std_rad > 0
+                or c.obs_joint_vel_noise_std_rad_s > 0)
+
+    def _sensor_noise(self, info) -> dict:
+        """This step's reading errors, drawn from `info["obs_rng"]`: the target's (world frame,
+        the episode's offset plus per-reading noise) [m], the joint angles' [rad] and velocities'
+        [rad/s]; zeros where EnvConfig.obs_* is 0."""
+        c = self.config
+        k_t, k_q, k_v = jax.random.split(info["obs_rng"], 3)
+        return {"target": info["target_offset"] + c.obs_target_noise_std_m * jax.random.normal(k_t, (3,)),
+                "q": c.obs_joint_pos_noise_std_rad * jax.random.normal(k_q, (6,)),
+                "qvel": c.obs_joint_vel_noise_std_rad_s * jax.random.normal(k_v, (6,))}
+
     def _observe_for_policy(self, data, info):
         """The observation in the world's frame, or as the right-hinged twin's (EnvConfig.observe_as_right_hinged)."""
         obs = self._observe(data, info)
@@ -411,12 +448,18 @@ class DoorEnv(Env):
 
     # shared observation parts
     def _common_obs(self, data, info) -> dict:
-        q_norm = normalize_joint_angles(data.qpos[self.arm_qpos], self.q_lo, self.q_hi)
+        # Sensor noise and the target's error (EnvConfig.obs_*, domain randomisation for the
+        # robot): on what the robot reads (joint encoders, the perceived target), not on the
+        # state the reward sees. The gripper's pose is the exact one.
+        noise = self._sensor_noise(info) if self.observation_perturbed else None
+        q_read = data.qpos[self.arm_qpos] + (noise["q"] if noise is not None else 0.0)
+        q_norm = normalize_joint_angles(q_read, self.q_lo, self.q_hi)
         frame0_pos = data.site_xpos[self.frame0_site]
         frame0_rot = data.site_xmat[self.frame0_site].reshape(3, 3)
         ee_pos = frame0_rot.T @ (info["achieved_goal"] - frame0_pos)
         ee_rot = frame0_rot.T @ data.site_xmat[self.grasp_site].reshape(3, 3)
-        to_target = frame0_rot.T @ (info["desired_goal"] - info["achieved_goal"])
+        target_read = info["desired_goal"] + (noise["target"] if noise is not None else 0.0)
+        to_target = frame0_rot.T @ (target_read - info["achieved_goal"])
         # Base pose in the door frame (x, y of the waist, heading relative to the door's normal).
         root_pos = data.mocap_pos[self.door_mocap]
         root_yaw = 2.0 * jnp.arctan2(data.mocap_quat[self.door_mocap, 3], data.mocap_quat[self.door_mocap, 0])
@@ -429,7 +472,7 @@ class DoorEnv(Env):
             "hinge_sign": jnp.where(self._right_hinged(info), -1.0, 1.0)[None],
             "gripper_to_target": to_target,
             "joint_pos_normalized": q_norm,
-            "joint_vel": data.qvel[self.arm_dof],
+            "joint_vel": data.qvel[self.arm_dof] + (noise["qvel"] if noise is not None else 0.0),
             "gripper_opening": (data.qpos[self.finger_qpos[0]] / self.finger_travel_m)[None],
             "ee_pos": ee_pos,
             "ee_rot6": ee_rot[:, :2].T.reshape(-1),

@@ -29,13 +29,18 @@ class DoorReach(DoorEnv):
     def _observe(self, data, info):
         return self.obs_layout.flatten(self._common_obs(data, info))
 
+    @property
+    def _penalizes_action_rate(self) -> bool:
+        # Only with a weight: a run without one keeps the terms (and metrics) it always had.
+        return float(self.reward_scales.action_rate) != 0.0
+
     def _reward_terms(self, data, info, action, prev_q_target) -> dict:
         q_norm = normalize_joint_angles(data.qpos[self.arm_qpos], self.q_lo, self.q_hi)
-        return self.goal_reward_terms(
-            info["achieved_goal"], info["desired_goal"],
-            {"fingers_closed": info["fingers_closed"], "collision": info["collision"],
-             "q_normalized": q_norm, "q_target": info["q_target"], "prev_q_target": prev_q_target},
-        )
+        goal_info = {"fingers_closed": info["fingers_closed"], "collision": info["collision"],
+                     "q_normalized": q_norm, "q_target": info["q_target"], "prev_q_target": prev_q_target}
+        if self._penalizes_action_rate:
+            goal_info["action_rate"] = rewards.action_rate_term(action, info["prev_action"])
+        return self.goal_reward_terms(info["achieved_goal"], info["desired_goal"], goal_info)
 
     def goal_reward_terms(self, achieved_goal, desired_goal, info) -> dict:
         """The raw terms for any goal: pure, no simulator (the relabeller's entry point)."""
@@ -47,6 +52,8 @@ class DoorReach(DoorEnv):
             "motion": rewards.motion_term(info["q_target"], info["prev_q_target"]),
             "task": success.astype(jnp.float32),
             "collision": jnp.asarray(info["collision"], jnp.float32),
+            # ||a_t - a_{t-1}||² (RewardScales.action_rate; goal-free: the relabeller reuses the step's)
+            **({"action_rate": info["action_rate"]} if "action_rate" in info else {}),
         }
 
     def compute_reward(self, achieved_goal, desired_goal, info):
@@ -83,7 +90,8 @@ class DoorReach(DoorEnv):
                 "fingers_closed": info["fingers_closed"], "collision": info["collision"],
                 "q_normalized": normalize_joint_angles(next_state.pipeline_state.qpos[self.arm_qpos], self.q_lo,
                                                        self.q_hi),
-                "q_target": info["q_target"], "prev_q_target": state.info["q_target"]}
+                "q_target": info["q_target"], "prev_q_target": state.info["q_target"],
+                **({"action_rate": next_state.metrics["reward/action_rate"]} if self._penalizes_action_rate else {})}
 
 
 class DoorOpen(DoorEnv):

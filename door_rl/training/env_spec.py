@@ -23,9 +23,31 @@ def check_env_fields(env_name: str, overrides) -> None:
     envs.default_config(env_name, **dict(overrides))
 
 
+def reward_scales(env_name: str, overrides):
+    """The env's `RewardScales` with `overrides` ({field: weight}) applied, or None for none;
+    a ValueError names an unknown field or a weight that is not a finite number in [-1e4, 1e4]."""
+    import math
+
+    import jax.numpy as jnp
+
+    from door_rl.envs.config import RewardScales
+
+    overrides = dict(overrides)
+    if not overrides:
+        return None
+    known = [f for f in RewardScales.__dataclass_fields__]
+    for name, value in overrides.items():
+        if name not in known:
+            raise ValueError(f"reward_overrides: {name!r} is not a RewardScales field (known: {', '.join(known)})")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or abs(value) > 1e4:
+            raise ValueError(f"reward_overrides.{name} must be a finite number in [-1e4, 1e4], got {value!r}")
+    return RewardScales(**{k: jnp.asarray(float(v)) for k, v in overrides.items()})
+
+
 def check_config(config) -> None:
-    """A learner config's env fields, checked (see `check_env_fields`)."""
+    """A learner config's env fields and reward weights, checked (see `check_env_fields`)."""
     check_env_fields(config.env_name, config.env_overrides)
+    reward_scales(config.env_name, getattr(config, "reward_overrides", ()))
 
 
 def make_env(config, num_seeds: int = 1, extra_worlds: int = 0):
@@ -33,7 +55,8 @@ def make_env(config, num_seeds: int = 1, extra_worlds: int = 0):
     check_config(config)
     overrides = dict(config.env_overrides)
     overrides.setdefault("max_worlds", max(config.num_envs * num_seeds, extra_worlds))
-    return envs.make(config.env_name, **overrides)
+    scales = reward_scales(config.env_name, getattr(config, "reward_overrides", ()))
+    return envs.make(config.env_name, config=envs.default_config(config.env_name, **overrides), reward_scales=scales)
 
 
 def goal_interface(env) -> GoalInterface | None:
@@ -46,20 +69,25 @@ def goal_interface(env) -> GoalInterface | None:
 
 
 def vec_env(env, num_envs: int, episode_length: int | None = None, goals: bool = False) -> VecEnv:
-    """`num_envs` worlds of `env` with its time limit and fresh randomized auto-reset; with
-    `goals`, each step also keeps the env's goal record (what relabelling needs)."""
+    """`num_envs` worlds of `env` with its time limit and fresh randomized auto-reset (its
+    `refresh` redraws the next starts, per `env.config.reset_refresh`); with `goals`, each step
+    also keeps the env's goal record (what relabelling needs)."""
     from door_rl.envs.wrappers import make_batched
 
     interface = goal_interface(env) if goals else None
     if goals and interface is None:
         raise ValueError(f"{type(env).__name__} has no goal interface (goal_record, compute_reward, goal_success, "
                          "goal_observation): goal relabelling needs one (DoorReach and PointReach have it)")
+    if goals and (getattr(env, "observation_perturbed", False) or getattr(env.config, "obs_latency_steps", 0)
+                  or getattr(env.config, "act_latency_steps", 0)):
+        raise ValueError("goal relabelling rebuilds a step's observation from the true goal and state: "
+                         "EnvConfig.obs_* and act_latency_steps must be 0 (no observation perturbation) for it")
     if goals and getattr(env.config, "observe_as_right_hinged", False):
         raise ValueError("goal relabelling needs the world-frame observation: EnvConfig.observe_as_right_hinged must "
                          "be false")
-    reset, step, _ = make_batched(env, num_envs, episode_length, goal_record=env.goal_record if goals else None)
-    return VecEnv(reset=reset, step=step, num_envs=num_envs, observation_size=env.observation_size,
-                  action_size=env.action_size, env=env, goals=interface)
+    batched = make_batched(env, num_envs, episode_length, goal_record=env.goal_record if goals else None)
+    return VecEnv(reset=batched.reset, step=batched.step, num_envs=num_envs, observation_size=env.observation_size,
+                  action_size=env.action_size, env=env, goals=interface, refresh=batched.refresh)
 
 
 def make_learner(config, env=None, **kwargs) -> on_policy.Learner:

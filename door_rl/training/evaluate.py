@@ -169,10 +169,12 @@ def _added_summaries(e: dict) -> dict:
 
 def random_policy_success_rate(env, num_worlds: int, num_steps: int, key) -> float:
     """Share of the episodes finished in `num_steps` steps of `num_worlds` auto-resetting worlds
-    that succeed under uniform random actions in [-1, 1]: the baseline a learned policy beats."""
+    that succeed under uniform random actions in [-1, 1]: the baseline a learned policy beats.
+    Every episode starts from its own fresh reset (the auto-reset's "step" refresh, whatever the
+    env config says: this loop has no training iterations to refresh in)."""
     from door_rl.envs.wrappers import make_batched
 
-    reset, step, _ = make_batched(env, num_worlds)
+    reset, step, _ = make_batched(env, num_worlds, reset_refresh="step")
 
     def rollout(key):
         def body(s, k):

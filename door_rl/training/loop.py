@@ -45,7 +45,7 @@ from door_rl.validation import read_json
 FORMAT_VERSION = 2
 # Fields added to a learner's config after runs were saved with it: left out of the config hash
 # while at their defaults, so those runs still resume (their checkpoints carry the old hash).
-_FIELDS_ADDED_LATER = {"value_clip": 0.0, "target_kl": 0.0, "dual_clip": 0.0}
+_FIELDS_ADDED_LATER = {"value_clip": 0.0, "target_kl": 0.0, "dual_clip": 0.0, "reward_overrides": {}}
 
 
 # ----------------------------------------------------------------------------- run files
@@ -145,7 +145,8 @@ def load_configs(out_dir) -> tuple:
     """(learner config, run config) saved in a run directory (config.json version 1 or 2).
 
     EnvConfig fields added since the run was saved get the value of their old meaning
-    (`_old_env_fields`: a DoorOpen run without `success_rule` is "door_angle")."""
+    (`_old_env_fields`: a DoorOpen run without `success_rule` is "door_angle", a run without
+    `reset_refresh` is "step")."""
     record, path = _read_record(out_dir)
     try:
         cls = registry.config_class(record["algo"])
