@@ -21,9 +21,14 @@ from door_rl import envs
 from door_rl.envs.wrappers import make_batched
 
 
+UNROLL = 32  # steps between two refreshes of the auto-reset's next starts (a training unroll)
+
+
 def measure(task: str, impl: str, num_envs: int, steps: int, repeats: int) -> dict:
     env = envs.make(task, impl=impl, max_worlds=num_envs)
-    reset, step, _ = make_batched(env, num_envs)
+    batched = make_batched(env, num_envs)
+    reset, step, refresh = batched.reset, batched.step, batched.refresh
+    unroll = UNROLL if steps % UNROLL == 0 else steps
 
     def rollout(state, key):
         def body(carry, k):
@@ -32,7 +37,11 @@ def measure(task: str, impl: str, num_envs: int, steps: int, repeats: int) -> di
             s = step(s, a)
             return s, s.reward.mean()
 
-        s, r = jax.lax.scan(body, state, jax.random.split(key, steps))
+        def chunk(s, k):  # as in training: the next starts redrawn once per unroll (EnvConfig.reset_refresh)
+            s, r = jax.lax.scan(body, refresh(s), jax.random.split(k, unroll))
+            return s, r.mean()
+
+        s, r = jax.lax.scan(chunk, state, jax.random.split(key, steps // unroll))
         return s, r.mean()
 
     reset = jax.jit(reset)

@@ -76,14 +76,15 @@ def measure_rollout_only(config: PPOConfig, learner, ts, iterations: int) -> dic
     from door_rl.envs.wrappers import make_batched
     from door_rl.training import kept
 
-    _, step, _ = make_batched(learner.vec_env.env, config.num_envs)
+    batched = make_batched(learner.vec_env.env, config.num_envs)
+    step, refresh = batched.step, batched.refresh
 
     def collect_many(params, stats, env_state, key):
         vec = learner.vec_env
         _, act = kept.policy_actions(config, params, stats, vec.observation_size, vec.action_size, log_prob=True)
 
         def one(carry, k):
-            s, tr = rollout.collect(step, act, carry, k, config.unroll_length)
+            s, tr = rollout.collect(step, act, refresh(carry), k, config.unroll_length)  # refreshed as in training
             return s, jnp.mean(tr.reward)
 
         return jax.lax.scan(one, env_state, jax.random.split(key, iterations))
