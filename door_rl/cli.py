@@ -283,9 +283,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from door_rl.validation import parse_assignments
 
     overrides = parse_assignments(args.env_set, "--env-set")
+    ranges = parse_assignments(args.randomization_set, "--randomization-set")
     train.load_configs(args.run)  # a missing or damaged config.json is named before anything runs
-    record = train.evaluate_run(args.run, episodes=args.episodes, seed=args.seed, env_overrides=overrides)
-    tag = "".join(f"_{k}={json.dumps(v)}" for k, v in sorted(overrides.items()))
+    from door_rl.training import env_spec
+
+    env_spec.randomization(ranges)  # a bad range is named before anything is built
+    record = train.evaluate_run(args.run, episodes=args.episodes, seed=args.seed, env_overrides=overrides,
+                                randomization_overrides=ranges)
+    tag = "".join(f"_{k}={json.dumps(v, separators=(',', ':'))}" for k, v in sorted({**overrides, **ranges}.items()))
     out = _write_result(args.run, args.out, f"{args.episodes}x_seed{args.seed}{tag}", record)
     m = record["mean_over_seeds"]
     if args.video:
@@ -540,6 +545,9 @@ def build_parser(algo: str = "ppo") -> argparse.ArgumentParser:
     p.add_argument("--env-set", action="append", metavar="NAME=VALUE",
                    help="change an EnvConfig field for this evaluation only, e.g. --env-set "
                         "observe_as_right_hinged=true (repeatable; recorded in the result)")
+    p.add_argument("--randomization-set", action="append", metavar="NAME=[LO,HI]",
+                   help="change a range of the episode draws for this evaluation only, e.g. --randomization-set "
+                        "door_damping=[1,20] (repeatable; Randomization's fields; recorded in the result)")
     p.add_argument("--out", metavar="DIR", help="folder for the result JSON (default: the run directory; "
                                                 "runs/eval/NAME for a kept policy, whose folder is left as it is)")
     p.add_argument("--video", metavar="DIR", help="also write the first evaluation episodes as videos into DIR "

@@ -101,6 +101,10 @@ CASES = [
     (["eval", "{empty_dir}"], "not a run directory"),
     (["eval", "{truncated_checkpoint}", "--episodes", "2", "--out", "{new}"], "no usable checkpoint"),
     (["eval", str(KEPT_REACH), "--env-set", "no_such_field=1", "--out", "{new}"], "no_such_field"),
+    (["eval", str(KEPT_REACH), "--randomization-set", "door_damping=[6,80]", "--out", "{new}"],
+     r"Randomization.door_damping must lie within [0, 50], got [6, 80]"),
+    (["eval", str(KEPT_REACH), "--randomization-set", "no_such_range=[1,2]", "--out", "{new}"],
+     "'no_such_range' is not a Randomization field"),
     (["eval", str(KEPT_REACH), "--env-set", "episode_length:5", "--out", "{new}"],
      "--env-set expects name=value, got 'episode_length:5'"),
     # detect

@@ -50,13 +50,43 @@ def check_config(config) -> None:
     reward_scales(config.env_name, getattr(config, "reward_overrides", ()))
 
 
-def make_env(config, num_seeds: int = 1, extra_worlds: int = 0):
-    """The single-world environment of a run, with MuJoCo Warp's shared buffers sized for all its worlds."""
+def randomization(overrides) -> "envs.Randomization | None":
+    """The default `Randomization` (the episode draws' ranges) with `overrides` ({field: [lo, hi]},
+    or a number for `right_hinge_probability` and `arm_start_noise_rad`) applied, or None for
+    none; a ValueError names an unknown field or a range outside what the models support
+    (`config.RANDOMIZATION_LIMITS`). For evaluating a policy on doors it was not trained on."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from door_rl.envs.config import Randomization, check_randomization
+
+    overrides = dict(overrides or {})
+    if not overrides:
+        return None
+    known = [f.name for f in dataclasses.fields(Randomization)]
+    values = {}
+    for name, value in overrides.items():
+        if name not in known:
+            raise ValueError(f"randomization: {name!r} is not a Randomization field (known: {', '.join(known)})")
+        try:
+            values[name] = jnp.asarray(value, dtype=jnp.float32)
+        except (TypeError, ValueError):
+            raise ValueError(f"randomization.{name} must be a number or [lo, hi], got {value!r}") from None
+    r = Randomization(**values)
+    check_randomization(r)
+    return r
+
+
+def make_env(config, num_seeds: int = 1, extra_worlds: int = 0, randomization_overrides=None):
+    """The single-world environment of a run, with MuJoCo Warp's shared buffers sized for all its
+    worlds (and the episode draws' ranges changed by `randomization_overrides`, see `randomization`)."""
     check_config(config)
     overrides = dict(config.env_overrides)
     overrides.setdefault("max_worlds", max(config.num_envs * num_seeds, extra_worlds))
     scales = reward_scales(config.env_name, getattr(config, "reward_overrides", ()))
-    return envs.make(config.env_name, config=envs.default_config(config.env_name, **overrides), reward_scales=scales)
+    return envs.make(config.env_name, config=envs.default_config(config.env_name, **overrides),
+                     randomization=randomization(randomization_overrides), reward_scales=scales)
 
 
 def goal_interface(env) -> GoalInterface | None:

@@ -438,24 +438,28 @@ def resume(out_dir, log: Callable[[str], None] = print, stop_after_chunks: int |
 
 
 def evaluate_run(out_dir, episodes: int = 1000, seed: int = 0, log: Callable[[str], None] = print,
-                 env_overrides: dict | None = None) -> dict:
+                 env_overrides: dict | None = None, randomization_overrides: dict | None = None) -> dict:
     """Deterministic-policy evaluation of a run's newest checkpoint on `episodes` fresh episodes per seed.
 
     `env_overrides`: EnvConfig fields to change from the run's for this evaluation only (say,
-    `observe_as_right_hinged`); they are recorded with the result.
+    `observe_as_right_hinged`, or the observation perturbations `obs_*`);
+    `randomization_overrides`: ranges of the episode draws to change ({"door_damping": [1, 20]},
+    `env_spec.randomization`: doors and placements the policy was not trained on). Both are
+    recorded with the result.
     """
     from door_rl.training.kept import load_policy
 
     config, run_config, params_all, stats_all, meta, path = load_policy(out_dir)
     if env_overrides:
         config = config.replace(env_overrides=run_env_fields(out_dir, env_overrides)[1])
-    env = env_spec.make_env(config, num_seeds=0, extra_worlds=episodes)
+    env = env_spec.make_env(config, num_seeds=0, extra_worlds=episodes, randomization_overrides=randomization_overrides)
     evaluator = make_evaluator(env, env_spec.make_learner(config, env).policy, episodes)
     keys = [jax.random.fold_in(jax.random.PRNGKey(10_000 + seed), s) for s in range(run_config.seeds)]
     results = _evaluate_seeds(evaluator, params_all, stats_all, keys)
     mean = _mean_over_seeds(results)
     record = {"checkpoint": str(path), "iteration": meta["iteration"], "episodes_per_seed": episodes, "seed": seed,
               "device": jax.devices()[0].device_kind, "env_overrides_at_eval": dict(env_overrides or {}),
+              "randomization_at_eval": dict(randomization_overrides or {}),
               "mean_over_seeds": mean, "per_seed": results}
     log(f"{config.env_name}: {episodes} episodes x {run_config.seeds} seed(s) from {path.name}")
     for s, r in enumerate(results):
