@@ -57,6 +57,8 @@ def point_row(run_dir: Path, sweep_name: str, point_name: str) -> dict:
         "sweep": sweep_name, "point": point_name, "algo": summary["algo"], "seeds": run_config.seeds,
         "num_envs": config.num_envs, "env_steps_per_seed": summary["env_steps_per_seed"],
         "wall_s": summary["wall_s_total"], "compile_s": summary["compile_s"], "device": summary.get("device"),
+        "to_first_chunk_s": summary.get("to_first_chunk_s"), "first_chunk_s": summary.get("first_chunk_s"),
+        "later_chunk_median_s": summary.get("later_chunk_median_s"),
         "sps_after_first_chunk": float(np.median(later)) if later else math.nan,
         "env_steps_to_95": steps95, "wall_s_to_95": wall95,
         "eval_success_mean": float(np.mean([e["eval/success_rate"] for e in evals])),
@@ -67,19 +69,27 @@ def point_row(run_dir: Path, sweep_name: str, point_name: str) -> dict:
     }
 
 
+def first_chunk(r: dict) -> str:
+    if r.get("to_first_chunk_s") is None:
+        return "—"
+    later = f"{r['later_chunk_median_s']:.1f}" if r.get("later_chunk_median_s") is not None else "—"
+    return f"{r['to_first_chunk_s']:.0f} ({r['first_chunk_s']:.1f} / {later})"
+
+
 def write_table(out: Path, device: str, rows: list[dict], command: str) -> None:
     (out / "learners.json").write_text(json.dumps({"device": device, "date": time.strftime("%Y-%m-%d"),
                                                    "command": command, "rows": rows}, indent=2))
     lines = [f"{device}, {time.strftime('%Y-%m-%d')}: `{command}`", "",
              "| sweep | point | seeds × worlds | env steps / seed | eval success | final dist. [cm] | "
-             "steps to 95 % | wall s to 95 % (compile incl.) | env steps/s | compile s | wall s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "steps to 95 % | wall s to 95 % (compile incl.) | env steps/s | compile s | s to first chunk "
+             "(first / later chunks) | wall s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         s95 = f"{r['env_steps_to_95']:,}" if r["env_steps_to_95"] else "not reached"
         w95 = f"{r['wall_s_to_95']:.0f}" if r["wall_s_to_95"] else "—"
         lines.append(f"| {r['sweep']} | {r['point']} | {r['seeds']} × {r['num_envs']} | {r['env_steps_per_seed']:,} | "
                      f"{r['eval_success_mean']:.3f} | {r['eval_final_distance_cm']:.2f} | {s95} | {w95} | "
-                     f"{r['sps_after_first_chunk']:,.0f} | {r['compile_s']:.0f} | {r['wall_s']:.0f} |")
+                     f"{r['sps_after_first_chunk']:,.0f} | {r['compile_s']:.0f} | {first_chunk(r)} | {r['wall_s']:.0f} |")
     (out / "learners.md").write_text("\n".join(lines) + "\n")
 
 

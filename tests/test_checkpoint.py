@@ -157,6 +157,9 @@ def test_train_writes_config_logs_tensorboard_checkpoints(uninterrupted):
     assert checkpoint.list_steps(out / "checkpoints")[-1] == 8
     summary = json.loads((out / "summary.json").read_text())
     assert summary["finished"] and summary["env_steps_per_seed"] == 2048
+    # The time to the first chunk (compile included) and that chunk against the later ones.
+    assert summary["compile_s"] < summary["to_first_chunk_s"] <= summary["wall_s_total"]
+    assert summary["first_chunk_s"] > 0 and summary["later_chunk_median_s"] > 0
 
 
 def test_resume_in_a_new_process_equals_the_uninterrupted_run(uninterrupted, tmp_path):

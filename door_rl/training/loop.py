@@ -360,6 +360,8 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
         f"{run_config.seeds} seed(s) x {config.num_envs} worlds, {total} iterations of "
         f"{config.batch_size:,} steps ({on_policy.env_steps(config, total):,} env steps per seed), chunks of {trainer.chunk}")
     wall_train = 0.0
+    chunk_times: list[float] = []  # this session's chunks [s]: the first pays MuJoCo Warp's kernel builds on a new machine
+    to_first_chunk_s = None
     eval_rows = []
     pending: list[dict] = []  # rows of chunks not yet covered by a committed checkpoint
     chunks_this_call = 0
@@ -380,6 +382,9 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
             m = jax.device_get(m)
             dt = time.perf_counter() - t0
             wall_train += dt
+            chunk_times.append(dt)
+            if to_first_chunk_s is None:
+                to_first_chunk_s = time.perf_counter() - t_start
             iteration += n
             chunk_index += 1
             chunks_this_call += 1
@@ -419,6 +424,11 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
         "finished": True, "env": config.env_name, "algo": registry.name_of(config), "seeds": run_config.seeds, "iterations": iteration,
         "env_steps_per_seed": on_policy.env_steps(config, iteration),
         "wall_s_total": time.perf_counter() - t_start, "compile_s": trainer.compile_s, "train_s_this_session": wall_train,
+        # Time to the first chunk's end (compile included), and that chunk's own time against the
+        # median of the later ones: the difference is what running it the first time cost (on a
+        # GPU machine MuJoCo Warp builds or loads its kernels there; its cache keeps them).
+        "to_first_chunk_s": to_first_chunk_s, "first_chunk_s": chunk_times[0] if chunk_times else None,
+        "later_chunk_median_s": float(np.median(chunk_times[1:])) if len(chunk_times) > 1 else None,
         "device": jax.devices()[0].device_kind,
         "eval": _mean_over_seeds(evals),
         "eval_per_seed": evals,
