@@ -276,12 +276,18 @@ def test_config_round_trips_through_a_dict():
 
 
 def test_experiment_configs_are_valid():
-    import json
+    """Every experiments/**/*.json loads as `door-rl train --config` reads it (either layout),
+    with its env fields and reward weights checked."""
     from pathlib import Path
 
-    files = sorted((Path(__file__).resolve().parent.parent / "experiments").glob("*.json"))
-    assert files
+    from door_rl.algos import registry
+    from door_rl.cli import _config_file
+    from door_rl.training import env_spec
+
+    files = sorted((Path(__file__).resolve().parent.parent / "experiments").rglob("*.json"))
+    assert len(files) >= 10
     for f in files:
-        record = json.loads(f.read_text())
-        PPOConfig.from_dict(record["ppo"])
-        RunConfig(**record.get("run", {}))
+        algo, fields, run = _config_file(f)
+        config = registry.config_class(algo or "ppo").from_dict(fields)
+        env_spec.check_config(config)
+        RunConfig(**run)
