@@ -21,21 +21,13 @@ import argparse
 import json
 import math
 import sys
-import tarfile
 import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from learners_door_reach import device_name, rows_by_chunk, time_to  # noqa: E402
-
-
-def pack(archive: Path, folder: Path, skip: str | None = "checkpoints") -> None:
-    tmp = archive.with_suffix(".tmp")
-    with tarfile.open(tmp, "w:gz") as tar:
-        tar.add(folder, arcname=folder.name, filter=lambda m: None if skip and f"/{skip}" in m.name else m)
-    tmp.replace(archive)
+from learners_door_reach import device_name, pack, rows_by_chunk, time_to  # noqa: E402
 
 
 def point_row(run_dir: Path, sweep_name: str, point_name: str) -> dict:
@@ -124,8 +116,7 @@ def run_concurrent(s, sdir: Path, a, t0: float, stopped_for_time: list) -> None:
         while todo and len(running) < a.concurrent and left > a.first_point_s:
             pt = todo.pop(0)
             log = open(sdir / f"{pt.name}.log", "a")
-            cmd = [sys.executable, __file__, "--one-point", str(s.path), pt.name, "--state", str(sdir),
-                   "--out", str(sdir), "--deadline-s", "0", "x"]
+            cmd = [sys.executable, __file__, "--one-point", str(s.path), pt.name, str(sdir)]
             running[pt.name] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env), log)
             print(f"started {s.name}:{pt.name} ({len(running)} running)", flush=True)
         if todo and len(running) < a.concurrent:
@@ -158,6 +149,9 @@ def one_point(sweep_file: str, name: str, sdir: str) -> int:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--one-point"]:  # a child of run_concurrent: SWEEP_FILE POINT SWEEP_DIR
+        return one_point(*argv[1:4])
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("sweeps", nargs="+", help="sweep files, run in this order")
     p.add_argument("--state", required=True, help="where the sweep folders live between calls")
@@ -170,12 +164,9 @@ def main(argv=None) -> int:
                    help="keep this finished point's policy as DEST (in kept.tar.gz); repeatable")
     p.add_argument("--concurrent", type=int, default=1,
                    help="run this many points at once, each in its own process (for small points)")
-    p.add_argument("--one-point", nargs=2, metavar=("SWEEP_FILE", "POINT"), help=argparse.SUPPRESS)
     a = p.parse_args(argv)
-    if a.one_point:
-        return one_point(a.one_point[0], a.one_point[1], a.state)
     t0 = time.perf_counter()
-    command = "python experiments/gpu_sweeps.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    command = "python experiments/gpu_sweeps.py " + " ".join(argv)
 
     from door_rl import training
     from door_rl.training import sweep as sweep_mod
@@ -194,7 +185,7 @@ def main(argv=None) -> int:
             sdir = state / s.name
             if not sdir.is_dir():
                 continue
-            pack(out / f"{s.name}.tar.gz", sdir)
+            pack(out / f"{s.name}.tar.gz", sdir, skip="checkpoints")
             for pt in s.points:
                 if (pt.run_dir(sdir) / "summary.json").is_file():
                     try:

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from door_rl.training.checkpoint import EVAL_FILE
-from door_rl.training.stats import iqm
+from door_rl.training.stats import iqm, iqm_over_axis
 from door_rl.training.sweep_plots import seed_series
 from door_rl.validation import read_json
 
@@ -52,13 +52,6 @@ def learning_curves(run_dir) -> list[dict[str, np.ndarray]]:
 
 def _interp(c: dict, x_axis: str, x) -> np.ndarray:
     return np.interp(x, c[x_axis], c["return"])
-
-
-def _iqm_rows(values: np.ndarray) -> np.ndarray:
-    """IQM over axis 0 ([seeds, ...] -> [...])."""
-    n = values.shape[0]
-    cut = int(0.25 * n)
-    return np.sort(values, axis=0)[cut:n - cut].mean(axis=0)
 
 
 def _percentile_ci(samples: np.ndarray) -> tuple[float, float]:
@@ -103,8 +96,8 @@ def episodes_to_match(reference: list[dict], candidate: list[dict], at: float | 
     cand = np.stack([_interp(c, x_axis, grid) for c in candidate])  # [seeds, points]
 
     def once(ri, ci):
-        level = float(_iqm_rows(ref_at[ri]))
-        return level, _first_reach(grid, _iqm_rows(cand[ci]), level)
+        level = float(iqm_over_axis(ref_at[ri]))
+        return level, _first_reach(grid, iqm_over_axis(cand[ci]), level)
 
     level, reached = once(np.arange(len(reference)), np.arange(len(candidate)))
     rng = np.random.default_rng(seed)
@@ -156,7 +149,7 @@ def trpo_converged(curves: list[dict], window: tuple[float, float] = (1800.0, 20
     final = stable_means(curves, final_share)
 
     def fraction(idx):
-        s, m, f = _iqm_rows(start[idx]), _iqm_rows(mid[idx]), _iqm_rows(final[idx])
+        s, m, f = iqm_over_axis(start[idx]), iqm_over_axis(mid[idx]), iqm_over_axis(final[idx])
         return float((m - s) / (f - s)) if f != s else math.nan
 
     idx = np.arange(len(curves))
@@ -165,8 +158,8 @@ def trpo_converged(curves: list[dict], window: tuple[float, float] = (1800.0, 20
     boot = [fraction(_resample(rng, len(curves))) for _ in range(reps)]
     lo, hi = _percentile_ci(np.nan_to_num(boot, nan=-math.inf))
     return {"fraction": f, "ci": (lo, hi), "threshold": threshold, "converged": bool(f >= threshold),
-            "start_return": float(_iqm_rows(start)), "window_return": float(_iqm_rows(mid)),
-            "final_return": float(_iqm_rows(final)), "reps": reps}
+            "start_return": float(iqm_over_axis(start)), "window_return": float(iqm_over_axis(mid)),
+            "final_return": float(iqm_over_axis(final)), "reps": reps}
 
 
 def eval_values(run_dir, key: str) -> np.ndarray:

@@ -51,6 +51,11 @@ def _finite(scores, name: str) -> np.ndarray:
     return x
 
 
+def iqm_over_axis(x, axis: int = 0) -> np.ndarray:
+    """The IQM along one axis (say, over seeds of [seeds, points]), the other axes kept."""
+    return _trimmed_mean_last_axis(np.moveaxis(np.asarray(x, dtype=np.float64), axis, -1))
+
+
 def iqm(x) -> float:
     """Interquartile mean of all values of `x` (any shape, pooled)."""
     return float(_trimmed_mean_last_axis(_finite(x, "iqm").reshape(-1)))
@@ -99,4 +104,4 @@ def _percentiles(stats: np.ndarray, confidence: float, axis: int):
     return lo, hi
 
 
-__all__ = ["iqm", "iqm_ci", "curve_iqm_ci"]
+__all__ = ["iqm", "iqm_over_axis", "iqm_ci", "curve_iqm_ci"]
