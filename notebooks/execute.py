@@ -4,14 +4,18 @@
 
 Each notebook runs in its own kernel from the notebooks/ folder; with --small under
 DOOR_RL_SMALL=1 (its small mode). The first cell (markdown, tagged "run-record") is written or
-replaced with the machine, the date and the mode; images stay PNGs as matplotlib wrote them. A
-notebook whose cell fails is not saved (the error is printed). tests/test_notebooks.py checks
+replaced with the machine, the date and the mode. Images stay PNGs; one larger than
+`LARGE_PNG_BYTES` (a grid of rendered photos) is stored with a 256-colour palette, which keeps the
+notebook small enough for git at no visible cost. A notebook whose cell fails is not saved (the
+error is printed). tests/test_notebooks.py checks
 that every committed notebook carries outputs and none from a failing cell.
 """
 
 from __future__ import annotations
 
 import argparse
+import base64
+import io
 import os
 import sys
 import time
@@ -22,6 +26,30 @@ from nbclient import NotebookClient
 
 HERE = Path(__file__).resolve().parent
 TAG = "run-record"
+LARGE_PNG_BYTES = 150_000
+
+
+def compress_images(nb) -> int:
+    """Re-encodes each PNG output above LARGE_PNG_BYTES with a 256-colour palette where that is
+    smaller; returns the bytes saved."""
+    from PIL import Image
+
+    saved = 0
+    for cell in nb.cells:
+        for out in cell.get("outputs", []):
+            data = out.get("data", {})
+            if "image/png" not in data:
+                continue
+            raw = base64.b64decode(data["image/png"])
+            if len(raw) <= LARGE_PNG_BYTES:
+                continue
+            img = Image.open(io.BytesIO(raw)).convert("RGB").quantize(256, method=Image.Quantize.MEDIANCUT)
+            buf = io.BytesIO()
+            img.save(buf, format="PNG", optimize=True)
+            if buf.tell() < len(raw):
+                saved += len(raw) - buf.tell()
+                data["image/png"] = base64.b64encode(buf.getvalue()).decode("ascii")
+    return saved
 
 
 def execute(path: Path, small: bool, machine: str) -> bool:
@@ -46,6 +74,7 @@ def execute(path: Path, small: bool, machine: str) -> bool:
         os.environ.pop("DOOR_RL_SMALL", None)
         if env_small is not None:
             os.environ["DOOR_RL_SMALL"] = env_small
+    compress_images(nb)
     nbformat.write(nb, path)
     images = sum(1 for c in nb.cells for o in c.get("outputs", []) if "image/png" in o.get("data", {}))
     print(f"{path.name}: {time.perf_counter() - t0:.0f} s, {images} figure(s), {path.stat().st_size / 1e3:.0f} kB")
