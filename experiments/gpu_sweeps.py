@@ -51,6 +51,7 @@ def point_row(run_dir: Path, sweep_name: str, point_name: str) -> dict:
         "wall_s": summary["wall_s_total"], "compile_s": summary["compile_s"], "device": summary.get("device"),
         "to_first_chunk_s": summary.get("to_first_chunk_s"), "first_chunk_s": summary.get("first_chunk_s"),
         "later_chunk_median_s": summary.get("later_chunk_median_s"),
+        "warp_prebuild": summary.get("warp_prebuild"),
         "sps_after_first_chunk": float(np.median(later)) if later else math.nan,
         "env_steps_to_95": steps95, "wall_s_to_95": wall95,
         "eval_success_mean": float(np.mean([e["eval/success_rate"] for e in evals])),

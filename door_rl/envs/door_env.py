@@ -34,6 +34,7 @@ from door_rl.envs import curriculum as start_states
 from door_rl.envs import observation, rewards, symmetry
 from door_rl.envs.config import EnvConfig, Randomization, RewardScales, StartCurriculum, check_randomization
 from door_rl.robot.kinematics import ARM_DH, normalize_joint_angles
+from door_rl.envs import warp_kernels
 from door_rl.robot.scene_model import BASE_JOINTS, Q_HOME, SceneIds, door_root_pose, planar_from_world, planar_to_world
 
 # The fields of mjx.Data that make up the physics state (everything else is derived by forward).
@@ -84,6 +85,11 @@ class DoorEnv(Env):
         # caches device buffers, which must not be created under jit / vmap.
         if config.impl == "warp":
             self._data0 = mjx.make_data(m, impl="warp", naconmax=config.naconmax, njmax=config.njmax)
+            # Compile MuJoCo Warp's kernel modules on a thread pool now rather than one by one
+            # inside the first jitted step (door_rl/envs/warp_kernels.py: ~40 modules, minutes on
+            # a fresh GPU machine); once per process for each model and buffer size.
+            warp_kernels.prebuild(m, self.mjx_model.opt._impl, naconmax=config.naconmax, njmax=config.njmax,
+                                  key=(self.mobile_base, config.naconmax, config.njmax))
         else:
             self._data0 = mjx.make_data(self.mjx_model)
 

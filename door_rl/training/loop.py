@@ -32,6 +32,7 @@ import numpy as np
 
 from door_rl.algos import on_policy, registry
 from door_rl.algos.config import OnPolicyConfig
+from door_rl.envs import warp_kernels
 from door_rl.training import checkpoint, env_spec, parallel
 from door_rl.training.checkpoint import CHECKPOINTS_DIR, CONFIG_FILE, EVAL_FILE, SUMMARY_FILE
 from door_rl.training.config import RunConfig
@@ -359,6 +360,10 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
     log(f"{config.env_name} / {registry.name_of(config)} on {len(trainer.devices)} device(s) ({trainer.devices[0].device_kind}): "
         f"{run_config.seeds} seed(s) x {config.num_envs} worlds, {total} iterations of "
         f"{config.batch_size:,} steps ({on_policy.env_steps(config, total):,} env steps per seed), chunks of {trainer.chunk}")
+    prebuilt = warp_kernels.last_report()
+    if prebuilt is not None:
+        log(f"MuJoCo Warp: {prebuilt.modules} kernel modules built or loaded on {prebuilt.workers} threads in "
+            f"{prebuilt.define_s + prebuilt.build_s:.1f} s")
     wall_train = 0.0
     chunk_times: list[float] = []  # this session's chunks [s]: the first pays MuJoCo Warp's kernel builds on a new machine
     to_first_chunk_s = None
@@ -430,6 +435,8 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
         "to_first_chunk_s": to_first_chunk_s, "first_chunk_s": chunk_times[0] if chunk_times else None,
         "later_chunk_median_s": float(np.median(chunk_times[1:])) if len(chunk_times) > 1 else None,
         "device": jax.devices()[0].device_kind,
+        # This process's parallel MuJoCo Warp kernel build (envs/warp_kernels.py), null if none ran.
+        "warp_prebuild": dataclasses.asdict(prebuilt) if prebuilt is not None else None,
         "eval": _mean_over_seeds(evals),
         "eval_per_seed": evals,
     }

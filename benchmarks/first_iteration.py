@@ -1,0 +1,90 @@
+"""Time to the first training iteration on a machine without MuJoCo Warp's kernel cache, with the
+parallel kernel build (door_rl/envs/warp_kernels.py) on and off.
+
+Each variant is a fresh `door-rl train` process with an empty Warp kernel cache (WARP_CACHE_PATH
+in a new temporary folder) and no JAX compilation cache, i.e. what a user's first run on a new
+GPU box pays. It trains `--chunks` chunks of `--chunk-iterations` iterations and reads the run's
+summary: time to the end of the first chunk (process start excluded, compile and kernel builds
+included), the first chunk against the later ones, and the prebuild's own time. A last variant
+reruns with the cache the first one left, the cost once per machine.
+
+    python benchmarks/first_iteration.py --out first_iteration.json [--env DoorReach] [--num-envs 2048]
+
+Small mode for a CPU (a few minutes on two cores): --num-envs 16 --unroll-length 8.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def one(env: str, num_envs: int, unroll: int, chunk_iterations: int, chunks: int, prebuild: bool,
+        cache: str, workers: int | None) -> dict:
+    run_dir = Path(tempfile.mkdtemp(prefix="door_rl_first_")) / "run"
+    environ = dict(os.environ, WARP_CACHE_PATH=cache, DOOR_RL_WARP_PREBUILD="1" if prebuild else "0",
+                   JAX_COMPILATION_CACHE_DIR="", JAX_ENABLE_COMPILATION_CACHE="false")
+    if workers is not None:
+        environ["DOOR_RL_WARP_PREBUILD_WORKERS"] = str(workers)
+    cmd = [sys.executable, "-m", "door_rl.cli", "train", "--env", env, "--num-envs", str(num_envs),
+           "--unroll-length", str(unroll), "--num-minibatches", "4", "--chunk-iterations", str(chunk_iterations),
+           "--total-steps", str(num_envs * unroll * chunk_iterations * chunks), "--seeds", "1",
+           "--eval-episodes", "8", "--tensorboard", "false", "--out", str(run_dir)]
+    t0 = time.perf_counter()
+    done = subprocess.run(cmd, env=environ, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if done.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
+    summary = json.loads((run_dir / "summary.json").read_text())
+    pre = summary.get("warp_prebuild") or {}
+    return {"prebuild": prebuild, "warm_cache": False, "process_wall_s": wall,
+            "to_first_chunk_s": summary["to_first_chunk_s"], "first_chunk_s": summary["first_chunk_s"],
+            "later_chunk_median_s": summary["later_chunk_median_s"], "compile_s": summary["compile_s"],
+            "prebuild_modules": pre.get("modules"), "prebuild_s": (pre["define_s"] + pre["build_s"]) if pre else None,
+            "prebuild_workers": pre.get("workers"), "device": summary["device"]}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--out", required=True)
+    p.add_argument("--env", default="DoorReach")
+    p.add_argument("--num-envs", type=int, default=2048)
+    p.add_argument("--unroll-length", type=int, default=32)
+    p.add_argument("--chunk-iterations", type=int, default=4)
+    p.add_argument("--chunks", type=int, default=3)
+    p.add_argument("--workers", type=int, default=None, help="prebuild threads (default: door_rl's)")
+    a = p.parse_args(argv)
+    rows = []
+    args = (a.env, a.num_envs, a.unroll_length, a.chunk_iterations, a.chunks)
+    for prebuild in (False, True):
+        cache = tempfile.mkdtemp(prefix="door_rl_warpcache_")
+        rows.append(one(*args, prebuild=prebuild, cache=cache, workers=a.workers))
+        print(json.dumps(rows[-1]), flush=True)
+    rows.append({**one(*args, prebuild=True, cache=cache, workers=a.workers), "warm_cache": True})
+    print(json.dumps(rows[-1]), flush=True)
+    record = {"command": "python benchmarks/first_iteration.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+              "date": time.strftime("%Y-%m-%d"), "host": platform.node(), "cpus": os.cpu_count(),
+              "env": a.env, "num_envs": a.num_envs, "unroll_length": a.unroll_length, "rows": rows}
+    Path(a.out).write_text(json.dumps(record, indent=2))
+    lines = [f"{rows[0]['device']}, {record['date']}, {os.cpu_count()} CPUs: `{record['command']}`", "",
+             "| Warp cache | parallel prebuild | prebuild s (modules, threads) | s to first chunk | first chunk s | later chunks s | process s |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        pre = f"{r['prebuild_s']:.1f} ({r['prebuild_modules']}, {r['prebuild_workers']})" if r["prebuild_s"] is not None else "—"
+        later = f"{r['later_chunk_median_s']:.2f}" if r["later_chunk_median_s"] is not None else "—"
+        lines.append(f"| {'warm' if r['warm_cache'] else 'empty'} | {'on' if r['prebuild'] else 'off'} | {pre} | "
+                     f"{r['to_first_chunk_s']:.1f} | {r['first_chunk_s']:.1f} | {later} | {r['process_wall_s']:.1f} |")
+    Path(a.out).with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
