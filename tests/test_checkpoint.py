@@ -105,7 +105,7 @@ def test_restoring_into_another_structure_names_the_mismatch(tmp_path):
 # ----------------------------------------------------------------------------- training runs
 TRAIN = ["--env", "PointReach", "--num-envs", "32", "--unroll-length", "8", "--num-minibatches", "4",
          "--update-epochs", "2", "--total-steps", "2048", "--policy-hidden", "32,32", "--value-hidden", "32,32",
-         "--seeds", "2", "--chunk-iterations", "2", "--checkpoint-every", "1", "--eval-episodes", "16"]
+         "--seeds", "2", "--chunk-iterations", "3", "--checkpoint-every", "1", "--eval-episodes", "16"]
 TIMING = {"wall_s", "perf/sps"}
 
 

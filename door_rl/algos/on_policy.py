@@ -196,8 +196,21 @@ def make_learner(config, vec_env: VecEnv, algorithm: Algorithm, axis_name: str |
                         iteration=ts.iteration + 1)
         return ts, metrics
 
-    def iterate(ts: TrainState, num_iterations: int):
-        return jax.lax.scan(one_iteration, ts, None, length=num_iterations)
+    def iterate(ts: TrainState, num_iterations: int, active=None):
+        if active is None:
+            return jax.lax.scan(one_iteration, ts, None, length=num_iterations)
+        # Only the first `active` (a traced count) of the `num_iterations` run; the others pass
+        # the state through with zero metrics. One compiled chunk length then serves a run's
+        # shorter last chunk too, instead of compiling the whole iteration a second time.
+        _, metric_shapes = jax.eval_shape(one_iteration, ts, None)
+
+        def skip(t):
+            return t, jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
+
+        def step(t, i):
+            return jax.lax.cond(i < active, lambda u: one_iteration(u, None), skip, t)
+
+        return jax.lax.scan(step, ts, jnp.arange(num_iterations))
 
     def policy(params, obs_stats, obs):
         mean, _ = net.distribution(params, norm(obs_stats, obs))

@@ -239,12 +239,26 @@ class Trainer:
         self.compile_s = 0.0
 
     def chunk_fn(self, ts, n: int) -> Callable:
-        """The compiled chunk of `n` iterations (compiled ahead of time on first use, and timed)."""
-        if n not in self._chunks:
+        """The compiled chunk of `n` iterations (compiled ahead of time on first use, and timed).
+        When the run's iterations are not a multiple of the chunk, every chunk runs through one
+        masked function of the full chunk length (the last one with fewer iterations active), so
+        the run compiles once instead of twice; its metrics are cut to the `n` that ran."""
+        masked = self.num_iterations % self.chunk != 0
+        length = self.chunk if masked else n
+        if length not in self._chunks:
             t0 = time.perf_counter()
-            self._chunks[n] = parallel.sharded_run(self.learner, self.mesh, n, ts).lower(ts).compile()
+            run = parallel.sharded_run(self.learner, self.mesh, length, ts, masked=masked)
+            self._chunks[length] = run.lower(ts, jnp.int32(length)).compile() if masked else run.lower(ts).compile()
             self.compile_s += time.perf_counter() - t0
-        return self._chunks[n]
+        fn = self._chunks[length]
+        if not masked:
+            return fn
+
+        def chunk(state):
+            state, metrics = fn(state, jnp.int32(n))
+            return state, jax.tree_util.tree_map(lambda v: v[:, :n], metrics)
+
+        return chunk
 
     def evaluate(self, ts) -> list[dict]:
         params_all, stats_all = parallel.to_host((ts.params, ts.obs_stats))

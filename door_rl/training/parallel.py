@@ -72,15 +72,24 @@ def shard_state(ts, mesh: Mesh):
     return jax.device_put(ts, shardings)
 
 
-def sharded_run(learner, mesh: Mesh, num_iterations: int, example_state):
-    """jit(shard_map(vmap over seeds of `learner.iterate`)) for `num_iterations` iterations."""
+def sharded_run(learner, mesh: Mesh, num_iterations: int, example_state, masked: bool = False):
+    """jit(shard_map(vmap over seeds of `learner.iterate`)) for `num_iterations` iterations; with
+    `masked`, the function takes a second argument, how many of them to run (an int32 scalar;
+    the rest leave the state as it is and give zero metrics), so one compile serves any
+    shorter chunk."""
     specs = state_specs(example_state)
+    if masked:
+        def per_device(ts, active):
+            return jax.vmap(lambda s: learner.iterate(s, num_iterations, active))(ts)
 
-    def per_device(ts):
-        return jax.vmap(lambda s: learner.iterate(s, num_iterations))(ts)
+        in_specs = (specs, P())
+    else:
+        def per_device(ts):
+            return jax.vmap(lambda s: learner.iterate(s, num_iterations))(ts)
 
+        in_specs = (specs,)
     # Metrics are psum'd / pmean'd inside the learner, so they leave the map replicated.
-    mapped = jax.shard_map(per_device, mesh=mesh, in_specs=(specs,), out_specs=(specs, P()), check_vma=False)
+    mapped = jax.shard_map(per_device, mesh=mesh, in_specs=in_specs, out_specs=(specs, P()), check_vma=False)
     return jax.jit(mapped)
 
 
