@@ -5,8 +5,9 @@ Each variant is a fresh `door-rl train` process with an empty Warp kernel cache 
 in a new temporary folder) and no JAX compilation cache, i.e. what a user's first run on a new
 GPU box pays. It trains `--chunks` chunks of `--chunk-iterations` iterations and reads the run's
 summary: time to the end of the first chunk (process start excluded, compile and kernel builds
-included), the first chunk against the later ones, and the prebuild's own time. A last variant
-reruns with the cache the first one left, the cost once per machine.
+included), the first chunk against the later ones, and the prebuild's own time. Then two reruns
+with the Warp cache the previous one left: JAX's compilation cache off, and warm (a rerun of the
+same run as the command line makes it, door_rl/training/compile_cache.py).
 
     python benchmarks/first_iteration.py --out first_iteration.json [--env DoorReach] [--num-envs 2048]
 
@@ -27,10 +28,11 @@ from pathlib import Path
 
 
 def one(env: str, num_envs: int, unroll: int, chunk_iterations: int, chunks: int, prebuild: bool,
-        cache: str, workers: int | None) -> dict:
+        cache: str, workers: int | None, jax_cache: str = "") -> dict:
     run_dir = Path(tempfile.mkdtemp(prefix="door_rl_first_")) / "run"
+    # jax_cache "": JAX's persistent compilation cache off (what a first run on a machine pays).
     environ = dict(os.environ, WARP_CACHE_PATH=cache, DOOR_RL_WARP_PREBUILD="1" if prebuild else "0",
-                   JAX_COMPILATION_CACHE_DIR="", JAX_ENABLE_COMPILATION_CACHE="false")
+                   JAX_COMPILATION_CACHE_DIR=jax_cache)
     if workers is not None:
         environ["DOOR_RL_WARP_PREBUILD_WORKERS"] = str(workers)
     cmd = [sys.executable, "-m", "door_rl.cli", "train", "--env", env, "--num-envs", str(num_envs),
@@ -44,7 +46,7 @@ def one(env: str, num_envs: int, unroll: int, chunk_iterations: int, chunks: int
         raise SystemExit(f"{' '.join(cmd)} failed:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
     summary = json.loads((run_dir / "summary.json").read_text())
     pre = summary.get("warp_prebuild") or {}
-    return {"prebuild": prebuild, "warm_cache": False, "process_wall_s": wall,
+    return {"prebuild": prebuild, "warm_cache": False, "jax_cache": bool(jax_cache), "process_wall_s": wall,
             "to_first_chunk_s": summary["to_first_chunk_s"], "first_chunk_s": summary["first_chunk_s"],
             "later_chunk_median_s": summary["later_chunk_median_s"], "compile_s": summary["compile_s"],
             "prebuild_modules": pre.get("modules"), "prebuild_s": (pre["define_s"] + pre["build_s"]) if pre else None,
@@ -69,18 +71,25 @@ def main(argv=None) -> int:
         print(json.dumps(rows[-1]), flush=True)
     rows.append({**one(*args, prebuild=True, cache=cache, workers=a.workers), "warm_cache": True})
     print(json.dumps(rows[-1]), flush=True)
+    # A rerun on the same machine as `door-rl` makes it: both caches warm (the first fills JAX's).
+    jax_cache = tempfile.mkdtemp(prefix="door_rl_jaxcache_")
+    one(*args, prebuild=True, cache=cache, workers=a.workers, jax_cache=jax_cache)
+    rows.append({**one(*args, prebuild=True, cache=cache, workers=a.workers, jax_cache=jax_cache), "warm_cache": True})
+    print(json.dumps(rows[-1]), flush=True)
     record = {"command": "python benchmarks/first_iteration.py " + " ".join(argv if argv is not None else sys.argv[1:]),
               "date": time.strftime("%Y-%m-%d"), "host": platform.node(), "cpus": os.cpu_count(),
               "env": a.env, "num_envs": a.num_envs, "unroll_length": a.unroll_length, "rows": rows}
     Path(a.out).write_text(json.dumps(record, indent=2))
     lines = [f"{rows[0]['device']}, {record['date']}, {os.cpu_count()} CPUs: `{record['command']}`", "",
-             "| Warp cache | parallel prebuild | prebuild s (modules, threads) | s to first chunk | first chunk s | later chunks s | process s |",
-             "|---|---|---|---|---|---|---|"]
+             "| Warp cache | JAX cache | parallel prebuild | prebuild s (modules, threads) | s to first chunk | "
+             "compile s | first chunk s | later chunks s | process s |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         pre = f"{r['prebuild_s']:.1f} ({r['prebuild_modules']}, {r['prebuild_workers']})" if r["prebuild_s"] is not None else "—"
         later = f"{r['later_chunk_median_s']:.2f}" if r["later_chunk_median_s"] is not None else "—"
-        lines.append(f"| {'warm' if r['warm_cache'] else 'empty'} | {'on' if r['prebuild'] else 'off'} | {pre} | "
-                     f"{r['to_first_chunk_s']:.1f} | {r['first_chunk_s']:.1f} | {later} | {r['process_wall_s']:.1f} |")
+        lines.append(f"| {'warm' if r['warm_cache'] else 'empty'} | {'warm' if r['jax_cache'] else 'off'} | "
+                     f"{'on' if r['prebuild'] else 'off'} | {pre} | {r['to_first_chunk_s']:.1f} | {r['compile_s']:.1f} | "
+                     f"{r['first_chunk_s']:.1f} | {later} | {r['process_wall_s']:.1f} |")
     Path(a.out).with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

@@ -665,6 +665,10 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser(algo).parse_args(argv)
     if args.command != "scripted":
         _quiet_libraries()
+    if args.command not in ("scripted", "run"):  # `run` (the robot runner) must work without jax
+        from door_rl.training import compile_cache
+
+        compile_cache.enable()  # a rerun, --resume or eval of the same shapes loads XLA's executables
     import warnings
 
     saved_format, warnings.formatwarning = warnings.formatwarning, _one_line_warning  # one line, like an error
