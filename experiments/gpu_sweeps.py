@@ -163,6 +163,8 @@ def main(argv=None) -> int:
     p.add_argument("--compile-s", type=float, default=45.0, help="compile and evaluation time added to an estimate")
     p.add_argument("--keep", action="append", default=[], metavar="SWEEP:POINT=DEST",
                    help="keep this finished point's policy as DEST (in kept.tar.gz); repeatable")
+    p.add_argument("--skip", action="append", default=[], metavar="SWEEP:POINT",
+                   help="leave this point for a later call (repeatable)")
     p.add_argument("--concurrent", type=int, default=1,
                    help="run this many points at once, each in its own process (for small points)")
     a = p.parse_args(argv)
@@ -222,7 +224,7 @@ def main(argv=None) -> int:
         rate = None  # env steps (all seeds) per second of the last point of this sweep in this call
         while True:
             states = {pt.name: sweep_mod._point_state(pt, sdir) for pt in s.points} if sdir.is_dir() else {}
-            todo = [pt for pt in s.points if states.get(pt.name, "new") != "done"]
+            todo = [pt for pt in s.points if states.get(pt.name, "new") != "done" and f"{s.name}:{pt.name}" not in a.skip]
             if not todo:
                 break
             nxt = todo[0]
@@ -233,7 +235,9 @@ def main(argv=None) -> int:
                 stopped_for_time.append(f"{s.name}:{nxt.name} (needs ~{estimate:.0f} s, {left:.0f} s left)")
                 print(f"stopping before {s.name}:{nxt.name}: needs ~{estimate:.0f} s, {left:.0f} s left", flush=True)
                 break
-            sweep_mod.run_sweep(s, sdir, stop_after_points=1, log=lambda m: print(m, flush=True))
+            sweep_mod.run_sweep(s, sdir, stop_after_points=0, log=lambda m: print(m, flush=True))  # checks, points.json
+            one_point(str(s.path), nxt.name, str(sdir))  # this point, not the sweep's first unfinished one
+            sweep_mod.write_summary(sdir, s.points)
             done = json.loads((nxt.run_dir(sdir) / "summary.json").read_text())
             rate = steps / max(done.get("train_s_this_session", 0.0), 1.0)  # training only: no compile, no kernel builds
             write_outputs()
