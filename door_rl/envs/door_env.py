@@ -87,9 +87,10 @@ class DoorEnv(Env):
             self._data0 = mjx.make_data(m, impl="warp", naconmax=config.naconmax, njmax=config.njmax)
             # Compile MuJoCo Warp's kernel modules on a thread pool now rather than one by one
             # inside the first jitted step (door_rl/envs/warp_kernels.py: ~40 modules, minutes on
-            # a fresh GPU machine); once per process for each model and buffer size.
+            # a fresh GPU machine); once per process and model (kernels another buffer size
+            # specialises differently are built at first launch, as without the prebuild).
             warp_kernels.prebuild(m, self.mjx_model.opt._impl, naconmax=config.naconmax, njmax=config.njmax,
-                                  key=(self.mobile_base, config.naconmax, config.njmax))
+                                  key=(type(self).__name__, self.mobile_base))
         else:
             self._data0 = mjx.make_data(self.mjx_model)
 
