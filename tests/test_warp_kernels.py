@@ -52,3 +52,12 @@ def test_a_bad_worker_count_names_the_variable(monkeypatch, value):
     monkeypatch.setenv("DOOR_RL_WARP_PREBUILD_WORKERS", value)
     with pytest.raises(ValueError, match="DOOR_RL_WARP_PREBUILD_WORKERS"):
         warp_kernels.default_workers()
+
+
+def test_a_failed_prebuild_warns_and_leaves_the_kernels_to_first_launch(monkeypatch):
+    def broken(*args):
+        raise RuntimeError("no compiler")
+
+    monkeypatch.setattr(warp_kernels, "_prebuild", broken)
+    with pytest.warns(RuntimeWarning, match="first launch"):
+        assert warp_kernels.prebuild(build_model(False), workers=1) is None

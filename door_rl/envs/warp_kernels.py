@@ -29,6 +29,7 @@ import dataclasses
 import os
 import threading
 import time
+import warnings
 
 _DONE: dict[tuple, "PrebuildReport"] = {}
 _LOCK = threading.Lock()
@@ -107,15 +108,28 @@ def prebuild(mj_model, impl_options=None, naconmax: int | None = None, njmax: in
     """Compiles the kernel modules MuJoCo Warp's step and forward launch for `mj_model` on
     `workers` threads (once per process per `key`). `impl_options`: the MJX model's warp options
     (`mjx_model.opt._impl`), copied onto the one-world model so that the same kernel variants are
-    made; `naconmax` / `njmax` as the env allocates them. Returns None when switched off."""
+    made; `naconmax` / `njmax` as the env allocates them. Returns None when switched off, or
+    (with a warning) when it fails: the kernels then build at first launch."""
     if not enabled():
         return None
     if key is not None and key in _DONE:
         return _DONE[key]
+    workers = default_workers() if workers is None else workers
+    try:
+        report = _prebuild(mj_model, impl_options, naconmax, njmax, workers)
+    except Exception as err:  # noqa: BLE001 (an optimisation: without it the kernels build at first launch)
+        warnings.warn(f"MuJoCo Warp's kernels could not be prebuilt ({type(err).__name__}: {err}); they build "
+                      "one by one at first launch instead", RuntimeWarning, stacklevel=2)
+        report = None
+    if key is not None:
+        _DONE[key] = report
+    return report
+
+
+def _prebuild(mj_model, impl_options, naconmax, njmax, workers: int) -> PrebuildReport:
     import warp as wp
     from mujoco.mjx.third_party import mujoco_warp as mjwarp
 
-    workers = default_workers() if workers is None else workers
     t0 = time.perf_counter()
     m = mjwarp.put_model(mj_model)
     if impl_options is not None:
@@ -137,13 +151,10 @@ def prebuild(mj_model, impl_options=None, naconmax: int | None = None, njmax: in
     device = wp.get_device()
     for block_dim, modules in by_block_dim.items():
         wp.force_load(device=device, modules=modules, block_dim=block_dim, max_workers=workers)
-    report = PrebuildReport(modules=len({name for name, _ in launches}), define_s=t1 - t0,
-                            build_s=time.perf_counter() - t1, workers=workers)
-    if key is not None:
-        _DONE[key] = report
-    return report
+    return PrebuildReport(modules=len({name for name, _ in launches}), define_s=t1 - t0,
+                          build_s=time.perf_counter() - t1, workers=workers)
 
 
 def last_report() -> PrebuildReport | None:
-    """The report of this process's first prebuild (None if none ran)."""
-    return next(iter(_DONE.values()), None)
+    """The report of this process's first prebuild that ran (None if none did)."""
+    return next((r for r in _DONE.values() if r is not None), None)
