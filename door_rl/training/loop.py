@@ -21,6 +21,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import os
 import platform
 import time
 from pathlib import Path
@@ -242,8 +243,9 @@ class Trainer:
         """The compiled chunk of `n` iterations (compiled ahead of time on first use, and timed).
         When the run's iterations are not a multiple of the chunk, every chunk runs through one
         masked function of the full chunk length (the last one with fewer iterations active), so
-        the run compiles once instead of twice; its metrics are cut to the `n` that ran."""
-        masked = self.num_iterations % self.chunk != 0
+        the run compiles once instead of twice; its metrics are cut to the `n` that ran.
+        DOOR_RL_MASKED_CHUNKS=0 compiles the shorter last chunk on its own instead."""
+        masked = self.num_iterations % self.chunk != 0 and os.environ.get("DOOR_RL_MASKED_CHUNKS", "1") != "0"
         length = self.chunk if masked else n
         if length not in self._chunks:
             t0 = time.perf_counter()
