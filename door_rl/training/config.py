@@ -25,6 +25,11 @@ class RunConfig:
       eval_every: evaluate every this many chunks (0: only at the end).
       eval_episodes: episodes per seed in each evaluation.
       tensorboard: also write TensorBoard event files.
+      init_from: a run or kept policy (e.g. trained/door_reach_ppo) whose policy and value
+        parameters and observation normaliser the run starts from instead of a fresh
+        initialisation (fine-tuning; the optimiser starts fresh; seed k takes the source's seed
+        k mod its seed count). "" (the default): a fresh start. Same env, observation layout
+        and networks as the source, or an error before anything runs.
     """
 
     seeds: int = 1
@@ -35,6 +40,7 @@ class RunConfig:
     eval_every: int = 0
     eval_episodes: int = 128
     tensorboard: bool = True
+    init_from: str = ""
 
     def __post_init__(self):
         for name, lo, hi in (("seeds", 1, 4096), ("seed", 0, 2**31 - 1), ("chunk_iterations", 0, 10**9),
@@ -43,6 +49,9 @@ class RunConfig:
             check_int(f"RunConfig.{name}", getattr(self, name), lo, hi)
         if not isinstance(self.tensorboard, bool):
             raise ValueError(f"RunConfig.tensorboard must be true or false, got {self.tensorboard!r}")
+        if not isinstance(self.init_from, str):
+            raise ValueError(f"RunConfig.init_from must be a run directory's path (or \"\" for a fresh start), "
+                             f"got {self.init_from!r}")
 
     @classmethod
     def from_dict(cls, d: dict) -> "RunConfig":

@@ -80,7 +80,10 @@ def _config_hash(config, run_config: RunConfig) -> str:
         fields["env_overrides"] = {k: v for k, v in fields["env_overrides"].items() if later.get(k, object()) != v}
     algo = registry.name_of(config)
     key = "ppo" if algo == "ppo" else f"learner:{algo}"  # PPO's as it always was
-    blob = json.dumps({key: fields, "seeds": run_config.seeds, "seed": run_config.seed}, sort_keys=True, default=str)
+    record = {key: fields, "seeds": run_config.seeds, "seed": run_config.seed}
+    if run_config.init_from:  # a fine-tuned run is another run (absent otherwise: old hashes unchanged)
+        record["init_from"] = run_config.init_from
+    blob = json.dumps(record, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -171,6 +174,40 @@ def run_env_fields(out_dir, overrides: dict | None = None) -> tuple[str, dict]:
     return config.env_name, fields
 
 
+def init_source(source, config: OnPolicyConfig, env, template) -> tuple:
+    """(params, obs_stats), seeds first, of the run or kept policy `source` (`RunConfig.init_from`)
+    for a run whose fresh state has the shapes of `template` (`jax.eval_shape` of its init): seed
+    k takes the source's seed k mod its seed count. The source must observe the same env through
+    the same layout with the same networks: anything else is a ValueError naming what differs."""
+    from door_rl.training import kept
+
+    where = f"RunConfig.init_from ({source})"
+    src_config, _, params, stats, _, _ = kept.load_policy(source)
+    record, _ = _read_record(source)
+    if src_config.env_name != config.env_name:
+        raise ValueError(f"{where}: trained on {src_config.env_name}, this run is {config.env_name}")
+    src_layout = [f["name"] for f in record.get("env", {}).get("observation_layout", [])]
+    layout = [f["name"] for f in env.obs_layout.describe()]
+    if src_layout != layout:
+        raise ValueError(f"{where}: its observation layout {src_layout} is not this run's {layout}")
+    if src_config.normalize_observations != config.normalize_observations:
+        raise ValueError(f"{where}: normalize_observations is {src_config.normalize_observations} there, "
+                         f"{config.normalize_observations} here")
+
+    def shapes(tree):  # per seed
+        return {jax.tree_util.keystr(k): tuple(v.shape[1:]) for k, v in jax.tree_util.tree_leaves_with_path(tree)}
+
+    want, have = shapes(template.params), shapes(params)
+    if want != have:
+        first = sorted(k for k in want.keys() | have.keys() if want.get(k) != have.get(k))[0]
+        raise ValueError(f"{where}: its networks differ from this run's (policy_hidden, value_hidden and activation "
+                         f"must match); first difference at {first}: {have.get(first)} there, {want.get(first)} here")
+    seeds = jax.tree_util.tree_leaves(template.params)[0].shape[0]
+    pick = np.arange(seeds) % jax.tree_util.tree_leaves(params)[0].shape[0]
+    take = lambda tree: jax.tree_util.tree_map(lambda a: jnp.asarray(a)[pick], tree)  # noqa: E731
+    return take(params), take(stats)
+
+
 # ----------------------------------------------------------------------------- state <-> checkpoint
 def _saveable(env, ts: on_policy.TrainState) -> on_policy.TrainState:
     es = ts.env_state
@@ -238,6 +275,10 @@ class Trainer:
         self._chunks: dict[int, Callable] = {}
         self.evaluator = make_evaluator(self.env, self.learner.policy, run_config.eval_episodes)
         self.compile_s = 0.0
+        # Loaded and checked here, before a run writes anything.
+        self.init_source = (init_source(run_config.init_from, config, self.env,
+                                        jax.eval_shape(self.init, seed_keys(run_config)))
+                            if run_config.init_from else None)
 
     def chunk_fn(self, ts, n: int) -> Callable:
         """The compiled chunk of `n` iterations (compiled ahead of time on first use, and timed).
@@ -268,7 +309,11 @@ class Trainer:
         return _evaluate_seeds(self.evaluator, params_all, stats_all, keys)
 
     def fresh_state(self):
-        return parallel.shard_state(self.init(seed_keys(self.run_config)), self.mesh)
+        ts = self.init(seed_keys(self.run_config))
+        if self.init_source is not None:  # fine-tuning: the optimiser starts fresh (Adam's moments at zero)
+            params, stats = self.init_source
+            ts = ts.replace(params=params, obs_stats=stats)
+        return parallel.shard_state(ts, self.mesh)
 
     def save(self, directory, ts, meta: dict):
         host = parallel.to_host(_saveable(self.env, ts))
@@ -370,6 +415,8 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
         runlog.truncate_after(iteration)  # rows of a log written by an older version past the checkpoint
     if ts is None:
         ts = trainer.fresh_state()
+        if run_config.init_from:
+            log(f"starting from the policy, value function and normaliser of {run_config.init_from}")
 
     total = trainer.num_iterations
     chunk_index = iteration // trainer.chunk
