@@ -17,7 +17,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 KEPT = {"door_reach_ppo": "ppo", "door_reach_trpo": "trpo", "door_reach_improved_ppo": "improved_ppo",
-        "door_open_ppo": "ppo"}
+        "door_open_ppo": "ppo", "door_reach_ppo_robot": "ppo", "door_open_ppo_robot": "ppo"}
+# The paper's three learners, trained as the paper trains them, are what Figure 17 compares.
+PROTOCOL = ("door_reach_ppo", "door_reach_trpo", "door_reach_improved_ppo")
 
 
 def main(argv=None):
@@ -27,6 +29,8 @@ def main(argv=None):
     p.add_argument("--targets", type=int, default=18)
     p.add_argument("--trials", type=int, default=50)
     p.add_argument("--protocol-only", action="store_true", help="redraw the protocol's table and figure from protocol.json")
+    p.add_argument("--only", nargs="+", default=None, metavar="NAME",
+                   help="evaluate these kept policies only (their rows added to standin.json); no protocol run")
     a = p.parse_args(argv)
     from door_rl.deploy.safety import SafetyConfig
     from door_rl.sim import standin_eval
@@ -35,7 +39,9 @@ def main(argv=None):
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     exported = {}
-    for name in KEPT:
+    for name in a.only or KEPT:
+        if name not in KEPT:
+            raise SystemExit(f"--only: {name!r} is not one of {sorted(KEPT)}")
         if (ROOT / "trained" / name).is_dir():
             exported[name] = export.export_policy(ROOT / "trained" / name, out / "exported" / name, onnx=False)
     # The largest motion limits SafetyConfig accepts: above anything the policies command (2–4 rad/s,
@@ -57,6 +63,12 @@ def main(argv=None):
     record = {"date": time.strftime("%Y-%m-%d"), "machine": "CPU (this workplace's 2-core machine)",
               "command": "python experiments/deploy_standin.py " + " ".join(argv or __import__("sys").argv[1:]),
               "rows": rows}
+    if a.only and (out / "standin.json").is_file():  # the other policies' rows stay, with their own date
+        old = json.loads((out / "standin.json").read_text())
+        kept_rows = [dict(r, date=r.get("date", old["date"]), command=r.get("command", old["command"]))
+                     for r in old["rows"] if r["policy"] not in a.only]
+        rows = kept_rows + [dict(r, date=record["date"], command=record["command"]) for r in rows]
+        record["rows"] = rows
     if not a.protocol_only:
         (out / "standin.json").write_text(json.dumps(record, indent=2))
     lines = ["| policy | perturbations | envelope | success | final distance [cm] | collision | peak door vel [rad/s] | "
@@ -68,7 +80,10 @@ def main(argv=None):
                      f"{r['episodes_with_intervention']:.2f} | {r['end_reasons']} |")
     if not a.protocol_only:
         (out / "standin.md").write_text("\n".join(lines) + "\n")
-    reach = {KEPT[n]: d for n, d in exported.items() if n.startswith("door_reach")}
+    if a.only:
+        print("\n".join(lines))
+        return
+    reach = {KEPT[n]: d for n, d in exported.items() if n in PROTOCOL}
     if a.protocol_only and (out / "protocol.json").is_file():
         proto = json.loads((out / "protocol.json").read_text())
     else:
