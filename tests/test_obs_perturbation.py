@@ -87,3 +87,18 @@ def test_action_rate_penalty_on_door_reach(runs):
         record = jax.vmap(env.goal_record)(states[t], states[t + 1])
         again = jax.vmap(env.compute_reward)(record["achieved_goal"], record["desired_goal"], record)
         np.testing.assert_allclose(np.asarray(again), np.asarray(states[t + 1].reward), rtol=1e-5, atol=1e-6)
+
+
+def test_a_random_latency_is_drawn_per_episode_and_delays_by_that_many_steps(runs):
+    exact_env = runs[0]
+    env = envs.make("DoorReach", config=EnvConfig(episode_length=5, obs_latency_steps=1, obs_latency_random=True))
+    exact, late = rollout(exact_env, ACTIONS), rollout(env, ACTIONS)
+    d = np.asarray(late[0].info["obs_latency"])
+    assert set(d.tolist()) == {0, 1}, d  # both in these 4 worlds (the draw is fixed by the key)
+    np.testing.assert_array_equal(np.asarray(late[-1].info["obs_latency"]), d)  # kept for the episode
+    for t in (1, 2, 3):
+        obs, now, before = (np.asarray(x) for x in (late[t].obs, exact[t].obs, exact[t - 1].obs))
+        np.testing.assert_allclose(obs[d == 0], now[d == 0], atol=1e-6)
+        np.testing.assert_allclose(obs[d == 1], before[d == 1], atol=1e-6)
+    with pytest.raises(ValueError, match="obs_latency_random must be true or false"):
+        EnvConfig(obs_latency_random=1)

@@ -114,6 +114,9 @@ class EnvConfig:
         (std [0, 0.1] rad, [0, 1] rad/s). Rewards, success and metrics use the true state. All 0
         (the default) is the exact observation, computed as before. Goal relabelling needs them
         at 0 (a relabelled observation is rebuilt from the true goal).
+      obs_latency_random: draw each episode's observation latency uniformly from 0 ..
+        `obs_latency_steps` instead of always that many, so that one policy is trained for a
+        prompt report and a late one (a robot whose latency is not known to the step).
       act_latency_steps: the servos act on the command sent this many control steps earlier
         (0-3; until the first arrives they hold the start: joint targets kept, gripper as it
         was). The action's reward terms are on what the policy sent.
@@ -140,6 +143,7 @@ class EnvConfig:
     observe_as_right_hinged: bool = False
     reset_refresh: str = "iteration"
     obs_latency_steps: int = 0
+    obs_latency_random: bool = False
     act_latency_steps: int = 0
     obs_target_noise_std_m: float = 0.0
     obs_target_error_std_m: float = 0.0
@@ -186,6 +190,8 @@ class EnvConfig:
         check_range("EnvConfig.obs_joint_pos_noise_std_rad", self.obs_joint_pos_noise_std_rad, 0.0, 0.1)
         check_range("EnvConfig.obs_joint_vel_noise_std_rad_s", self.obs_joint_vel_noise_std_rad_s, 0.0, 1.0)
         check_start_times("EnvConfig.expert_start_time_s", self.expert_start_time_s)
+        if not isinstance(self.obs_latency_random, bool):
+            raise ValueError(f"EnvConfig.obs_latency_random must be true or false, got {self.obs_latency_random!r}")
         for name in ("stages_done_when_door_open", "observe_as_right_hinged"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"EnvConfig.{name} must be true or false, got {getattr(self, name)!r}")

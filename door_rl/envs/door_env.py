@@ -209,6 +209,9 @@ class DoorEnv(Env):
         obs = self._observe_for_policy(data, info)
         if self.config.obs_latency_steps > 0:  # until the first reports arrive, the policy sees the start
             info["obs_history"] = jnp.tile(obs[None], (self.config.obs_latency_steps, 1))
+            if self.config.obs_latency_random:  # this episode's latency, 0 .. obs_latency_steps
+                info["obs_latency"] = jax.random.randint(jax.random.fold_in(key_in, 3), (), 0,
+                                                         self.config.obs_latency_steps + 1)
         if self.config.act_latency_steps > 0:  # until the first command arrives, the servos hold the start
             hold = jnp.zeros(self.action_size).at[6].set(2.0 * data.ctrl[self.gripper_act] / self.finger_travel_m - 1.0)
             info["action_history"] = jnp.tile(hold[None], (self.config.act_latency_steps, 1))
@@ -277,9 +280,12 @@ class DoorEnv(Env):
         obs = self._observe_for_policy(data, info)
         obs = jnp.where(finite, jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0), jnp.zeros_like(obs))
         if self.config.obs_latency_steps > 0:  # the policy acts on the report of `obs_latency_steps` steps ago
-            history = info["obs_history"]
+            history = info["obs_history"]  # the last obs_latency_steps reports, oldest first
             info["obs_history"] = jnp.concatenate([history[1:], obs[None]])
-            obs = history[0]
+            if self.config.obs_latency_random:  # this episode's latency d: the report of d steps ago
+                obs = jnp.concatenate([history, obs[None]])[self.config.obs_latency_steps - info["obs_latency"]]
+            else:
+                obs = history[0]
         reward = jnp.where(finite, reward, 0.0)
         done = jnp.where(finite, success * self.config.terminate_on_success, 1.0).astype(jnp.float32)
         # Keys that wrappers added to the metrics (Brax's EvalWrapper does) are carried through.
