@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from door_rl import envs, expert
+from door_rl import cli, envs, expert
 from door_rl.envs import rewards, scripted
 from door_rl.envs.config import EnvConfig, RewardScales
 from door_rl.training import checkpoint, loop
@@ -188,3 +188,11 @@ def test_a_checkpoint_without_the_violation_flags_restores_with_zeros(env, tmp_p
     checkpoint.save(tmp_path, 2, template)
     state, _, _ = checkpoint.restore_latest(tmp_path, template, None, defaults)
     assert all(np.all(v == 1) for v in state["env_state"]["info"]["episode_violations"].values())
+
+
+def test_a_saved_runs_config_given_to_train_keeps_its_old_rule():
+    # `door-rl train --config RUN/config.json` rebuilds that run: a DoorOpen run saved before the
+    # strict rule keeps "door_angle" (and its per-step auto-reset), as loading the run does.
+    _, base, _ = cli._config_file(ROOT / "trained" / "door_open_ppo" / "config.json")
+    assert base["env_overrides"]["success_rule"] == "door_angle"
+    assert base["env_overrides"]["reset_refresh"] == "step"
