@@ -138,14 +138,19 @@ def run_concurrent(s, sdir: Path, a, t0: float, stopped_for_time: list) -> None:
     sweep_mod.write_summary(sdir, s.points)
 
 
-def one_point(sweep_file: str, name: str, sdir: str) -> int:
+def run_point(pt, sdir) -> None:
+    """Trains one sweep point into its run directory, resuming it if it was begun."""
     from door_rl.training import loop
     from door_rl.training import sweep as sweep_mod
 
-    s = sweep_mod.load_sweep(sweep_file)
-    pt = next(p for p in s.points if p.name == name)
     partial = sweep_mod._point_state(pt, sdir) == "partial"
     loop.run(pt.config, pt.run_config, pt.run_dir(sdir), resume=partial, log=lambda m: print(m, flush=True))
+
+
+def one_point(sweep_file: str, name: str, sdir: str) -> int:
+    from door_rl.training import sweep as sweep_mod
+
+    run_point(next(p for p in sweep_mod.load_sweep(sweep_file).points if p.name == name), sdir)
     return 0
 
 
@@ -236,7 +241,7 @@ def main(argv=None) -> int:
                 print(f"stopping before {s.name}:{nxt.name}: needs ~{estimate:.0f} s, {left:.0f} s left", flush=True)
                 break
             sweep_mod.run_sweep(s, sdir, stop_after_points=0, log=lambda m: print(m, flush=True))  # checks, points.json
-            one_point(str(s.path), nxt.name, str(sdir))  # this point, not the sweep's first unfinished one
+            run_point(nxt, sdir)  # this point, not the sweep's first unfinished one
             sweep_mod.write_summary(sdir, s.points)
             done = json.loads((nxt.run_dir(sdir) / "summary.json").read_text())
             rate = steps / max(done.get("train_s_this_session", 0.0), 1.0)  # training only: no compile, no kernel builds

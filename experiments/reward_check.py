@@ -68,9 +68,10 @@ def main(argv=None) -> int:
         _, fields = loop.run_env_fields(OLD_POLICY)
         policy_env = envs.make("DoorOpen", envs.default_config("DoorOpen", **{**fields, **base}), reward_scales=scales)
         deterministic, _, _ = kept.policy_functions(OLD_POLICY, policy_env)
+        plan_all = jax.jit(jax.vmap(lambda d: scripted.plan(world_env, d, schedule)))
         behaviours = {
             "scripted expert": (world_env,
-                                jax.jit(jax.vmap(lambda d: scripted.plan(world_env, d, schedule))),
+                                lambda st: plan_all(st.pipeline_state),
                                 lambda k, st, plans: jax.vmap(
                                     lambda p_, s: scripted.action(world_env, p_, k * world_env.dt, s, schedule))(plans, st)),
             "old kept policy": (policy_env, lambda st: None, lambda k, st, _: jax.vmap(deterministic)(st.obs)),
@@ -78,8 +79,7 @@ def main(argv=None) -> int:
                               lambda k, st, _: jnp.zeros((a.worlds, world_env.action_size))),
         }
         for name, (env, first, act) in behaviours.items():
-            first_action = (lambda st, f=first: f(st.pipeline_state)) if name == "scripted expert" else first
-            ret, terms, success = episode_returns(env, first_action, act, steps, jax.random.PRNGKey(a.seed), a.worlds)
+            ret, terms, success = episode_returns(env, first, act, steps, jax.random.PRNGKey(a.seed), a.worlds)
             rows.append({"weights": weights, "behaviour": name, "return_mean": float(ret.mean()),
                          "return_min": float(ret.min()), "return_max": float(ret.max()), "strict_success": success,
                          "term_sums": terms})

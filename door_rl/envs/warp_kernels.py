@@ -71,15 +71,15 @@ def _recorded_launches():
     launches: dict[tuple[str, int | None], object] = {}
     saved = {name: getattr(wp, name) for name in ("launch", "launch_tiled", "capture_while", "capture_if")}
 
-    def launch(kernel, *args, **kwargs):
-        if threading.get_ident() != me:
-            return saved["launch"](kernel, *args, **kwargs)
-        launches[(kernel.module.name, kwargs.get("block_dim"))] = kernel.module
+    def recorder(name):
+        def launch(kernel, *args, **kwargs):
+            if threading.get_ident() != me:
+                return saved[name](kernel, *args, **kwargs)
+            launches[(kernel.module.name, kwargs.get("block_dim"))] = kernel.module
 
-    def launch_tiled(kernel, *args, **kwargs):
-        if threading.get_ident() != me:
-            return saved["launch_tiled"](kernel, *args, **kwargs)
-        launches[(kernel.module.name, kwargs.get("block_dim"))] = kernel.module
+        return launch
+
+    launch, launch_tiled = recorder("launch"), recorder("launch_tiled")
 
     def capture_while(condition, while_body, stream=None, **kwargs):
         if threading.get_ident() != me:
