@@ -48,3 +48,25 @@ def test_a_source_that_does_not_fit_is_refused_before_anything_is_written(source
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
     with pytest.raises(ValueError, match="RunConfig.init_from"):
         RunConfig(init_from=3)
+
+
+def test_fresh_std_takes_everything_from_the_source_but_the_action_noise(source):
+    fresh = dataclasses.replace(CONFIG, init_log_std=-1.5)
+    run_config = RunConfig(seeds=2, tensorboard=False, init_from=str(source), init_from_fresh_std=True)
+    ts = loop.Trainer(fresh, run_config).fresh_state()
+    _, _, params, _, _, _ = kept.load_policy(source)
+    for path, a in jax.tree_util.tree_leaves_with_path(ts.params):
+        if loop._is_log_std(path):
+            np.testing.assert_array_equal(np.asarray(a), -1.5)
+        else:
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(_leaf(params, path)))
+    assert loop._config_hash(fresh, run_config) != loop._config_hash(
+        fresh, dataclasses.replace(run_config, init_from_fresh_std=False))
+    with pytest.raises(ValueError, match="init_from_fresh_std needs RunConfig.init_from"):
+        RunConfig(init_from_fresh_std=True)
+
+
+def _leaf(tree, path):
+    for k in path:
+        tree = tree[k.key]
+    return tree

@@ -30,6 +30,10 @@ class RunConfig:
         initialisation (fine-tuning; the optimiser starts fresh; seed k takes the source's seed
         k mod its seed count). "" (the default): a fresh start. Same env, observation layout
         and networks as the source, or an error before anything runs.
+      init_from_fresh_std: with init_from, start the policy's action noise at the learner's
+        init_log_std instead of the source's (a source whose noise grew in training, such as
+        the kept DoorOpen PPO at a standard deviation of about 6, would otherwise explore with
+        its actions mostly at their bounds).
     """
 
     seeds: int = 1
@@ -41,6 +45,7 @@ class RunConfig:
     eval_episodes: int = 128
     tensorboard: bool = True
     init_from: str = ""
+    init_from_fresh_std: bool = False
 
     def __post_init__(self):
         for name, lo, hi in (("seeds", 1, 4096), ("seed", 0, 2**31 - 1), ("chunk_iterations", 0, 10**9),
@@ -49,6 +54,10 @@ class RunConfig:
             check_int(f"RunConfig.{name}", getattr(self, name), lo, hi)
         if not isinstance(self.tensorboard, bool):
             raise ValueError(f"RunConfig.tensorboard must be true or false, got {self.tensorboard!r}")
+        if not isinstance(self.init_from_fresh_std, bool):
+            raise ValueError(f"RunConfig.init_from_fresh_std must be true or false, got {self.init_from_fresh_std!r}")
+        if self.init_from_fresh_std and not self.init_from:
+            raise ValueError("RunConfig.init_from_fresh_std needs RunConfig.init_from (a run to start from)")
         if not isinstance(self.init_from, str):
             raise ValueError(f"RunConfig.init_from must be a run directory's path (or \"\" for a fresh start), "
                              f"got {self.init_from!r}")

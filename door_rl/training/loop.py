@@ -83,6 +83,8 @@ def _config_hash(config, run_config: RunConfig) -> str:
     record = {key: fields, "seeds": run_config.seeds, "seed": run_config.seed}
     if run_config.init_from:  # a fine-tuned run is another run (absent otherwise: old hashes unchanged)
         record["init_from"] = run_config.init_from
+    if run_config.init_from_fresh_std:
+        record["init_from_fresh_std"] = True
     blob = json.dumps(record, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -208,6 +210,10 @@ def init_source(source, config: OnPolicyConfig, env, template) -> tuple:
     return take(params), take(stats)
 
 
+def _is_log_std(path) -> bool:
+    return any(getattr(k, "key", None) == "log_std" for k in path)
+
+
 # ----------------------------------------------------------------------------- state <-> checkpoint
 def _saveable(env, ts: on_policy.TrainState) -> on_policy.TrainState:
     es = ts.env_state
@@ -312,6 +318,9 @@ class Trainer:
         ts = self.init(seed_keys(self.run_config))
         if self.init_source is not None:  # fine-tuning: the optimiser starts fresh (Adam's moments at zero)
             params, stats = self.init_source
+            if self.run_config.init_from_fresh_std:  # keep the fresh init's log_std leaves
+                params = jax.tree_util.tree_map_with_path(
+                    lambda path, src, fresh: fresh if _is_log_std(path) else src, params, ts.params)
             ts = ts.replace(params=params, obs_stats=stats)
         return parallel.shard_state(ts, self.mesh)
 
