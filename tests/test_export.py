@@ -24,7 +24,10 @@ from door_rl.training.config import RunConfig
 from door_rl.training.loop import env_sizes
 
 TRAINED = Path(__file__).resolve().parent.parent / "trained"
-ATOL = 1e-5
+# float32 through two libraries (XLA's and numpy's BLAS, ONNX Runtime's kernels) whose summation
+# order depends on the CPU: up to 1.3e-5 was seen on one x86-64 machine for the DoorOpen policies
+# at the N(0, 20) observations (2026-12-18). 5e-5 of an action in [-1, 1] is 2 µrad of a joint step.
+ATOL = 5e-5
 
 
 def _kept_rl_policies() -> list[str]:
@@ -217,3 +220,13 @@ def test_policy_json_says_what_the_policy_observes_and_drives(name, fields, mirr
     assert spec["robot"]["joint_names"] == list(ARM_DH.joint_names)
     assert spec["robot"]["q_min_rad"] == list(ARM_DH.q_min_rad) and spec["robot"]["q_max_rad"] == list(ARM_DH.q_max_rad)
     assert spec["exported"]["onnx"] is True and (export_of(name) / ONNX_NAME).is_file()
+
+
+def test_the_strict_door_open_policy_is_exported_with_the_action_scale_it_was_trained_at(export_of):
+    # trained/door_open_ppo_strict moves at a quarter of the default scale: a runner that read the
+    # default scale would drive it four times too fast, past the strict rule's speed limits.
+    spec = json.loads((export_of("door_open_ppo_strict") / JSON_NAME).read_text())
+    assert spec["env"]["joint_step_rad"] == [0.01, 0.01, 0.01, 0.02, 0.02, 0.02]
+    assert spec["env"]["base_speed"] == [0.125, 0.125, 0.25]
+    scales = [e["scale"] for e in spec["action"]["entries"]]
+    assert scales == [0.01, 0.01, 0.01, 0.02, 0.02, 0.02, 1.0, 0.125, 0.125, 0.25]
