@@ -280,12 +280,13 @@ class DoorEnv(Env):
         obs = self._observe_for_policy(data, info)
         obs = jnp.where(finite, jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0), jnp.zeros_like(obs))
         if self.config.obs_latency_steps > 0:  # the policy acts on the report of `obs_latency_steps` steps ago
-            history = info["obs_history"]  # the last obs_latency_steps reports, oldest first
-            info["obs_history"] = jnp.concatenate([history[1:], obs[None]])
+            # The last obs_latency_steps reports and this one, oldest first; the oldest drops out.
+            reports = jnp.concatenate([info["obs_history"], obs[None]])
+            info["obs_history"] = reports[1:]
             if self.config.obs_latency_random:  # this episode's latency d: the report of d steps ago
-                obs = jnp.concatenate([history, obs[None]])[self.config.obs_latency_steps - info["obs_latency"]]
+                obs = reports[self.config.obs_latency_steps - info["obs_latency"]]
             else:
-                obs = history[0]
+                obs = reports[0]
         reward = jnp.where(finite, reward, 0.0)
         done = jnp.where(finite, success * self.config.terminate_on_success, 1.0).astype(jnp.float32)
         # Keys that wrappers added to the metrics (Brax's EvalWrapper does) are carried through.
