@@ -116,6 +116,8 @@ def test_new_reward_terms_equal_hand_values(env, world):
 
 
 def test_scripted_expert_opens_under_the_strict_rule(env):
+    # The §2.4 expert through DoorOpen's action interface, on a quicker schedule than the CPU
+    # default (the MJX episode is 350 control steps).
     cfg = expert.ExpertConfig(reach_s=2.0, approach_s=0.8, close_s=0.4, turn_s=0.8, swing_s=2.6, hold_s=0.4)
     state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(5), NUM_WORLDS))
     plans = jax.jit(jax.vmap(lambda d: scripted.plan(env, d, cfg)))(state.pipeline_state)
@@ -136,6 +138,13 @@ def test_scripted_expert_opens_under_the_strict_rule(env):
     assert rate >= 0.95
     assert float(door_speed.max()) <= 1.0 and float(grasp_speed.max()) <= 1.0 and int(contact.sum()) == 0
     assert all(float(np.max(v)) == 0.0 for v in final.info["episode_violations"].values())
+    assert np.all(np.asarray(plans.pregrasp_ok))
+    # The env's success flag at the end agrees with the door angle (the door stays open).
+    door_deg = np.degrees(np.asarray(final.pipeline_state.qpos[:, env.door_qpos]))
+    np.testing.assert_array_equal(np.asarray(success[-1]) > 0.5, door_deg >= 60.0)
+    # Both hinge sides were in the batch.
+    right_hinged = np.asarray(state.info["door_params"]["right_hinged"])
+    assert 0 < right_hinged.sum() < NUM_WORLDS
 
 
 def test_summaries_of_the_added_metrics():
