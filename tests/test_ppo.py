@@ -99,6 +99,36 @@ def test_dual_clip_bounds_samples_with_a_negative_advantage():
         PPOConfig(**TINY, total_env_steps=10_000, dual_clip=0.5)
 
 
+def test_the_action_bound_loss_pulls_only_means_past_the_bound():
+    class Net:  # a stand-in whose mean action is the observation itself
+        def distribution(self, params, obs):
+            return obs * params["scale"], jnp.zeros_like(obs)
+
+        def value_of(self, params, obs):
+            return jnp.zeros(obs.shape[0])
+
+    obs = jnp.array([[0.5, -0.95], [3.0, 0.0]])
+    batch = {"obs": obs, "action": jnp.zeros_like(obs), "log_prob": jnp.zeros(2), "advantage": jnp.array([1.0, -1.0]),
+             "target": jnp.zeros(2), "value": jnp.zeros(2)}
+    params = {"scale": jnp.ones(())}
+    off = PPOConfig(**TINY, total_env_steps=10_000)
+    on = PPOConfig(**TINY, total_env_steps=10_000, action_bound_coef=2.0, action_bound=0.9)
+    total_off, aux_off = ppo.ppo_loss(Net(), params, batch, off)
+    total_on, aux_on = ppo.ppo_loss(Net(), params, batch, on)
+    assert "action_bound" not in aux_off
+    # excess past 0.9: 0.05 (the -0.95 entry) and 2.1 (the 3.0 entry), one sample each
+    expected = ((0.05 ** 2) + (2.1 ** 2)) / 2
+    assert float(aux_on["action_bound"]) == pytest.approx(expected, rel=1e-5)
+    assert float(total_on - total_off) == pytest.approx(2.0 * expected, rel=1e-5)
+    inside = {**batch, "obs": jnp.array([[0.5, -0.2], [0.1, 0.9]])}
+    assert float(ppo.ppo_loss(Net(), params, inside, on)[1]["action_bound"]) == 0.0
+    # its gradient shrinks the means that are past the bound
+    g = jax.grad(lambda p: ppo.ppo_loss(Net(), p, batch, on)[0] - ppo.ppo_loss(Net(), p, batch, off)[0])(params)
+    assert float(g["scale"]) > 0.0
+    with pytest.raises(ValueError, match=r"PPOConfig.action_bound must be in"):
+        PPOConfig(**TINY, total_env_steps=10_000, action_bound=1.5)
+
+
 def test_a_ratio_past_overflow_gives_finite_gradients():
     # exp(200) is inf in float32; bounded, the sample sits far outside the clip range and pulls nothing.
     old = jnp.array([-300.0, 0.0])

@@ -141,6 +141,12 @@ class PPOConfig(OnPolicyConfig):
         Gaussian entropy buys no exploration, and with nothing pulling back the bonus would grow
         the std without limit (a DoorOpen run's rose from 0.6 to 6.4). The policy's std itself is
         not bounded; only the bonus stops pushing it.
+      action_bound_coef: weight of a loss on the policy's mean action past `action_bound`
+        (mean over the batch of the sum over entries of max(|mean| - bound, 0)²). The env clips
+        actions to [-1, 1], so a mean at 3 acts like a mean at 1 and nothing in the surrogate pulls
+        it back: the policy drifts into bang-bang control (docs/rewards.md, "saturated actions").
+        0 turns it off.
+      action_bound: where that loss starts, in action units (0 < bound <= 1).
     """
 
     num_minibatches: int = 16
@@ -155,6 +161,8 @@ class PPOConfig(OnPolicyConfig):
     dual_clip: float = 0.0
     entropy_coef: float = 0.0
     entropy_max_log_std: float = 0.0
+    action_bound_coef: float = 0.0
+    action_bound: float = 0.9
 
     ALGO = "ppo"
 
@@ -180,6 +188,8 @@ class PPOConfig(OnPolicyConfig):
             raise ValueError(f"{n('dual_clip')} must be 0 (off) or greater than 1, got {self.dual_clip}")
         check_range(n("entropy_coef"), self.entropy_coef, 0.0, 10.0)
         check_range(n("entropy_max_log_std"), self.entropy_max_log_std, -10.0, 2.0)
+        check_range(n("action_bound_coef"), self.action_bound_coef, 0.0, 1e3)
+        check_range(n("action_bound"), self.action_bound, 1e-3, 1.0)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -90,7 +90,13 @@ def ppo_loss(net: networks.ActorCritic, params, batch: dict, config: PPOConfig, 
     # The bonus sees the log std capped (PPOConfig.entropy_max_log_std); the logged entropy is the policy's.
     bonus = jnp.mean(networks.gaussian_entropy(jnp.minimum(log_std, config.entropy_max_log_std)))
     total = terms["policy"] + config.value_coef * terms["value"] - config.entropy_coef * bonus
-    return total, {**terms, "total": total}
+    extra = {}
+    if config.action_bound_coef > 0:  # off: the loss (and its logged terms) exactly as before
+        excess = jnp.sum(jnp.maximum(jnp.abs(mean) - config.action_bound, 0.0) ** 2, axis=-1)
+        w = batch["weight"] if weighted else jnp.ones_like(excess)
+        extra["action_bound"] = jnp.sum(w * excess) / jnp.maximum(jnp.sum(w), 1e-8)
+        total = total + config.action_bound_coef * extra["action_bound"]
+    return total, {**terms, **extra, "total": total}
 
 
 # ----------------------------------------------------------------------------- the update
