@@ -309,6 +309,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
             print(f"rendering unavailable ({err}); no video written")
     print(f"success {m['eval/success_rate']:.3f}, final distance {m['eval/final_distance_mean_m'] * 100:.2f} "
           f"± {m['eval/final_distance_std_m'] * 100:.2f} cm (mean over seeds); written to {out}")
+    if "eval/failure_door_not_at_target_rate" in m:
+        print(f"failed: door never at its target {m['eval/failure_door_not_at_target_rate']:.3f}, at the target but "
+              f"with a violation {m['eval/failure_at_target_with_violation_rate']:.3f} (contact "
+              f"{m['eval/failure_with_contact_violation_rate']:.3f}, door overspeed "
+              f"{m['eval/failure_with_door_speed_violation_rate']:.3f}, grasp overspeed "
+              f"{m['eval/failure_with_grasp_speed_violation_rate']:.3f}; shares of all episodes)")
     return 0
 
 

@@ -160,6 +160,33 @@ def test_summaries_of_the_added_metrics():
     assert s["eval/grasp_held_until_unlatch_rate"] == 0.5
     assert summarize({**per, "time_to_success_s": np.full(2, np.nan)})["eval/time_to_success_mean_s"] == -1.0
     assert all(math.isfinite(v) for v in s.values())
+    # The failures by cause: of four episodes, one success, one never at the target, two at the
+    # target with violations (one with contact and a fast door, one with a fast grasp point).
+    causes = {"success": np.array([True, False, False, False]),
+              "door_reached_target": np.array([True, False, True, True]),
+              "violation_contact": np.array([False, False, True, False]),
+              "violation_door_speed": np.array([False, True, True, False]),
+              "violation_grasp_speed": np.array([False, False, False, True])}
+    s = summarize({**{k: np.zeros(4) for k in ("final_distance_m", "episode_length", "action_change_sq",
+                                                 "joint_accel_sq")}, **causes})
+    assert s["eval/failure_door_not_at_target_rate"] == 0.25
+    assert s["eval/failure_at_target_with_violation_rate"] == 0.5
+    # counted over failed episodes only (the never-at-target one was also too fast)
+    assert s["eval/failure_with_contact_violation_rate"] == 0.25
+    assert s["eval/failure_with_door_speed_violation_rate"] == 0.5
+    assert s["eval/failure_with_grasp_speed_violation_rate"] == 0.25
+
+
+def test_the_evaluator_reports_target_and_violations_per_episode(env):
+    from door_rl.training.evaluate import make_evaluator
+
+    zero_policy = lambda params, stats, obs: jnp.zeros((obs.shape[0], env.action_size))  # noqa: E731
+    per = jax.device_get(make_evaluator(env, zero_policy, NUM_WORLDS, episode_length=3)({}, {}, jax.random.PRNGKey(2)))
+    for k in ("door_reached_target", "violation_contact", "violation_door_speed", "violation_grasp_speed"):
+        assert per[k].shape == (NUM_WORLDS,) and per[k].dtype == bool, k
+    assert not per["door_reached_target"].any() and not per["success"].any()  # three steps from a closed door
+    s = summarize(per)
+    assert s["eval/failure_door_not_at_target_rate"] == 1.0 and s["eval/failure_at_target_with_violation_rate"] == 0.0
 
 
 def test_an_old_run_config_loads_with_the_door_angle_rule(tmp_path):

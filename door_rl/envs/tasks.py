@@ -151,6 +151,8 @@ class DoorOpen(DoorEnv):
         data = state.pipeline_state
         out["latch_released"] = ((data.qpos[self.handle_qpos] >= self.latch.unlatch_angle_rad)
                                  | (data.qpos[self.door_qpos] >= self.latch.closed_tolerance_rad))
+        out["door_at_target"] = data.qpos[self.door_qpos] >= self.config.door_target_rad
+        out["violations"] = {k: state.info["episode_violations"][k] > 0.5 for k in self.VIOLATIONS}
         return out
 
     def _observe(self, data, info):

@@ -10,7 +10,9 @@ peak door angular speed [rad/s] and grasp-point speed [m/s] over the episode (it
 included), the number of steps with arm-panel contact, the share of action entries at saturation
 (|a| >= 0.99), and for DoorOpen whether the fingers, once closed on the handle, stayed closed
 until the latch released (handle past the unlatch angle or door off the latch; False if the latch
-never released or the handle was never grasped before).
+never released or the handle was never grasped before), whether the door reached its target angle
+at some step, and which of the strict rule's violations (contact, door overspeed, grasp-point
+overspeed) the episode saw: the summaries break the failures down by them.
 
 Layer: training (may import door_rl.algos, door_rl.envs, door_rl.expert, door_rl.robot, door_rl.validation).
 """
@@ -66,7 +68,8 @@ def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int
                           contact_steps=sig0["contact"].astype(jnp.float32))
         if latch:
             carry0.update(released=sig0["latch_released"], grasped=sig0["fingers_closed"] & ~sig0["latch_released"],
-                          grasp_broken=jnp.zeros(num_episodes, bool))
+                          grasp_broken=jnp.zeros(num_episodes, bool), at_target=sig0["door_at_target"],
+                          violations=sig0["violations"])
 
         def body(c, t):
             action = jnp.clip(policy(params, obs_stats, c["state"].obs), -1.0, 1.0)
@@ -93,7 +96,9 @@ def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int
                 let_go = before & c["grasped"] & ~sig["fingers_closed"] & ~sig["latch_released"]
                 out.update(released=c["released"] | (alive & sig["latch_released"]),
                            grasped=c["grasped"] | (before & sig["fingers_closed"]),
-                           grasp_broken=c["grasp_broken"] | let_go)
+                           grasp_broken=c["grasp_broken"] | let_go,
+                           at_target=c["at_target"] | (alive & sig["door_at_target"]),
+                           violations={k: v | (alive & sig["violations"][k]) for k, v in c["violations"].items()})
             return {
                 **out,
                 "state": nxt,
@@ -116,6 +121,8 @@ def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int
                          contact_steps=c["contact_steps"])
         if latch:
             extra["grasp_held_until_unlatch"] = c["released"] & c["grasped"] & ~c["grasp_broken"]
+            extra["door_reached_target"] = c["at_target"]
+            extra.update({f"violation_{k}": v for k, v in c["violations"].items()})
         return {
             "success": c["success"],
             "final_distance_m": c["final_distance"],
@@ -144,7 +151,7 @@ def summarize(per_episode: dict) -> dict:
 
 
 def _added_summaries(e: dict) -> dict:
-    """The summaries of the per-episode metrics added in 2027 (those `e` holds; none of the keys above)."""
+    """The summaries of the per-episode metrics added since the first evaluations (those `e` holds)."""
     out = {}
     if "time_to_success_s" in e:
         t = e["time_to_success_s"][np.isfinite(e["time_to_success_s"])]
@@ -164,6 +171,17 @@ def _added_summaries(e: dict) -> dict:
         })
     if "grasp_held_until_unlatch" in e:
         out["eval/grasp_held_until_unlatch_rate"] = float(e["grasp_held_until_unlatch"].mean())
+    if "door_reached_target" in e:
+        # The failures by cause, as shares of all episodes: the door never reached its target, or
+        # it did in an episode that broke the strict rule (each violation counted apart; one
+        # episode can break several).
+        failed = e["success"] < 0.5
+        reached = e["door_reached_target"] > 0.5
+        out["eval/failure_door_not_at_target_rate"] = float((failed & ~reached).mean())
+        out["eval/failure_at_target_with_violation_rate"] = float((failed & reached).mean())
+        for k in ("contact", "door_speed", "grasp_speed"):
+            if f"violation_{k}" in e:
+                out[f"eval/failure_with_{k}_violation_rate"] = float((failed & (e[f"violation_{k}"] > 0.5)).mean())
     return out
 
 
