@@ -158,6 +158,20 @@ def test_collision_probes_and_build_model_are_the_envs():
     assert [(n, b, tuple(o)) for n, b, o in ARM_PROBES] == [(n, b, tuple(o)) for n, b, o in rewards.ARM_PROBES]
 
 
+def test_the_first_panel_contact_names_the_robot_geoms():
+    import mujoco
+
+    drv = StandInDriver(StandInConfig(task="DoorOpen").perturbations_off(), seed=3)
+    drv.reset(episode_seed=1)
+    m, d, ids = drv.model, drv.data, drv.ids
+    assert drv._robot_geoms_touching_panel() == () and drv.status()["panel_contact_geoms"] == []
+    # Drive the platform into the panel (the chassis's centre under the panel's, sideways).
+    chassis, panel = m.geom("base_chassis").id, ids.panel_geom
+    d.qpos[ids.base_qpos[:2]] += d.geom_xpos[panel, :2] - d.geom_xpos[chassis, :2]
+    mujoco.mj_forward(m, d)
+    assert "base_chassis" in drv._robot_geoms_touching_panel()
+
+
 # --------------------------------------------------------------------------- driver behaviour
 def _hold_commands(drv, n, opening=1.0):
     """n commands that keep the arm at its measured start pose (a deterministic sequence)."""

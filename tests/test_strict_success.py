@@ -89,6 +89,48 @@ def test_violation_flags_are_detected_and_kept_for_the_episode(env, world, monke
     assert flags(data, seen)["contact"] == 1.0
 
 
+def test_box_overlap_against_hand_cases_and_sampled_points():
+    from scipy.spatial.transform import Rotation
+
+    eye, half = jnp.eye(3), jnp.ones(3)
+    at = lambda x, y=0.0, z=0.0: jnp.array([x, y, z])  # noqa: E731
+    assert bool(rewards.boxes_overlap(at(0.0), eye, half, at(1.9), eye, half))
+    assert not bool(rewards.boxes_overlap(at(0.0), eye, half, at(2.1), eye, half))
+    # b turned 45 deg about z reaches sqrt(2) along x: its corner decides
+    turned = jnp.asarray(Rotation.from_euler("z", 45, degrees=True).as_matrix(), jnp.float32)
+    assert bool(rewards.boxes_overlap(at(0.0), eye, half, at(1.0 + 2 ** 0.5 - 0.05), turned, half))
+    assert not bool(rewards.boxes_overlap(at(0.0), eye, half, at(1.0 + 2 ** 0.5 + 0.05), turned, half))
+    # Two thin slabs crossing edge to edge (no corner of either inside the other), and apart.
+    slab, cross = jnp.array([1.0, 0.05, 0.05]), jnp.asarray(Rotation.from_euler("z", 90, degrees=True).as_matrix(),
+                                                             jnp.float32)
+    assert bool(rewards.boxes_overlap(at(0.0), eye, slab, at(0.0, 0.0, 0.09), cross, slab))
+    assert not bool(rewards.boxes_overlap(at(0.0), eye, slab, at(0.0, 0.0, 0.11), cross, slab))
+    # Random pairs: wherever a grid of one box's points lies partly inside the other, the test says overlap.
+    rng = np.random.default_rng(0)
+    g = np.stack(np.meshgrid(*[np.linspace(-1, 1, 9)] * 3), -1).reshape(-1, 3)
+    for k in range(40):
+        ha, hb = rng.uniform(0.05, 0.5, 3), rng.uniform(0.02, 0.5, 3)
+        ra, rb = (Rotation.random(random_state=s).as_matrix() for s in (k, 1000 + k))
+        pb = rng.normal(0.0, 0.6, 3)
+        points_b = pb + (g * hb) @ rb.T
+        sampled = bool(np.any(np.all(np.abs(points_b @ ra) <= ha, axis=1)))
+        test = bool(rewards.boxes_overlap(jnp.zeros(3), jnp.asarray(ra), jnp.asarray(ha), jnp.asarray(pb),
+                                          jnp.asarray(rb), jnp.asarray(hb)))
+        assert test or not sampled, k
+
+
+def test_the_collision_test_sees_the_base_in_the_panel(env, world, monkeypatch):
+    import dataclasses
+
+    data, info = world.pipeline_state, world.info
+    assert not bool(env._robot_touches_panel(data, info))  # a fresh reset is clear of the panel
+    hit = data.replace(geom_xpos=data.geom_xpos.at[env.chassis_geom].set(data.geom_xpos[env.panel_geom]))
+    assert bool(env._robot_touches_panel(hit, info))
+    assert not bool(env._arm_touches_panel(hit, info))  # the arm's probes do not see it
+    monkeypatch.setattr(env, "config", dataclasses.replace(env.config, collision_includes_base=False))
+    assert not bool(env._robot_touches_panel(hit, info))  # the old test: the arm's probes alone
+
+
 def test_new_reward_terms_equal_hand_values(env, world):
     assert float(rewards.overspeed_term(jnp.asarray(1.7), 1.0)) == pytest.approx(0.7)
     assert float(rewards.overspeed_term(jnp.asarray(0.4), 1.0)) == 0.0

@@ -30,8 +30,8 @@ RESET_REFRESHES = ("iteration", "step")
 # saved run (whose config.json lacks the field) its old meaning: `training.loop.load_configs`
 # fills them in. (DoorReach and PointReach ignore the success rule, so their runs need none.)
 ENV_FIELDS_ADDED_LATER = {
-    "DoorOpen": {"success_rule": "door_angle", "reset_refresh": "step"},
-    "DoorReach": {"reset_refresh": "step"},
+    "DoorOpen": {"success_rule": "door_angle", "reset_refresh": "step", "collision_includes_base": False},
+    "DoorReach": {"reset_refresh": "step", "collision_includes_base": False},
     "PointReach": {"reset_refresh": "step"},
 }
 
@@ -53,13 +53,19 @@ class EnvConfig:
         rule, the episode was clean: see `success_rule`).
       success_rule: DoorOpen's success test. "strict" (the default of new configs): the door at
         or past `door_target_rad` AND, over the whole episode so far (its start included), no
-        arm-panel contact (the collision term's probe test, `info["collision"]`), the door's
+        robot-panel contact (the collision test `info["collision"]`, see `collision_includes_base`), the door's
         angular speed |qvel| never above `success_max_door_vel_rad_s`, and the grasp point's
         world speed never above `success_max_grasp_speed_m_s` (`info["episode_violations"]`
-        keeps the episode's flags). "door_angle": the door angle alone (the definition before
-        2027; a saved run whose config has no `success_rule` is loaded with it, so old runs and
-        kept policies keep their meaning). DoorReach ignores the rule and its two limits (its
+        keeps the episode's flags). "door_angle": the door angle alone (the first definition;
+        a saved run whose config has no `success_rule` is loaded with it, so old runs and kept
+        policies keep their meaning). DoorReach ignores the rule and its two limits (its
         success is the grasp test of `success_distance_m`).
+      collision_includes_base: the collision test (`info["collision"]`: the collision term R_c
+        and the strict rule's contact) also counts the base's chassis overlapping the panel (an
+        exact box-box test), not only the arm's probe points. A pull door swings towards the
+        platform: a policy that does not give way is hit by its own door, which the arm's probes
+        never see. Off: the arm's probes alone (the paper's R_c; saved runs whose config has no
+        such field load with it off).
       success_max_door_vel_rad_s: the strict rule's limit on the door's angular speed [rad/s];
         also the limit of the `door_overspeed` reward term.
       success_max_grasp_speed_m_s: the strict rule's limit on the grasp point's speed [m/s]; also
@@ -129,6 +135,7 @@ class EnvConfig:
     success_distance_m: float = 0.02
     door_target_rad: float = math.radians(60.0)
     success_rule: str = "strict"
+    collision_includes_base: bool = True
     success_max_door_vel_rad_s: float = 1.0
     success_max_grasp_speed_m_s: float = 1.0
     joint_step_rad: tuple[float, ...] = (0.04, 0.04, 0.04, 0.08, 0.08, 0.08)
@@ -192,7 +199,7 @@ class EnvConfig:
         check_start_times("EnvConfig.expert_start_time_s", self.expert_start_time_s)
         if not isinstance(self.obs_latency_random, bool):
             raise ValueError(f"EnvConfig.obs_latency_random must be true or false, got {self.obs_latency_random!r}")
-        for name in ("stages_done_when_door_open", "observe_as_right_hinged"):
+        for name in ("stages_done_when_door_open", "observe_as_right_hinged", "collision_includes_base"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"EnvConfig.{name} must be true or false, got {getattr(self, name)!r}")
 

@@ -114,6 +114,8 @@ class DoorEnv(Env):
         # The collision term's probe points (rewards.ARM_PROBES): their bodies and offsets in them.
         self.probe_bodies = np.array([m.body(body).id for _, body, _ in rewards.ARM_PROBES])
         self.probe_offsets = np.array([offset for _, _, offset in rewards.ARM_PROBES], np.float32)
+        self.chassis_geom = m.geom("base_chassis").id
+        self.chassis_half_size = jnp.asarray(m.geom_size[self.chassis_geom], jnp.float32)
         self.q_lo = jnp.asarray(ARM_DH.q_min_rad)
         self.q_hi = jnp.asarray(ARM_DH.q_max_rad)
         self.finger_travel_m = float(m.actuator_ctrlrange[self.gripper_act, 1])
@@ -376,7 +378,7 @@ class DoorEnv(Env):
             "achieved_goal": achieved,
             "desired_goal": desired,
             "fingers_closed": self._fingers_closed_on_handle(data),
-            "collision": self._arm_touches_panel(data, info),
+            "collision": self._robot_touches_panel(data, info),
         }
 
     def _fingers_closed_on_handle(self, data):
@@ -402,6 +404,18 @@ class DoorEnv(Env):
         return rewards.arm_touches_panel(self._arm_probe_points(data), data.geom_xpos[self.panel_geom],
                                          data.geom_xmat[self.panel_geom].reshape(3, 3),
                                          info["door"]["geom_size"][self._panel_geom_row])
+
+    def _robot_touches_panel(self, data, info):
+        """The collision test: the arm's probes, and with `EnvConfig.collision_includes_base` the
+        base's chassis box against the panel's box."""
+        arm = self._arm_touches_panel(data, info)
+        if not self.config.collision_includes_base:
+            return arm
+        base = rewards.boxes_overlap(data.geom_xpos[self.chassis_geom], data.geom_xmat[self.chassis_geom].reshape(3, 3),
+                                     self.chassis_half_size, data.geom_xpos[self.panel_geom],
+                                     data.geom_xmat[self.panel_geom].reshape(3, 3),
+                                     info["door"]["geom_size"][self._panel_geom_row])
+        return arm | base
 
     @functools.cached_property
     def _panel_geom_row(self) -> int:

@@ -72,6 +72,32 @@ def arm_touches_panel(probe_points, panel_pos, panel_rot, panel_half_size, radiu
     return jnp.any(jnp.all(jnp.abs(local) < panel_half_size + radius, axis=-1))
 
 
+# The 9 edge-by-edge axes of the separating-axis test, as (i, j): a's axis i crossed with b's axis j.
+_EDGE_PAIRS = np.array([(i, j) for i in range(3) for j in range(3)])
+
+
+def boxes_overlap(pos_a, rot_a, half_a, pos_b, rot_b, half_b):
+    """Whether two oriented boxes overlap (the separating-axis test over the 15 candidate axes).
+
+    pos [3] centres, rot [3, 3] (columns: the box's axes in the world), half [3] half sizes [m].
+    The base's check against the panel (`EnvConfig.collision_includes_base`): both are boxes, and
+    the panel's free edge can meet the chassis's side face with no corner of either inside the other,
+    so corner probes alone would miss it.
+    """
+    r = rot_a.T @ rot_b  # b's axes in a's frame
+    t = rot_a.T @ (pos_b - pos_a)
+    abs_r = jnp.abs(r) + 1e-6  # near-parallel edges: their cross product is ~0, keep the test stable
+    sep_a = jnp.abs(t) > half_a + abs_r @ half_b
+    sep_b = jnp.abs(r.T @ t) > abs_r.T @ half_a + half_b
+    i, j = _EDGE_PAIRS[:, 0], _EDGE_PAIRS[:, 1]
+    i1, i2, j1, j2 = (i + 1) % 3, (i + 2) % 3, (j + 1) % 3, (j + 2) % 3
+    reach_a = half_a[i1] * abs_r[i2, j] + half_a[i2] * abs_r[i1, j]
+    reach_b = half_b[j1] * abs_r[i, j2] + half_b[j2] * abs_r[i, j1]
+    gap = jnp.abs(t[i2] * r[i1, j] - t[i1] * r[i2, j])
+    sep_edges = gap > reach_a + reach_b
+    return ~(jnp.any(sep_a) | jnp.any(sep_b) | jnp.any(sep_edges))
+
+
 def overspeed_term(speed, limit):
     """max(0, speed - limit): how far a speed (>= 0) exceeds its limit (>= 0; a penalty's raw term)."""
     return jnp.maximum(speed - limit, 0.0)

@@ -358,6 +358,7 @@ class StandInDriver:
         self._steps = 0
         self._success_ever = False
         self._panel_contact_ever = False
+        self._panel_contact_first = None  # (robot geom names, door angle [rad], handle angle [rad]) at the first touch
         self._probe_collision_ever = False
         self._max_door_vel = 0.0
         self._commands = collections.deque()  # (control step at which it takes effect, command)
@@ -451,6 +452,9 @@ class StandInDriver:
         door_angle_rad, handle_angle_rad: now. max_door_vel_rad_s: the largest |door angular
           velocity| over every physics step so far.
         panel_contact: a MuJoCo contact between a robot geom and the door panel so far;
+          panel_contact_geoms: the robot geoms of the first such contact (names; empty without one),
+          panel_contact_door_angle_rad / panel_contact_handle_angle_rad: the door's and the
+          handle's angles then (None without one);
           probe_collision: the env's collision test (R_c's probes within 5 cm of the panel's
           box) at some control step so far; collision: either.
         steps, time_s, stopped, diverged (a non-finite physics state was met; the state is then frozen).
@@ -465,6 +469,9 @@ class StandInDriver:
             "handle_angle_rad": float(d.qpos[ids.handle_qpos]),
             "max_door_vel_rad_s": float(self._max_door_vel),
             "panel_contact": bool(self._panel_contact_ever),
+            "panel_contact_geoms": list(self._panel_contact_first[0]) if self._panel_contact_first else [],
+            "panel_contact_door_angle_rad": self._panel_contact_first[1] if self._panel_contact_first else None,
+            "panel_contact_handle_angle_rad": self._panel_contact_first[2] if self._panel_contact_first else None,
             "probe_collision": bool(self._probe_collision_ever),
             "collision": bool(self._panel_contact_ever or self._probe_collision_ever),
             "steps": int(self._steps),
@@ -523,7 +530,10 @@ class StandInDriver:
                     break
                 self._max_door_vel = max(self._max_door_vel, abs(float(d.qvel[ids.door_dof])))
                 if not self._panel_contact_ever:
-                    self._panel_contact_ever = self._robot_touches_panel()
+                    geoms = self._robot_geoms_touching_panel()
+                    if geoms:
+                        self._panel_contact_ever = True
+                        self._panel_contact_first = (geoms, float(d.qpos[ids.door_qpos]), float(d.qpos[ids.handle_qpos]))
             if not self._diverged:
                 mujoco.mj_forward(m, d)  # positions, sites and velocities of the state reached
         if self._diverged:  # the last finite report stays the newest; no physics any more
@@ -615,11 +625,14 @@ class StandInDriver:
         half = self.model.geom_size[ids.panel_geom]
         return bool(np.any(np.all(np.abs(local) < half + ARM_PROBE_RADIUS_M, axis=-1)))
 
-    def _robot_touches_panel(self) -> bool:
+    def _robot_geoms_touching_panel(self) -> tuple[str, ...]:
+        """Names of the robot geoms in contact (penetrating) with the door panel now, sorted."""
         d, panel = self.data, self.ids.panel_geom
         if d.ncon == 0:
-            return False
+            return ()
         con = d.contact
         g1, g2 = np.asarray(con.geom1), np.asarray(con.geom2)
-        hit = (((g1 == panel) & np.isin(g2, self._robot_geoms)) | ((g2 == panel) & np.isin(g1, self._robot_geoms)))
-        return bool(np.any(hit & (np.asarray(con.dist) < 0)))
+        pen = np.asarray(con.dist) < 0
+        other = np.concatenate([g2[(g1 == panel) & pen], g1[(g2 == panel) & pen]])
+        touching = other[np.isin(other, self._robot_geoms)]
+        return tuple(sorted({self.model.geom(int(g)).name or f"geom{int(g)}" for g in touching}))

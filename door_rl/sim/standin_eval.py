@@ -47,7 +47,9 @@ def run_episode(runner: Runner, driver: StandInDriver, max_steps: int, episode_s
         "episode_seed": episode_seed, "scene_seed": scene_seed, "success": st["success"],
         "end_reason": result.end_reason, "steps": result.steps, "final_distance_m": st["distance_m"],
         "door_angle_rad": st["door_angle_rad"], "max_door_vel_rad_s": st["max_door_vel_rad_s"],
-        "collision": st["collision"], "right_hinged": st["right_hinged"],
+        "collision": st["collision"], "panel_contact": st["panel_contact"],
+        "panel_contact_geoms": st["panel_contact_geoms"], "panel_contact_door_angle_rad": st["panel_contact_door_angle_rad"],
+        "probe_collision": st["probe_collision"], "right_hinged": st["right_hinged"],
         "interventions": dict(kinds), "stepped_in": sum(v for k, v in kinds.items() if k not in ROUTINE),
         "latency_median_s": result.latency_median_s, "latency_p99_s": result.latency_p99_s,
     }
@@ -86,6 +88,11 @@ def summarize(rows: list[dict]) -> dict:
         "final_distance_mean_m": float(d.mean()), "final_distance_std_m": float(d.std()),
         "final_distance_p10_m": float(np.percentile(d, 10)), "final_distance_p90_m": float(np.percentile(d, 90)),
         "collision_rate": float(np.mean([r["collision"] for r in rows])),
+        "panel_contact_rate": float(np.mean([r.get("panel_contact", False) for r in rows])),
+        "probe_collision_rate": float(np.mean([r.get("probe_collision", False) for r in rows])),
+        # Which robot geoms touched the panel first, in how many episodes.
+        "panel_contact_first_geoms": dict(collections.Counter("+".join(r["panel_contact_geoms"])
+                                                              for r in rows if r.get("panel_contact_geoms"))),
         "max_door_vel_mean_rad_s": float(np.mean([r["max_door_vel_rad_s"] for r in rows])),
         "steps_mean": float(np.mean([r["steps"] for r in rows])),
         "episodes_with_intervention": float(np.mean([r["stepped_in"] > 0 for r in rows])),
