@@ -144,7 +144,7 @@ class PPOConfig(OnPolicyConfig):
       action_bound_coef: weight of a loss on the policy's mean action past `action_bound`
         (mean over the batch of the sum over entries of max(|mean| - bound, 0)²). The env clips
         actions to [-1, 1], so a mean at 3 acts like a mean at 1 and nothing in the surrogate pulls
-        it back: the policy drifts into bang-bang control (docs/rewards.md, "saturated actions").
+        it back: the policy drifts into bang-bang control (docs/rewards.md, "Saturated actions: the bound loss").
         0 turns it off.
       action_bound: where that loss starts, in action units (0 < bound <= 1).
     """
