@@ -61,6 +61,7 @@ DOC_GROUPS = {"S": (0,), "E0": (1,), "E1": (2,), "E2": (3, 4), "W": (5,)}
 DOC_SUCCESS_M = 0.02
 DOC_GRASP_FRACTION = 0.75  # the handle's grasp point at 3/4 of the lever's length from its pivot
 DOC_LINK_RADIUS_M, DOC_PALM_BEHIND_M = 0.05, 0.06
+DOC_CHASSIS_SIZE_M = (0.5, 0.4, 0.24)  # the base chassis box (docs/rewards.md, "The base against the panel")
 DOC_FINGER_SLACK_M, DOC_AXIS_SLACK_M = 0.004, 0.006
 DOC_DOOR_TARGET = math.radians(60.0)
 
@@ -344,15 +345,40 @@ def doc_fingers_closed(w: World) -> bool:
     return bool(commanded_shut and stopped and on_axis)
 
 
+def _corners(c, R, half):
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], np.float64)
+    return c + (signs * half) @ R.T
+
+
+def doc_boxes_overlap(box_a, box_b) -> bool:
+    """Two boxes overlap unless their corners' projections separate on one of the 15 axes (each
+    box's three axes and their nine cross products), checked by projecting all 16 corners."""
+    ca, cb = _corners(*box_a), _corners(*box_b)
+    axes = [box_a[1][:, k] for k in range(3)] + [box_b[1][:, k] for k in range(3)]
+    axes += [np.cross(box_a[1][:, i], box_b[1][:, j]) for i in range(3) for j in range(3)]
+    for ax in axes:
+        if np.linalg.norm(ax) < 1e-9:
+            continue
+        pa, pb = ca @ ax, cb @ ax
+        if pa.max() < pb.min() or pb.max() < pa.min():
+            return False
+    return True
+
+
 def doc_collision(w: World) -> float:
-    """docs/rewards.md's R_c: a probe inside the panel's box grown by 5 cm on every side."""
+    """docs/rewards.md's R_c: a probe inside the panel's box grown by 5 cm on every side, or (new
+    configs: "The base against the panel") the base's 0.5 x 0.4 x 0.24 m chassis box overlapping
+    the panel's box."""
     m = w.m
     elbow, wrist = w.xpos[m.body("link3").id], w.xpos[m.body("link5").id]
     approach = w.site_xmat[m.site("grasp_site").id][:, 2]
     palm = w.site("grasp_site") - DOC_PALM_BEHIND_M * approach
     c, R, half = w.panel()
     probes = (elbow, 0.5 * (elbow + wrist), wrist, palm)
-    return float(any(np.all(np.abs(R.T @ (p - c)) < half + DOC_LINK_RADIUS_M) for p in probes))
+    arm = any(np.all(np.abs(R.T @ (p - c)) < half + DOC_LINK_RADIUS_M) for p in probes)
+    g = m.geom("base_chassis").id
+    chassis = (w.geom_xpos[g], w.geom_xmat[g], 0.5 * np.array(DOC_CHASSIS_SIZE_M))
+    return float(arm or doc_boxes_overlap(chassis, (c, R, half)))
 
 
 def doc_action_term(q):
