@@ -662,6 +662,8 @@ def test_door_open_step_rewards_are_the_documented_terms_and_potential_change(op
         phi_A, phi_B = doc_potential(w_A), doc_potential(w_B)
         doc.update(task=phi_B - phi_A + success, progress=phi_B, success=success)
         assert_terms_match(doc, env_metrics(s_B, i), i)
+        if i == 2:  # the door set 40° open swings into the platform: the chassis's contact counts
+            assert doc["collision"] == 1.0
         assert float(s_B.reward[i]) == pytest.approx(doc_reward(doc), abs=2e-5), i
         sparse = dict(doc, task=success)
         assert float(s_B_sparse.reward[i]) == pytest.approx(doc_reward(sparse, sparse=True), abs=2e-5), i
