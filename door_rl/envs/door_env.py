@@ -401,9 +401,12 @@ class DoorEnv(Env):
 
     def _arm_touches_panel(self, data, info):
         """R_c's test (rewards.arm_touches_panel) against this world's panel."""
-        return rewards.arm_touches_panel(self._arm_probe_points(data), data.geom_xpos[self.panel_geom],
-                                         data.geom_xmat[self.panel_geom].reshape(3, 3),
-                                         info["door"]["geom_size"][self._panel_geom_row])
+        return rewards.arm_touches_panel(self._arm_probe_points(data), *self._panel_box(data, info))
+
+    def _panel_box(self, data, info):
+        """This world's panel as a box: centre [3], rotation [3, 3] (axes as columns), half sizes [3]."""
+        return (data.geom_xpos[self.panel_geom], data.geom_xmat[self.panel_geom].reshape(3, 3),
+                info["door"]["geom_size"][self._panel_geom_row])
 
     def _robot_touches_panel(self, data, info):
         """The collision test: the arm's probes, and with `EnvConfig.collision_includes_base` the
@@ -412,9 +415,7 @@ class DoorEnv(Env):
         if not self.config.collision_includes_base:
             return arm
         base = rewards.boxes_overlap(data.geom_xpos[self.chassis_geom], data.geom_xmat[self.chassis_geom].reshape(3, 3),
-                                     self.chassis_half_size, data.geom_xpos[self.panel_geom],
-                                     data.geom_xmat[self.panel_geom].reshape(3, 3),
-                                     info["door"]["geom_size"][self._panel_geom_row])
+                                     self.chassis_half_size, *self._panel_box(data, info))
         return arm | base
 
     @functools.cached_property

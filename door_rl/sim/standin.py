@@ -357,8 +357,8 @@ class StandInDriver:
         self._diverged = False
         self._steps = 0
         self._success_ever = False
-        self._panel_contact_ever = False
-        self._panel_contact_first = None  # (robot geom names, door angle [rad], handle angle [rad]) at the first touch
+        # (robot geom names, door angle [rad], handle angle [rad]) at the first robot-panel contact; None before one
+        self._panel_contact_first = None
         self._probe_collision_ever = False
         self._max_door_vel = 0.0
         self._commands = collections.deque()  # (control step at which it takes effect, command)
@@ -460,6 +460,7 @@ class StandInDriver:
         steps, time_s, stopped, diverged (a non-finite physics state was met; the state is then frozen).
         """
         d, ids = self.data, self.ids
+        first = self._panel_contact_first
         return {
             "success": bool(self._success_ever),
             "success_now": bool(self.success_now()),
@@ -468,12 +469,12 @@ class StandInDriver:
             "door_angle_rad": float(d.qpos[ids.door_qpos]),
             "handle_angle_rad": float(d.qpos[ids.handle_qpos]),
             "max_door_vel_rad_s": float(self._max_door_vel),
-            "panel_contact": bool(self._panel_contact_ever),
-            "panel_contact_geoms": list(self._panel_contact_first[0]) if self._panel_contact_first else [],
-            "panel_contact_door_angle_rad": self._panel_contact_first[1] if self._panel_contact_first else None,
-            "panel_contact_handle_angle_rad": self._panel_contact_first[2] if self._panel_contact_first else None,
+            "panel_contact": first is not None,
+            "panel_contact_geoms": list(first[0]) if first else [],
+            "panel_contact_door_angle_rad": first[1] if first else None,
+            "panel_contact_handle_angle_rad": first[2] if first else None,
             "probe_collision": bool(self._probe_collision_ever),
-            "collision": bool(self._panel_contact_ever or self._probe_collision_ever),
+            "collision": bool(first is not None or self._probe_collision_ever),
             "steps": int(self._steps),
             "time_s": self.clock(),
             "stopped": bool(self._stopped),
@@ -529,10 +530,9 @@ class StandInDriver:
                     self._diverged = True
                     break
                 self._max_door_vel = max(self._max_door_vel, abs(float(d.qvel[ids.door_dof])))
-                if not self._panel_contact_ever:
+                if self._panel_contact_first is None:
                     geoms = self._robot_geoms_touching_panel()
                     if geoms:
-                        self._panel_contact_ever = True
                         self._panel_contact_first = (geoms, float(d.qpos[ids.door_qpos]), float(d.qpos[ids.handle_qpos]))
             if not self._diverged:
                 mujoco.mj_forward(m, d)  # positions, sites and velocities of the state reached
