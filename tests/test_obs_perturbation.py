@@ -39,6 +39,12 @@ def runs():
     return exact, rollout(exact, [HOLD] + ACTIONS[:-1]), noisy, rollout(noisy, ACTIONS)
 
 
+@pytest.fixture(scope="module")
+def prompt(runs):
+    """The exact env sent the commands themselves (what a world with latency 0 sees)."""
+    return rollout(runs[0], ACTIONS)
+
+
 def test_commands_act_a_step_late_on_the_true_physics(runs):
     _, exact, _, noisy = runs
     for e, n in zip(exact, noisy):
@@ -89,10 +95,9 @@ def test_action_rate_penalty_on_door_reach(runs):
         np.testing.assert_allclose(np.asarray(again), np.asarray(states[t + 1].reward), rtol=1e-5, atol=1e-6)
 
 
-def test_a_random_latency_is_drawn_per_episode_and_delays_by_that_many_steps(runs):
-    exact_env = runs[0]
+def test_a_random_latency_is_drawn_per_episode_and_delays_by_that_many_steps(prompt):
     env = envs.make("DoorReach", config=EnvConfig(episode_length=5, obs_latency_steps=1, obs_latency_random=True))
-    exact, late = rollout(exact_env, ACTIONS), rollout(env, ACTIONS)
+    exact, late = prompt, rollout(env, ACTIONS)
     d = np.asarray(late[0].info["obs_latency"])
     assert set(d.tolist()) == {0, 1}, d  # both in these 4 worlds (the draw is fixed by the key)
     np.testing.assert_array_equal(np.asarray(late[-1].info["obs_latency"]), d)  # kept for the episode
@@ -102,3 +107,20 @@ def test_a_random_latency_is_drawn_per_episode_and_delays_by_that_many_steps(run
         np.testing.assert_allclose(obs[d == 1], before[d == 1], atol=1e-6)
     with pytest.raises(ValueError, match="obs_latency_random must be true or false"):
         EnvConfig(obs_latency_random=1)
+
+
+def test_a_random_action_latency_is_drawn_per_episode(runs, prompt):
+    """act_latency_random: a world whose draw is 0 moves as the exact env sent the same
+    commands, a world whose draw is 1 as the exact env sent them a step late."""
+    late_exact, prompt_exact = runs[1], prompt
+    env = envs.make("DoorReach", config=EnvConfig(episode_length=5, act_latency_steps=1, act_latency_random=True))
+    late = rollout(env, ACTIONS)
+    d = np.asarray(late[0].info["act_latency"])
+    assert set(d.tolist()) == {0, 1}, d  # both in these 4 worlds (the draw is fixed by the key)
+    np.testing.assert_array_equal(np.asarray(late[-1].info["act_latency"]), d)  # kept for the episode
+    for t in range(1, len(late)):
+        qpos = np.asarray(late[t].pipeline_state.qpos)
+        np.testing.assert_allclose(qpos[d == 0], np.asarray(prompt_exact[t].pipeline_state.qpos)[d == 0], atol=1e-6)
+        np.testing.assert_allclose(qpos[d == 1], np.asarray(late_exact[t].pipeline_state.qpos)[d == 1], atol=1e-6)
+    with pytest.raises(ValueError, match="act_latency_random must be true or false"):
+        EnvConfig(act_latency_random=1)

@@ -126,6 +126,9 @@ class EnvConfig:
       act_latency_steps: the servos act on the command sent this many control steps earlier
         (0-3; until the first arrives they hold the start: joint targets kept, gripper as it
         was). The action's reward terms are on what the policy sent.
+      act_latency_random: draw each episode's action latency uniformly from 0 ..
+        `act_latency_steps` (as `obs_latency_random` does for the observation), so that one
+        policy is trained for servos that act at once and for servos a step or more behind.
     """
 
     impl: str = "warp"
@@ -152,6 +155,7 @@ class EnvConfig:
     obs_latency_steps: int = 0
     obs_latency_random: bool = False
     act_latency_steps: int = 0
+    act_latency_random: bool = False
     obs_target_noise_std_m: float = 0.0
     obs_target_error_std_m: float = 0.0
     obs_joint_pos_noise_std_rad: float = 0.0
@@ -197,8 +201,9 @@ class EnvConfig:
         check_range("EnvConfig.obs_joint_pos_noise_std_rad", self.obs_joint_pos_noise_std_rad, 0.0, 0.1)
         check_range("EnvConfig.obs_joint_vel_noise_std_rad_s", self.obs_joint_vel_noise_std_rad_s, 0.0, 1.0)
         check_start_times("EnvConfig.expert_start_time_s", self.expert_start_time_s)
-        if not isinstance(self.obs_latency_random, bool):
-            raise ValueError(f"EnvConfig.obs_latency_random must be true or false, got {self.obs_latency_random!r}")
+        for name in ("obs_latency_random", "act_latency_random"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"EnvConfig.{name} must be true or false, got {getattr(self, name)!r}")
         for name in ("stages_done_when_door_open", "observe_as_right_hinged", "collision_includes_base"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"EnvConfig.{name} must be true or false, got {getattr(self, name)!r}")

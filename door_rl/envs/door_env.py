@@ -217,6 +217,9 @@ class DoorEnv(Env):
         if self.config.act_latency_steps > 0:  # until the first command arrives, the servos hold the start
             hold = jnp.zeros(self.action_size).at[6].set(2.0 * data.ctrl[self.gripper_act] / self.finger_travel_m - 1.0)
             info["action_history"] = jnp.tile(hold[None], (self.config.act_latency_steps, 1))
+            if self.config.act_latency_random:  # this episode's latency, 0 .. act_latency_steps
+                info["act_latency"] = jax.random.randint(jax.random.fold_in(key_in, 4), (), 0,
+                                                         self.config.act_latency_steps + 1)
         terms = self._reward_terms(data, info, jnp.zeros(self.action_size), q_target)
         info["progress"] = terms.get("progress", info["progress"])  # staged tasks' potential
         metrics = self._metrics(terms, jnp.zeros(()), jnp.zeros(()))
@@ -251,8 +254,13 @@ class DoorEnv(Env):
         data = state.pipeline_state
         applied = action
         if self.config.act_latency_steps > 0:  # the servos act on the command of `act_latency_steps` steps ago
-            applied = info["action_history"][0]
-            info["action_history"] = jnp.concatenate([info["action_history"][1:], action[None]])
+            # The last act_latency_steps commands and this one, oldest first; the oldest drops out.
+            commands = jnp.concatenate([info["action_history"], action[None]])
+            info["action_history"] = commands[1:]
+            if self.config.act_latency_random:  # this episode's latency d: the command of d steps ago
+                applied = commands[self.config.act_latency_steps - info["act_latency"]]
+            else:
+                applied = commands[0]
         q_target = jnp.clip(info["q_target"] + applied[:6] * jnp.asarray(self.config.joint_step_rad), self.q_lo, self.q_hi)
         ctrl = data.ctrl.at[self.arm_act].set(q_target)
         ctrl = ctrl.at[self.gripper_act].set(0.5 * (applied[6] + 1.0) * self.finger_travel_m)
