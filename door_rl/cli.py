@@ -293,8 +293,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     env_spec.randomization(ranges)  # a bad range is named before anything is built
     record = train.evaluate_run(args.run, episodes=args.episodes, seed=args.seed, env_overrides=overrides,
-                                randomization_overrides=ranges)
-    tag = "".join(f"_{k}={json.dumps(v, separators=(',', ':'))}" for k, v in sorted({**overrides, **ranges}.items()))
+                                randomization_overrides=ranges, which=args.checkpoint)
+    tag = "_best" if args.checkpoint == "best" else ""
+    tag += "".join(f"_{k}={json.dumps(v, separators=(',', ':'))}" for k, v in sorted({**overrides, **ranges}.items()))
     out = _write_result(args.run, args.out, f"{args.episodes}x_seed{args.seed}{tag}", record)
     m = record["mean_over_seeds"]
     if args.video:
@@ -303,7 +304,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
         try:
             for path in video_eval.record_eval_videos(args.run, args.video, episodes=args.video_episodes,
-                                                      seed=args.seed, env_overrides=overrides, log=lambda line: None):
+                                                      seed=args.seed, env_overrides=overrides, log=lambda line: None,
+                                                      which=args.checkpoint):
                 print(f"wrote {path}")
         except video.RenderUnavailable as err:
             print(f"rendering unavailable ({err}); no video written")
@@ -552,6 +554,9 @@ def build_parser(algo: str = "ppo") -> argparse.ArgumentParser:
     p.add_argument("run", help="run directory")
     p.add_argument("--episodes", type=_positive_int, default=1000, help="episodes per seed (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes (default 0)")
+    p.add_argument("--checkpoint", choices=("latest", "best"), default="latest",
+                   help="the newest checkpoint (default) or each seed's best policy of a run trained with "
+                        "--keep-best true")
     p.add_argument("--env-set", action="append", metavar="NAME=VALUE",
                    help="change an EnvConfig field for this evaluation only, e.g. --env-set "
                         "observe_as_right_hinged=true (repeatable; recorded in the result)")

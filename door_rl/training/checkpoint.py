@@ -309,6 +309,7 @@ METRICS_FILE = "metrics.csv"  # the training log
 SUMMARY_FILE = "summary.json"  # what the run's training call returned
 EVAL_FILE = "eval.json"  # the evaluation at the end of training
 CHECKPOINTS_DIR = "checkpoints"  # the checkpoints of this module, one step_* folder each
+BEST_DIR = "best_checkpoint"  # each seed's policy at its best evaluation (RunConfig.keep_best)
 _EVAL_PREFIX, _EVAL_SUFFIX = "eval_", ".json"  # evaluations run afterwards: eval_<what>.json
 # Keys `save` writes into every meta.json itself (so a copy of a checkpoint does not carry them over).
 OWN_META_KEYS = ("step", "written_at", "num_leaves", "empty_leaves")

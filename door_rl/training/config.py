@@ -24,6 +24,13 @@ class RunConfig:
       keep_checkpoints: how many checkpoints to keep (oldest removed first).
       eval_every: evaluate every this many chunks (0: only at the end).
       eval_episodes: episodes per seed in each evaluation.
+      keep_best: also keep each seed's policy (parameters and normaliser) at its best
+        evaluation so far, by eval/success_rate (a tie goes to the later), in the run's
+        best_checkpoint/ folder: `load_policy(run, which="best")`, `keep_policy(..., which="best")`,
+        `door-rl eval --checkpoint best`. Needs `eval_every` > 0. Why: a long fine-tune can pass
+        its best policy and end below it, and the newest checkpoint is all a run keeps
+        otherwise. The pick is by the run's own small evaluation; report the kept policy's
+        figures from a fresh evaluation (another key, more episodes), not from the pick.
       tensorboard: also write TensorBoard event files.
       init_from: a run or kept policy (e.g. trained/door_reach_ppo) whose policy and value
         parameters and observation normaliser the run starts from instead of a fresh
@@ -43,6 +50,7 @@ class RunConfig:
     keep_checkpoints: int = 3
     eval_every: int = 0
     eval_episodes: int = 128
+    keep_best: bool = False
     tensorboard: bool = True
     init_from: str = ""
     init_from_fresh_std: bool = False
@@ -52,8 +60,12 @@ class RunConfig:
                              ("checkpoint_every", 1, 10**9), ("keep_checkpoints", 1, 1000), ("eval_every", 0, 10**9),
                              ("eval_episodes", 1, 1 << 20)):
             check_int(f"RunConfig.{name}", getattr(self, name), lo, hi)
-        if not isinstance(self.tensorboard, bool):
-            raise ValueError(f"RunConfig.tensorboard must be true or false, got {self.tensorboard!r}")
+        for name in ("tensorboard", "keep_best"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"RunConfig.{name} must be true or false, got {getattr(self, name)!r}")
+        if self.keep_best and not self.eval_every:
+            raise ValueError("RunConfig.keep_best needs RunConfig.eval_every > 0 (evaluations during the run to "
+                             "pick from), got eval_every 0")
         if not isinstance(self.init_from_fresh_std, bool):
             raise ValueError(f"RunConfig.init_from_fresh_std must be true or false, got {self.init_from_fresh_std!r}")
         if self.init_from_fresh_std and not self.init_from:

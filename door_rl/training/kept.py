@@ -18,14 +18,28 @@ from door_rl.training.loop import change_env_fields, env_sizes, load_configs, se
 
 
 POLICY_PREFIXES = ("params.", "obs_stats.")  # the checkpoint entries a policy needs
+WHICH = ("latest", "best")
 
 
-def load_policy(out_dir):
+def _checkpoint_dir(out_dir, which: str) -> Path:
+    if which not in WHICH:
+        raise ValueError(f"which checkpoint must be one of {WHICH}, got {which!r}")
+    if which == "latest":
+        return Path(out_dir) / checkpoint.CHECKPOINTS_DIR
+    directory = Path(out_dir) / checkpoint.BEST_DIR
+    if not checkpoint.list_steps(directory):
+        raise ValueError(f"{out_dir} holds no best policies ({checkpoint.BEST_DIR}/): the run was trained without "
+                         f"RunConfig.keep_best, or has not evaluated yet")
+    return directory
+
+
+def load_policy(out_dir, which: str = "latest"):
     """(config, run_config, params [seeds, ...], obs_stats [seeds, ...], meta, path) of a run.
 
     Reads only the policy's entries of the newest usable checkpoint, so it works on a full
     training checkpoint and on a kept one (`keep_policy`), without building the environment or
-    the training state (the sizes come from config.json).
+    the training state (the sizes come from config.json). `which="best"`: each seed's policy at
+    its best evaluation (`RunConfig.keep_best`) instead.
     """
     config, run_config = load_configs(out_dir)
     obs_size, act_size = env_sizes(out_dir)
@@ -35,7 +49,7 @@ def load_policy(out_dir):
         "params": jax.eval_shape(jax.vmap(lambda k: net.init(k, obs_size)), keys),
         "obs_stats": jax.eval_shape(jax.vmap(lambda k: normalizer.init(obs_size)), keys),
     }
-    arrays, meta, path = checkpoint.restore_latest(Path(out_dir) / checkpoint.CHECKPOINTS_DIR)
+    arrays, meta, path = checkpoint.restore_latest(_checkpoint_dir(out_dir, which))
     picked = {k: v for k, v in arrays.items() if k.startswith(POLICY_PREFIXES)}
     policy = jax.tree_util.tree_map(jnp.asarray, checkpoint.unflatten(template, picked))
     return config, run_config, policy["params"], policy["obs_stats"], meta, path
@@ -61,13 +75,14 @@ def policy_actions(config, params, obs_stats, observation_size: int, action_size
     return deterministic, stochastic
 
 
-def policy_functions(run_dir, env, seed: int = 0):
+def policy_functions(run_dir, env, seed: int = 0, which: str = "latest"):
     """(deterministic(obs) -> action, stochastic(key, obs) -> action, info) of seed `seed` of a
-    run's newest checkpoint (`load_policy`), for observations of `env` (see `policy_actions`).
+    run's newest checkpoint or best policies (`load_policy`'s `which`), for observations of `env`
+    (see `policy_actions`).
 
     info: the checkpoint's path, iteration and env steps, and the policy's action std.
     """
-    config, run_config, params, stats, meta, path = load_policy(run_dir)
+    config, run_config, params, stats, meta, path = load_policy(run_dir, which=which)
     if not 0 <= seed < run_config.seeds:
         raise ValueError(f"{run_dir} has {run_config.seeds} seed(s); seed {seed} is not one of them")
     params, stats = jax.tree_util.tree_map(lambda x: x[seed], (params, stats))
@@ -77,20 +92,22 @@ def policy_functions(run_dir, env, seed: int = 0):
     return deterministic, stochastic, info
 
 
-def keep_policy(out_dir, dest, deploy_env_overrides: dict | None = None) -> Path:
+def keep_policy(out_dir, dest, deploy_env_overrides: dict | None = None, which: str = "latest") -> Path:
     """Copies a run's configuration, logs and summaries and a policy-only checkpoint to `dest`
     (`checkpoint.keep_run`).
 
     The result is small enough to keep in a repository and is read by `load_policy` and
     `door-rl eval` like the run itself. `deploy_env_overrides`: EnvConfig fields the kept policy
     is to be run with that differ from its training (say, `observe_as_right_hinged`); they are
-    written into the kept config and listed under "changed_after_training" in it.
+    written into the kept config and listed under "changed_after_training" in it. `which="best"`
+    keeps each seed's best policy (`RunConfig.keep_best`); its meta names the iterations.
     """
     src, dest = Path(out_dir), Path(dest)
+    _checkpoint_dir(src, which)  # a missing best folder is named before anything is written
     if deploy_env_overrides:
         config, _ = load_configs(src)
         env_spec.check_env_fields(config.env_name, dict(config.env_overrides) | dict(deploy_env_overrides))
-    _, _, params, stats, meta, path = load_policy(src)
+    _, _, params, stats, meta, path = load_policy(src, which=which)
     tree = {"params": jax.device_get(params), "obs_stats": jax.device_get(stats)}
     checkpoint.keep_run(src, dest, tree, int(meta["iteration"]), path, meta=meta)
     if deploy_env_overrides:

@@ -441,6 +441,17 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
     chunk_times: list[float] = []  # this session's chunks [s]: the first pays MuJoCo Warp's kernel builds on a new machine
     to_first_chunk_s = None
     eval_rows = []
+    best = None
+    if run_config.keep_best and lead:
+        from door_rl.training.best import BestPolicies
+
+        best = BestPolicies(out / checkpoint.BEST_DIR, parallel.to_host({"params": ts.params, "obs_stats": ts.obs_stats}))
+
+    def keep_if_best(evals):
+        if best is not None:
+            policy = parallel.to_host({"params": ts.params, "obs_stats": ts.obs_stats})
+            best.update(policy, evals, iteration, on_policy.env_steps(config, iteration))
+
     pending: list[dict] = []  # rows of chunks not yet covered by a committed checkpoint
     chunks_this_call = 0
 
@@ -469,8 +480,10 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
             sps = run_config.seeds * n * config.batch_size / dt
             rows = _chunk_rows(m, config, chunk_index, iteration, time.perf_counter() - t_start, sps)
             if run_config.eval_every and chunk_index % run_config.eval_every == 0 and iteration < total:
-                for r, e in zip(rows, trainer.evaluate(ts)):
+                evals = trainer.evaluate(ts)
+                for r, e in zip(rows, evals):
                     r.update(e)
+                keep_if_best(evals)
             pending.extend(rows)
             log(_progress(iteration, total, rows, sps))
             stopping = stop_after_chunks is not None and chunks_this_call >= stop_after_chunks
@@ -487,6 +500,7 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
         log(f"stopped after {chunks_this_call} chunk(s) at iteration {iteration} of {total}; continue with resume")
         return {"finished": False, "iterations": iteration, "env_steps_per_seed": on_policy.env_steps(config, iteration)}
     evals = trainer.evaluate(ts)
+    keep_if_best(evals)
     final_rows = []
     for s, e in enumerate(evals):
         final_rows.append({"seed": s, "chunk": chunk_index, "iteration": iteration,
@@ -513,6 +527,9 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
         "eval": _mean_over_seeds(evals),
         "eval_per_seed": evals,
     }
+    if best is not None:  # where each seed's kept best came from (RunConfig.keep_best)
+        summary["best"] = {"score": "eval/success_rate", "score_per_seed": best.score.tolist(),
+                           "iteration_per_seed": best.iteration.tolist(), "env_steps_per_seed": best.env_steps.tolist()}
     if lead:
         (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
     log(f"done: eval success {summary['eval']['eval/success_rate']:.3f} (mean over seeds), final distance "
@@ -528,8 +545,10 @@ def resume(out_dir, log: Callable[[str], None] = print, stop_after_chunks: int |
 
 
 def evaluate_run(out_dir, episodes: int = 1000, seed: int = 0, log: Callable[[str], None] = print,
-                 env_overrides: dict | None = None, randomization_overrides: dict | None = None) -> dict:
-    """Deterministic-policy evaluation of a run's newest checkpoint on `episodes` fresh episodes per seed.
+                 env_overrides: dict | None = None, randomization_overrides: dict | None = None,
+                 which: str = "latest") -> dict:
+    """Deterministic-policy evaluation of a run's newest checkpoint (`which="best"`: its best
+    policies, `RunConfig.keep_best`) on `episodes` fresh episodes per seed.
 
     `env_overrides`: EnvConfig fields to change from the run's for this evaluation only (say,
     `observe_as_right_hinged`, or the observation perturbations `obs_*`);
@@ -539,7 +558,7 @@ def evaluate_run(out_dir, episodes: int = 1000, seed: int = 0, log: Callable[[st
     """
     from door_rl.training.kept import load_policy
 
-    config, run_config, params_all, stats_all, meta, path = load_policy(out_dir)
+    config, run_config, params_all, stats_all, meta, path = load_policy(out_dir, which=which)
     if env_overrides:
         config = config.replace(env_overrides=run_env_fields(out_dir, env_overrides)[1])
     env = env_spec.make_env(config, num_seeds=0, extra_worlds=episodes, randomization_overrides=randomization_overrides)
@@ -547,7 +566,9 @@ def evaluate_run(out_dir, episodes: int = 1000, seed: int = 0, log: Callable[[st
     keys = [jax.random.fold_in(jax.random.PRNGKey(10_000 + seed), s) for s in range(run_config.seeds)]
     results = _evaluate_seeds(evaluator, params_all, stats_all, keys)
     mean = _mean_over_seeds(results)
-    record = {"checkpoint": str(path), "iteration": meta["iteration"], "episodes_per_seed": episodes, "seed": seed,
+    record = {"checkpoint": str(path), "which": which, "iteration": meta["iteration"],
+              **({"best_iteration_per_seed": meta["best_iteration_per_seed"]} if "best_iteration_per_seed" in meta else {}),
+              "episodes_per_seed": episodes, "seed": seed,
               "device": jax.devices()[0].device_kind, "env_overrides_at_eval": dict(env_overrides or {}),
               "randomization_at_eval": dict(randomization_overrides or {}),
               "mean_over_seeds": mean, "per_seed": results}

@@ -66,12 +66,14 @@ def _make_rollout(env, policy: Callable, episodes: int, horizon: int) -> Callabl
 
 def record_eval_videos(run_dir, out_dir, episodes: int = 3, seed: int = 0, env_overrides: dict | None = None, *,
                        policy_seed: int = 0, width: int = video.DEFAULT_WIDTH, height: int = video.DEFAULT_HEIGHT,
-                       format: str | None = None, log: Callable[[str], None] | None = print) -> list[Path]:
+                       format: str | None = None, log: Callable[[str], None] | None = print,
+                       which: str = "latest") -> list[Path]:
     """Renders `episodes` evaluation episodes of a run's deterministic policy; returns the video paths
     (`out_dir/episode_000.mp4`, ... or .gif where MP4 cannot be written; see `video.render_rollout`).
 
     `seed`: which episodes (evaluate_run's key for that seed); `policy_seed`: which of the run's
     seeds' policy. `env_overrides`: EnvConfig fields changed from the run's, as in `door-rl eval`.
+    `which`: the newest checkpoint or the run's best policies (`load_policy`).
 
     Raises:
       door_rl.sim.video.RenderUnavailable: no OpenGL context here (checked before anything is rolled out).
@@ -88,7 +90,7 @@ def record_eval_videos(run_dir, out_dir, episodes: int = 3, seed: int = 0, env_o
     try:
         config = config.replace(env_overrides=fields)
         env = env_spec.make_env(config, num_seeds=0, extra_worlds=episodes)
-        deterministic, _, info = policy_functions(run_dir, env, seed=policy_seed)
+        deterministic, _, info = policy_functions(run_dir, env, seed=policy_seed, which=which)
         horizon = int(env.config.episode_length)
         key = jax.random.fold_in(jax.random.PRNGKey(10_000 + seed), policy_seed)  # evaluate_run's key
         t0 = time.perf_counter()
