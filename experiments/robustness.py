@@ -26,8 +26,12 @@ CONDITIONS = {
                        {}, {"platform_distance_m": [0.35, 0.9], "lateral_offset_m": [-0.25, 0.25],
                             "yaw_error_rad": [-0.3, 0.3]}),
     "target_noise": ("5 mm (per axis) of noise on each target reading", {"obs_target_noise_std_m": 0.005}, {}),
-    "action_delay": ("one control step of command latency", {"act_latency_steps": 1}, {}),
+    # Fixed, also for a policy trained with a random latency (act_latency_random).
+    "action_delay": ("one control step of command latency", {"act_latency_steps": 1, "act_latency_random": False}, {}),
+    "prompt_servos": ("no command latency (for a policy trained with one)", {"act_latency_steps": 0,
+                                                                            "act_latency_random": False}, {}),
 }
+DEFAULT_CONDITIONS = [c for c in CONDITIONS if c != "prompt_servos"]
 COLUMNS = (("success", "eval/success_rate", "{:.3f}"), ("time to success [s]", "eval/time_to_success_mean_s", "{:.2f}"),
            ("peak door speed [rad/s], mean / max", ("eval/peak_door_vel_mean_rad_s", "eval/peak_door_vel_max_rad_s"),
             "{:.2f} / {:.2f}"),
@@ -49,7 +53,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True)
     p.add_argument("--episodes", type=int, default=1000, help="episodes per condition and seed")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--conditions", nargs="+", default=list(CONDITIONS), choices=list(CONDITIONS))
+    p.add_argument("--conditions", nargs="+", default=DEFAULT_CONDITIONS, choices=list(CONDITIONS))
     a = p.parse_args(argv)
     import jax
 
