@@ -177,7 +177,7 @@ def main(argv=None) -> int:
     command = "python experiments/gpu_sweeps.py " + " ".join(argv)
 
     from door_rl import training
-    from door_rl.training import compile_cache
+    from door_rl.training import checkpoint, compile_cache
     from door_rl.training import sweep as sweep_mod
 
     compile_cache.enable()  # a point resumed in the next call loads its compiled chunk
@@ -208,7 +208,9 @@ def main(argv=None) -> int:
             run_dir = state / sweep_name / "points" / point
             target = kept / dest
             if (run_dir / "summary.json").is_file() and not target.exists():
-                training.keep_policy(run_dir, target)
+                # A run that kept each seed's best policy (RunConfig.keep_best) is kept by that one.
+                which = "best" if (run_dir / checkpoint.BEST_DIR).is_dir() else "latest"
+                training.keep_policy(run_dir, target, which=which)
         if kept.is_dir():
             pack(out / "kept.tar.gz", kept, skip=None)
         (out / "progress.json").write_text(json.dumps({
