@@ -317,6 +317,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
               f"{m['eval/failure_with_contact_violation_rate']:.3f}, door overspeed "
               f"{m['eval/failure_with_door_speed_violation_rate']:.3f}, grasp overspeed "
               f"{m['eval/failure_with_grasp_speed_violation_rate']:.3f}; shares of all episodes)")
+    if "eval/base_contact_episode_rate" in m:
+        print(f"contact in {m['eval/contact_episode_rate']:.3f} of the episodes; the base's chassis on the panel in "
+              f"{m['eval/base_contact_episode_rate']:.3f}")
     return 0
 
 

@@ -365,10 +365,17 @@ def doc_boxes_overlap(box_a, box_b) -> bool:
     return True
 
 
+def doc_base_contact(w: World) -> bool:
+    """docs/rewards.md, "The base against the panel": the base's 0.5 x 0.4 x 0.24 m chassis box
+    overlapping the panel's box."""
+    g = w.m.geom("base_chassis").id
+    chassis = (w.geom_xpos[g], w.geom_xmat[g], 0.5 * np.array(DOC_CHASSIS_SIZE_M))
+    return doc_boxes_overlap(chassis, w.panel())
+
+
 def doc_collision(w: World) -> float:
     """docs/rewards.md's R_c: a probe inside the panel's box grown by 5 cm on every side, or (new
-    configs: "The base against the panel") the base's 0.5 x 0.4 x 0.24 m chassis box overlapping
-    the panel's box."""
+    configs: "The base against the panel") the base's chassis box overlapping the panel's box."""
     m = w.m
     elbow, wrist = w.xpos[m.body("link3").id], w.xpos[m.body("link5").id]
     approach = w.site_xmat[m.site("grasp_site").id][:, 2]
@@ -376,9 +383,7 @@ def doc_collision(w: World) -> float:
     c, R, half = w.panel()
     probes = (elbow, 0.5 * (elbow + wrist), wrist, palm)
     arm = any(np.all(np.abs(R.T @ (p - c)) < half + DOC_LINK_RADIUS_M) for p in probes)
-    g = m.geom("base_chassis").id
-    chassis = (w.geom_xpos[g], w.geom_xmat[g], 0.5 * np.array(DOC_CHASSIS_SIZE_M))
-    return float(arm or doc_boxes_overlap(chassis, (c, R, half)))
+    return float(arm or doc_base_contact(w))
 
 
 def doc_action_term(q):
@@ -653,6 +658,7 @@ def test_door_open_step_rewards_are_the_documented_terms_and_potential_change(op
     b, env, m = open_batch, open_batch.env, open_batch.env.mj_model
     s_A, a_B, s_B = open_steps
     s_B_sparse = b.sparse_step(s_A, a_B)
+    base_contact = np.asarray(jax.vmap(env.eval_signals)(s_B)["base_contact"])  # the evaluation's own split
     prev_targets = np.asarray(s_A.info["q_target"], np.float64)
     for i in range(OPEN_WORLDS):
         w_A, w_B = World(m, s_A, i, widths(s_A)[i]), World(m, s_B, i, widths(s_B)[i])
@@ -662,8 +668,9 @@ def test_door_open_step_rewards_are_the_documented_terms_and_potential_change(op
         phi_A, phi_B = doc_potential(w_A), doc_potential(w_B)
         doc.update(task=phi_B - phi_A + success, progress=phi_B, success=success)
         assert_terms_match(doc, env_metrics(s_B, i), i)
+        assert bool(base_contact[i]) == doc_base_contact(w_B), i
         if i == 2:  # the door set 40° open swings into the platform: the chassis's contact counts
-            assert doc["collision"] == 1.0
+            assert doc["collision"] == 1.0 and base_contact[i]
         assert float(s_B.reward[i]) == pytest.approx(doc_reward(doc), abs=2e-5), i
         sparse = dict(doc, task=success)
         assert float(s_B_sparse.reward[i]) == pytest.approx(doc_reward(sparse, sparse=True), abs=2e-5), i

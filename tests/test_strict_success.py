@@ -169,7 +169,7 @@ def test_scripted_expert_opens_under_the_strict_rule(env):
         a = jax.vmap(lambda p, s: scripted.action(env, p, k * env.dt, s, cfg))(plans, st)
         st = jax.vmap(env.step)(st, a)
         s = signals(st)
-        return st, (st.metrics["reward/success"], s["door_speed"], s["grasp_speed"], s["contact"])
+        return st, (st.metrics["reward/success"], s["door_speed"], s["grasp_speed"], s["contact"] | s["base_contact"])
 
     n_steps = int(math.ceil(cfg.duration_s / env.dt))
     final, (success, door_speed, grasp_speed, contact) = jax.jit(
@@ -194,8 +194,10 @@ def test_summaries_of_the_added_metrics():
            "action_change_sq": np.zeros(2), "joint_accel_sq": np.zeros(2),
            "time_to_success_s": np.array([0.2, np.nan]), "saturated_action_share": np.array([0.1, 0.3]),
            "peak_door_vel_rad_s": np.array([0.5, 1.5]), "peak_grasp_speed_m_s": np.array([0.2, 0.4]),
-           "contact_steps": np.array([0.0, 3.0]), "grasp_held_until_unlatch": np.array([True, False])}
+           "contact_steps": np.array([0.0, 3.0]), "base_contact_steps": np.array([0.0, 2.0]),
+           "grasp_held_until_unlatch": np.array([True, False])}
     s = summarize(per)
+    assert s["eval/base_contact_episode_rate"] == 0.5
     assert s["eval/time_to_success_mean_s"] == pytest.approx(0.2)
     assert s["eval/peak_door_vel_max_rad_s"] == 1.5 and s["eval/contact_episode_rate"] == 0.5
     assert s["eval/saturated_action_share_mean"] == pytest.approx(0.2)

@@ -323,13 +323,16 @@ class DoorEnv(Env):
 
     def eval_signals(self, state: State) -> dict:
         """Per-world quantities an evaluation reports: gripper-to-target distance [m], joint velocities [rad/s],
-        the door's angular speed [rad/s], the grasp point's speed [m/s] and the arm-panel contact flag."""
+        the door's angular speed [rad/s], the grasp point's speed [m/s], the robot-panel contact flag
+        (the collision test's) and, apart, whether the base's chassis overlaps the panel (whatever
+        `collision_includes_base` says: which part touches is what a reward designer asks)."""
         data = state.pipeline_state
         return {"distance_m": jnp.linalg.norm(state.info["achieved_goal"] - state.info["desired_goal"]),
                 "joint_vel": data.qvel[self.arm_dof],
                 "door_speed": jnp.abs(data.qvel[self.door_dof]),
                 "grasp_speed": jnp.linalg.norm(_site_linear_velocity(data, self.grasp_site, self.mj_model)),
                 "contact": jnp.asarray(state.info["collision"], bool),
+                "base_contact": self._base_touches_panel(data, state.info),
                 "fingers_closed": jnp.asarray(state.info["fingers_closed"], bool)}
 
     # ----------------------------------------------------------------- per-world door model
@@ -422,9 +425,12 @@ class DoorEnv(Env):
         arm = self._arm_touches_panel(data, info)
         if not self.config.collision_includes_base:
             return arm
-        base = rewards.boxes_overlap(data.geom_xpos[self.chassis_geom], data.geom_xmat[self.chassis_geom].reshape(3, 3),
+        return arm | self._base_touches_panel(data, info)
+
+    def _base_touches_panel(self, data, info):
+        """The base's chassis box against the panel's box (rewards.boxes_overlap)."""
+        return rewards.boxes_overlap(data.geom_xpos[self.chassis_geom], data.geom_xmat[self.chassis_geom].reshape(3, 3),
                                      self.chassis_half_size, *self._panel_box(data, info))
-        return arm | base
 
     @functools.cached_property
     def _panel_geom_row(self) -> int:

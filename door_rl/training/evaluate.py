@@ -7,7 +7,8 @@ change of the action between consecutive steps, and the mean squared joint accel
 [rad²/s⁴], estimated from joint velocities one control step apart (the paper claims improved PPO
 moves more smoothly). For the door tasks also: the time to success [s] (NaN without one), the
 peak door angular speed [rad/s] and grasp-point speed [m/s] over the episode (its start
-included), the number of steps with arm-panel contact, the share of action entries at saturation
+included), the number of steps with robot-panel contact (the env's collision test) and of those
+with the base's chassis on the panel alone, the share of action entries at saturation
 (|a| >= 0.99), and for DoorOpen whether the fingers, once closed on the handle, stayed closed
 until the latch released (handle past the unlatch angle or door off the latch; False if the latch
 never released or the handle was never grasped before), whether the door reached its target angle
@@ -65,7 +66,8 @@ def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int
         latch = "latch_released" in sig0  # DoorOpen's
         if door:
             carry0.update(peak_door_speed=sig0["door_speed"], peak_grasp_speed=sig0["grasp_speed"],
-                          contact_steps=sig0["contact"].astype(jnp.float32))
+                          contact_steps=sig0["contact"].astype(jnp.float32),
+                          base_contact_steps=sig0["base_contact"].astype(jnp.float32))
         if latch:
             carry0.update(released=sig0["latch_released"], grasped=sig0["fingers_closed"] & ~sig0["latch_released"],
                           grasp_broken=jnp.zeros(num_episodes, bool), at_target=sig0["door_at_target"],
@@ -90,7 +92,8 @@ def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int
                                                      c["peak_door_speed"]),
                            peak_grasp_speed=jnp.where(alive, jnp.maximum(c["peak_grasp_speed"], sig["grasp_speed"]),
                                                       c["peak_grasp_speed"]),
-                           contact_steps=c["contact_steps"] + a * sig["contact"])
+                           contact_steps=c["contact_steps"] + a * sig["contact"],
+                           base_contact_steps=c["base_contact_steps"] + a * sig["base_contact"])
             if latch:
                 before = alive & ~c["released"]  # a step that starts with the latch engaged
                 let_go = before & c["grasped"] & ~sig["fingers_closed"] & ~sig["latch_released"]
@@ -118,7 +121,7 @@ def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int
                  "saturated_action_share": c["saturated"] / n}
         if door:
             extra.update(peak_door_vel_rad_s=c["peak_door_speed"], peak_grasp_speed_m_s=c["peak_grasp_speed"],
-                         contact_steps=c["contact_steps"])
+                         contact_steps=c["contact_steps"], base_contact_steps=c["base_contact_steps"])
         if latch:
             extra["grasp_held_until_unlatch"] = c["released"] & c["grasped"] & ~c["grasp_broken"]
             extra["door_reached_target"] = c["at_target"]
@@ -169,6 +172,8 @@ def _added_summaries(e: dict) -> dict:
             "eval/contact_steps_mean": float(e["contact_steps"].mean()),
             "eval/contact_episode_rate": float((e["contact_steps"] > 0).mean()),
         })
+    if "base_contact_steps" in e:  # the base's chassis on the panel, counted or not by the collision test
+        out["eval/base_contact_episode_rate"] = float((e["base_contact_steps"] > 0).mean())
     if "grasp_held_until_unlatch" in e:
         out["eval/grasp_held_until_unlatch_rate"] = float(e["grasp_held_until_unlatch"].mean())
     if "door_reached_target" in e:
