@@ -276,3 +276,25 @@ def test_a_saved_runs_config_given_to_train_keeps_its_old_rule():
     _, base, _ = cli._config_file(ROOT / "trained" / "door_open_ppo" / "config.json")
     assert base["env_overrides"]["success_rule"] == "door_angle"
     assert base["env_overrides"]["reset_refresh"] == "step"
+
+
+def test_episode_stats_splits_the_saturation_by_action_entry(env):
+    """`episode_stats.summarize`: the share of a world's live steps at the bound, per action entry."""
+    from door_rl.training import episode_stats
+
+    T, W, A = 4, 2, env.action_size
+    sat = np.zeros((T, W, A), bool)
+    sat[:, :, 6] = True  # the gripper command at its bound throughout
+    sat[0, 0, 0] = True  # joint 1 once
+    sat[3, 1, 1] = True  # joint 2 on a step after world 1's episode ended: not counted
+    alive = np.ones((T, W), bool)
+    alive[3, 1] = False
+    recs = {"alive": alive, "saturated": sat, "reward": np.zeros((T, W)), "distance_m": np.ones((T, W)),
+            "fingers_closed": np.zeros((T, W)), "handle_rad": np.zeros((T, W)), "door_rad": np.zeros((T, W)),
+            "success": np.zeros((T, W)), "progress": np.zeros((T, W)),
+            **{f"term/{k}": np.zeros((T, W)) for k in episode_stats.TERMS},
+            **{f"start/{k}": np.zeros(W) for k in ("progress", "expert_start", "door_rad", "handle_rad",
+                                                    "right_hinged")}}
+    share = episode_stats.summarize(env, recs)["saturated_share_by_entry"]
+    assert len(share) == A
+    assert share[6] == 1.0 and share[0] == pytest.approx(1 / 7, abs=1e-4) and share[1] == 0.0

@@ -12,7 +12,8 @@ its stochastic policy, the expert with `expert.ExpertConfig()`'s schedule), as m
 success, the return and each weighted reward term summed over the episode, the smallest
 gripper-to-grasp-point distance, the share of steps with the fingers closed on the lever, the
 largest handle and door angles, the first step with the fingers closed and the first with the
-handle past the unlatch angle, and the return before and after that step. Comparing the expert's
+handle past the unlatch angle, the return before and after that step, and the share of steps at
+its bound per action entry (which entries the saturation is in). Comparing the expert's
 return with the policy's says whether the reward or the exploration is at fault: a policy that
 stops where the expert goes on, with the expert's rest of the episode worth more than the
 policy's, is stuck in exploration, not at the reward's optimum.
@@ -66,7 +67,7 @@ def rollout(env, action_fn, key, num_worlds: int, num_steps: int | None = None,
         rec = {"alive": alive, "reward": nxt.reward, "distance_m": nxt.metrics["reward/distance"],
                "fingers_closed": nxt.info["fingers_closed"], "handle_rad": nxt.pipeline_state.qpos[:, env.handle_qpos],
                "door_rad": nxt.pipeline_state.qpos[:, env.door_qpos], "success": nxt.metrics["reward/success"],
-               "progress": nxt.metrics["reward/progress"],
+               "progress": nxt.metrics["reward/progress"], "saturated": jnp.abs(action) >= 0.99,
                **{f"term/{name}": nxt.metrics[f"reward/{name}"] for name in TERMS}}
         return (nxt, alive & (nxt.done < 0.5), k), rec
 
@@ -128,6 +129,10 @@ def summarize(env, recs: dict) -> dict:
         "max_door_deg_best_world": float(np.degrees(np.where(alive, r["door_rad"], -np.inf).max(0)).max()),
         "final_progress": float(r["progress"][np.maximum(steps.astype(int) - 1, 0), cols].mean()),
         "worlds_unlatched": float(reached.mean()),
+        # Per action entry (joints 1-6, gripper, base x, y, yaw): the share of the episodes' steps
+        # at its bound (|a| >= 0.99, the evaluation's saturation), over all worlds' steps.
+        "saturated_share_by_entry": [round(float(v), 4) for v in
+                                     (r["saturated"] * alive[..., None]).sum((0, 1)) / max(alive.sum(), 1)],
         "first_grasp_step": float(first_closed[first_closed >= 0].mean()) if (first_closed >= 0).any() else -1.0,
         "first_unlatch_step": float(first_unlatched[reached].mean()) if reached.any() else -1.0,
         "return_until_unlatch": float(before[reached].mean()) if reached.any() else float("nan"),
