@@ -57,6 +57,7 @@ def test_a_run_keeps_each_seeds_best_policy_and_evaluates_it(tmp_path):
         np.testing.assert_array_equal(np.asarray(params["policy"]["log_std"])[s], state["params.policy.log_std"][s])
         np.testing.assert_array_equal(np.asarray(stats.mean)[s], state["obs_stats.mean"][s])
     assert meta["best_iteration_per_seed"] == summary["best"]["iteration_per_seed"]
+    assert meta["config_hash"] == checkpoint.latest_meta(out / "checkpoints")["config_hash"]
     record = loop.evaluate_run(out, episodes=8, which="best", log=lambda m: None)
     assert record["which"] == "best" and record["best_iteration_per_seed"] == meta["best_iteration_per_seed"]
     dest = kept.keep_policy(out, tmp_path / "kept", which="best")

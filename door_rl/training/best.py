@@ -22,13 +22,15 @@ class BestPolicies:
     """Tracks and writes the best policy of every seed.
 
     `template`: the host tree {"params", "obs_stats"} with the seed axis first (its shapes only);
+    `meta`: entries every write carries besides the picks (the run's config hash);
     a folder that already holds a best checkpoint (a resumed run) is read back, so the pick
     continues across a resume. A best from past the checkpoint a run resumes from is kept: the
     resumed run replays those iterations exactly.
     """
 
-    def __init__(self, directory, template):
+    def __init__(self, directory, template, meta: dict | None = None):
         self.directory = Path(directory)
+        self.meta = dict(meta or {})
         self.tree = None
         self.score = self.iteration = self.env_steps = None
         # The folder's step numbers count writes, not iterations: a resumed run that replays an
@@ -64,7 +66,7 @@ class BestPolicies:
             self.iteration = np.where(better, iteration, self.iteration)
             self.env_steps = np.where(better, env_steps, self.env_steps)
         if better.any():
-            meta = {"iteration": int(self.iteration.max()), "env_steps": int(self.env_steps.max()), "score": SCORE,
+            meta = {**self.meta, "iteration": int(self.iteration.max()), "env_steps": int(self.env_steps.max()), "score": SCORE,
                     "best_score_per_seed": self.score.tolist(), "best_iteration_per_seed": self.iteration.tolist(),
                     "best_env_steps_per_seed": self.env_steps.tolist()}
             self.writes += 1

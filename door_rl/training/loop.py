@@ -445,7 +445,8 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
     if run_config.keep_best and lead:
         from door_rl.training.best import BestPolicies
 
-        best = BestPolicies(out / checkpoint.BEST_DIR, parallel.to_host({"params": ts.params, "obs_stats": ts.obs_stats}))
+        best = BestPolicies(out / checkpoint.BEST_DIR, parallel.to_host({"params": ts.params, "obs_stats": ts.obs_stats}),
+                            meta=meta_common)
 
     def keep_if_best(evals):
         if best is not None:
