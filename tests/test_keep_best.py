@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from door_rl.algos.config import PPOConfig
-from door_rl.training import checkpoint, kept, loop
+from door_rl.training import checkpoint, export, kept, loop
 from door_rl.training.best import SCORE, BestPolicies
 from door_rl.training.config import RunConfig
 
@@ -65,6 +65,14 @@ def test_a_run_keeps_each_seeds_best_policy_and_evaluates_it(tmp_path):
     np.testing.assert_array_equal(np.asarray(params_kept["policy"]["log_std"]), np.asarray(params["policy"]["log_std"]))
     assert kept_meta["best_iteration_per_seed"] == meta["best_iteration_per_seed"]
     assert json.loads((dest / "config.json").read_text())["run"]["keep_best"] is True
+    # The export's seed is the best of the kept policies' own scores, not of eval.json (which
+    # scores the last checkpoint): an eval.json favouring the other seed does not move it.
+    want = int(np.argmax(kept_meta["best_score_per_seed"]))
+    record = json.loads((dest / "eval.json").read_text())
+    for k, seed in enumerate(record["seeds"]):
+        seed["eval/success_rate"] = 0.0 if k == want else 1.0
+    (dest / "eval.json").write_text(json.dumps(record))
+    assert export.best_seed(dest) == want
 
 
 def test_best_needs_evaluations_and_a_run_that_kept_them():

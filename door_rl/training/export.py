@@ -31,12 +31,17 @@ ACTION_JOINT = "increment of the {} joint's position target: target += a · join
 
 
 def best_seed(run_dir) -> int:
-    """The seed index with the highest eval success in the run's eval.json (0 without one)."""
-    path = Path(run_dir) / checkpoint.EVAL_FILE
-    if not path.is_file():
-        return 0
-    record = json.loads(path.read_text())
-    rates = [s.get("eval/success_rate", -1.0) for s in record.get("seeds", [])]
+    """The seed index with the highest eval success: from the checkpoint's own scores where it
+    holds each seed's best policy (`keep_policy(..., which="best")`: eval.json scores the last
+    checkpoint, not those), else from the run's eval.json; 0 without either."""
+    meta = checkpoint.latest_meta(Path(run_dir) / checkpoint.CHECKPOINTS_DIR) or {}
+    rates = meta.get("best_score_per_seed")
+    if rates is None:
+        path = Path(run_dir) / checkpoint.EVAL_FILE
+        if not path.is_file():
+            return 0
+        record = json.loads(path.read_text())
+        rates = [s.get("eval/success_rate", -1.0) for s in record.get("seeds", [])]
     return int(np.argmax(rates)) if rates else 0
 
 
