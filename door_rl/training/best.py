@@ -22,20 +22,22 @@ class BestPolicies:
     """Tracks and writes the best policy of every seed.
 
     `template`: the host tree {"params", "obs_stats"} with the seed axis first (its shapes only);
-    `meta`: entries every write carries besides the picks (the run's config hash);
+    `meta`: entries every write carries besides the picks (the run's config hash); `write`:
+    whether this process reads and writes the folder (the first of several processes does);
     a folder that already holds a best checkpoint (a resumed run) is read back, so the pick
     continues across a resume. A best from past the checkpoint a run resumes from is kept: the
     resumed run replays those iterations exactly.
     """
 
-    def __init__(self, directory, template, meta: dict | None = None):
+    def __init__(self, directory, template, meta: dict | None = None, write: bool = True):
         self.directory = Path(directory)
         self.meta = dict(meta or {})
+        self.write = write
         self.tree = None
         self.score = self.iteration = self.env_steps = None
         # The folder's step numbers count writes, not iterations: a resumed run that replays an
         # iteration before the newest pick still writes the newest step (keep=1 keeps the newest).
-        steps = checkpoint.list_steps(self.directory)
+        steps = checkpoint.list_steps(self.directory) if write else []
         self.writes = steps[-1] if steps else 0
         if steps:
             arrays, meta, _ = checkpoint.restore_latest(self.directory)
@@ -65,9 +67,10 @@ class BestPolicies:
             self.score = np.where(better, score, self.score)
             self.iteration = np.where(better, iteration, self.iteration)
             self.env_steps = np.where(better, env_steps, self.env_steps)
-        if better.any():
-            meta = {**self.meta, "iteration": int(self.iteration.max()), "env_steps": int(self.env_steps.max()), "score": SCORE,
-                    "best_score_per_seed": self.score.tolist(), "best_iteration_per_seed": self.iteration.tolist(),
+        if better.any() and self.write:
+            meta = {**self.meta, "iteration": int(self.iteration.max()), "env_steps": int(self.env_steps.max()),
+                    "score": SCORE, "best_score_per_seed": self.score.tolist(),
+                    "best_iteration_per_seed": self.iteration.tolist(),
                     "best_env_steps_per_seed": self.env_steps.tolist()}
             self.writes += 1
             checkpoint.save(self.directory, self.writes, self.tree, meta=meta, keep=1)

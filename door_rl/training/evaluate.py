@@ -7,8 +7,8 @@ change of the action between consecutive steps, and the mean squared joint accel
 [rad²/s⁴], estimated from joint velocities one control step apart (the paper claims improved PPO
 moves more smoothly). For the door tasks also: the time to success [s] (NaN without one), the
 peak door angular speed [rad/s] and grasp-point speed [m/s] over the episode (its start
-included), the number of steps with robot-panel contact (the env's collision test) and of those
-with the base's chassis on the panel alone, the share of action entries at saturation
+included), the number of steps with robot-panel contact (the env's collision test) and, apart,
+of those with the base's chassis on the panel, the share of action entries at saturation
 (|a| >= 0.99), and for DoorOpen whether the fingers, once closed on the handle, stayed closed
 until the latch released (handle past the unlatch angle or door off the latch; False if the latch
 never released or the handle was never grasped before), whether the door reached its target angle

@@ -441,17 +441,20 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
     chunk_times: list[float] = []  # this session's chunks [s]: the first pays MuJoCo Warp's kernel builds on a new machine
     to_first_chunk_s = None
     eval_rows = []
-    best = None
-    if run_config.keep_best and lead:
+    best = None  # each seed's best policy so far (RunConfig.keep_best), kept on the host and in BEST_DIR
+
+    def host_policy():
+        return parallel.to_host({"params": ts.params, "obs_stats": ts.obs_stats})
+
+    if run_config.keep_best:
         from door_rl.training.best import BestPolicies
 
-        best = BestPolicies(out / checkpoint.BEST_DIR, parallel.to_host({"params": ts.params, "obs_stats": ts.obs_stats}),
-                            meta=meta_common)
+        # to_host is a collective where several processes train: every one takes part, the first writes.
+        best = BestPolicies(out / checkpoint.BEST_DIR, host_policy(), meta=meta_common, write=lead)
 
     def keep_if_best(evals):
         if best is not None:
-            policy = parallel.to_host({"params": ts.params, "obs_stats": ts.obs_stats})
-            best.update(policy, evals, iteration, on_policy.env_steps(config, iteration))
+            best.update(host_policy(), evals, iteration, on_policy.env_steps(config, iteration))
 
     pending: list[dict] = []  # rows of chunks not yet covered by a committed checkpoint
     chunks_this_call = 0
@@ -528,7 +531,7 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
         "eval": _mean_over_seeds(evals),
         "eval_per_seed": evals,
     }
-    if best is not None:  # where each seed's kept best came from (RunConfig.keep_best)
+    if best is not None and best.score is not None:  # where each seed's kept best came from (RunConfig.keep_best)
         summary["best"] = {"score": "eval/success_rate", "score_per_seed": best.score.tolist(),
                            "iteration_per_seed": best.iteration.tolist(), "env_steps_per_seed": best.env_steps.tolist()}
     if lead:
