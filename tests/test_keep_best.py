@@ -36,7 +36,7 @@ def test_each_seed_keeps_its_best_and_a_tie_goes_to_the_later(tmp_path):
     np.testing.assert_array_equal(again.score, [0.6, 0.2])
     assert again.update(_policy(5.0), [{SCORE: 0.5}, {SCORE: 0.3}], 50, 500).tolist() == [False, True]
     assert checkpoint.list_steps(tmp_path / "best") == [4]  # one checkpoint, numbered by writes
-    # A process that is not the writer (several training processes) tracks the same picks, writes nothing.
+    # A process that is not the writer (several training processes) neither reads nor writes the folder.
     reader = BestPolicies(tmp_path / "best", _policy(0.0), write=False)
     assert reader.tree is None and reader.update(_policy(1.0), [{SCORE: 0.1}, {SCORE: 0.1}], 10, 100).all()
     assert checkpoint.list_steps(tmp_path / "best") == [4]
