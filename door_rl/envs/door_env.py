@@ -254,13 +254,7 @@ class DoorEnv(Env):
         data = state.pipeline_state
         applied = action
         if self.config.act_latency_steps > 0:  # the servos act on the command of `act_latency_steps` steps ago
-            # The last act_latency_steps commands and this one, oldest first; the oldest drops out.
-            commands = jnp.concatenate([info["action_history"], action[None]])
-            info["action_history"] = commands[1:]
-            if self.config.act_latency_random:  # this episode's latency d: the command of d steps ago
-                applied = commands[self.config.act_latency_steps - info["act_latency"]]
-            else:
-                applied = commands[0]
+            applied, info["action_history"] = _delayed(info["action_history"], action, info.get("act_latency"))
         q_target = jnp.clip(info["q_target"] + applied[:6] * jnp.asarray(self.config.joint_step_rad), self.q_lo, self.q_hi)
         ctrl = data.ctrl.at[self.arm_act].set(q_target)
         ctrl = ctrl.at[self.gripper_act].set(0.5 * (applied[6] + 1.0) * self.finger_travel_m)
@@ -290,13 +284,7 @@ class DoorEnv(Env):
         obs = self._observe_for_policy(data, info)
         obs = jnp.where(finite, jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0), jnp.zeros_like(obs))
         if self.config.obs_latency_steps > 0:  # the policy acts on the report of `obs_latency_steps` steps ago
-            # The last obs_latency_steps reports and this one, oldest first; the oldest drops out.
-            reports = jnp.concatenate([info["obs_history"], obs[None]])
-            info["obs_history"] = reports[1:]
-            if self.config.obs_latency_random:  # this episode's latency d: the report of d steps ago
-                obs = reports[self.config.obs_latency_steps - info["obs_latency"]]
-            else:
-                obs = reports[0]
+            obs, info["obs_history"] = _delayed(info["obs_history"], obs, info.get("obs_latency"))
         reward = jnp.where(finite, reward, 0.0)
         done = jnp.where(finite, success * self.config.terminate_on_success, 1.0).astype(jnp.float32)
         # Keys that wrappers added to the metrics (Brax's EvalWrapper does) are carried through.
@@ -521,6 +509,18 @@ class DoorEnv(Env):
             "ee_rot6": ee_rot[:, :2].T.reshape(-1),
             "ee_linvel": ee_vel,
         }
+
+
+def _delayed(history, latest, latency=None):
+    """(the entry `latency` steps old, the updated history) of a latency line.
+
+    `history` [n, ...] holds the last n entries, oldest first; `latest` joins it and the oldest
+    drops out. `latency`: this episode's draw in 0 .. n (`*_latency_random`), or None for
+    always n steps (the oldest).
+    """
+    entries = jnp.concatenate([history, latest[None]])
+    n = history.shape[0]
+    return entries[0 if latency is None else n - latency], entries[1:]
 
 
 def _site_linear_velocity(data, site_id, mj_model):

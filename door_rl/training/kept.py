@@ -103,7 +103,6 @@ def keep_policy(out_dir, dest, deploy_env_overrides: dict | None = None, which: 
     keeps each seed's best policy (`RunConfig.keep_best`); its meta names the iterations.
     """
     src, dest = Path(out_dir), Path(dest)
-    _checkpoint_dir(src, which)  # a missing best folder is named before anything is written
     if deploy_env_overrides:
         config, _ = load_configs(src)
         env_spec.check_env_fields(config.env_name, dict(config.env_overrides) | dict(deploy_env_overrides))
