@@ -1,0 +1,157 @@
+"""Where a DoorOpen policy breaks the strict rule: each violation's first step, its phase and its part.
+
+    python -m door_rl.training.violation_phases RUN_DIR --episodes 1000 --out DIR [--which best]
+
+The policy (deterministic, its own config: frame, latency, sensing) plays `--episodes` episodes
+from the normal reset, in batches of `--worlds`, to the episode's end or its success. For every
+episode it records the first step of each of the strict rule's violations (contact, door
+overspeed, grasp-point overspeed) and, at that step, the phase of the opening: "approach" (the
+fingers not yet closed on the lever), "turn" (closed on it at least once, the latch still
+holding) or "swing" (the latch released), the door and handle angles, and for a contact which
+part touched: the base's chassis, or which of the arm's probe points (door_rl.envs.rewards.ARM_PROBES).
+Writes DIR/violation_phases.json (the per-episode records and the counts) and
+DIR/violation_phases.md (counts by violation x phase, contacts by part), so a reward designer
+sees which failure to work on and where in the opening it happens.
+
+Layer: training (may import door_rl.algos, door_rl.envs, door_rl.expert, door_rl.robot, door_rl.validation).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+PHASES = ("approach", "turn", "swing")
+
+
+def rollout_batch(env, deterministic, key, worlds: int):
+    """Per-step records [T, worlds] of one episode per world under the deterministic policy."""
+    import jax
+    import jax.numpy as jnp
+
+    from door_rl.envs import rewards
+
+    state = jax.vmap(env.reset)(jax.random.split(key, worlds))
+
+    def parts(st):
+        data, info = st.pipeline_state, st.info
+        local = jax.vmap(lambda d, i: (env._arm_probe_points(d) - env._panel_box(d, i)[0]) @ env._panel_box(d, i)[1])(
+            data, info)
+        half = jax.vmap(lambda d, i: env._panel_box(d, i)[2])(data, info)
+        probe = jnp.all(jnp.abs(local) < half[:, None, :] + rewards.ARM_PROBE_RADIUS_M, axis=-1)  # [worlds, P]
+        base = jax.vmap(env._base_touches_panel)(data, info)
+        return probe, base
+
+    def body(carry, _):
+        st, alive = carry
+        nxt = jax.vmap(env.step)(st, deterministic(st.obs))
+        probe, base = parts(nxt)
+        v = nxt.info["episode_violations"]
+        rec = {"alive": alive, "success": nxt.metrics["reward/success"], "contact": v["contact"],
+               "door_speed": v["door_speed"], "grasp_speed": v["grasp_speed"],
+               "fingers_closed": nxt.info["fingers_closed"].astype(jnp.float32),
+               "latch_released": (nxt.pipeline_state.qpos[:, env.handle_qpos] >= env.latch.unlatch_angle_rad)
+               | (nxt.pipeline_state.qpos[:, env.door_qpos] >= env.latch.closed_tolerance_rad),
+               "door_rad": nxt.pipeline_state.qpos[:, env.door_qpos],
+               "handle_rad": nxt.pipeline_state.qpos[:, env.handle_qpos], "probe": probe, "base": base}
+        return (nxt, alive & (nxt.done < 0.5)), rec
+
+    _, recs = jax.lax.scan(body, (state, jnp.ones(worlds, bool)), None, length=env.config.episode_length)
+    return recs
+
+
+def first_violations(recs: dict, probe_names, dt: float) -> list[dict]:
+    """One record per episode: success and, per violation seen, its first step's phase and part."""
+    r = {k: np.asarray(v) for k, v in recs.items()}
+    alive = r["alive"].astype(bool)
+    grasped_yet = np.maximum.accumulate(r["fingers_closed"] > 0.5, axis=0)
+    out = []
+    for w in range(alive.shape[1]):
+        ep = {"success": bool((r["success"][:, w] * alive[:, w]).sum() > 0)}
+        for kind in ("contact", "door_speed", "grasp_speed"):
+            seen = (r[kind][:, w] > 0.5) & alive[:, w]
+            if not seen.any():
+                continue
+            t = int(np.argmax(seen))
+            phase = "swing" if r["latch_released"][t, w] else ("turn" if grasped_yet[t, w] else "approach")
+            v = {"step": t, "time_s": round(t * dt, 3), "phase": phase,
+                 "door_deg": round(float(np.degrees(r["door_rad"][t, w])), 2),
+                 "handle_deg": round(float(np.degrees(r["handle_rad"][t, w])), 2)}
+            if kind == "contact":
+                v["parts"] = ([n for n, hit in zip(probe_names, r["probe"][t, w]) if hit]
+                              + (["base_chassis"] if r["base"][t, w] else []))
+            ep[kind] = v
+        out.append(ep)
+    return out
+
+
+def counts(episodes: list[dict], probe_names) -> dict:
+    n = len(episodes)
+    table = {kind: {ph: sum(1 for e in episodes if kind in e and e[kind]["phase"] == ph) / n for ph in PHASES}
+             for kind in ("contact", "door_speed", "grasp_speed")}
+    by_part = {p: sum(1 for e in episodes if "contact" in e and p in e["contact"]["parts"]) / n
+               for p in (*probe_names, "base_chassis")}
+    return {"episodes": n, "success_rate": sum(e["success"] for e in episodes) / n,
+            "first_violation_share_by_phase": table, "contact_share_by_part": by_part}
+
+
+def markdown(record: dict) -> str:
+    c = record["counts"]
+    lines = [f"`{record['run']}` ({record['which']} checkpoint), {c['episodes']} episodes, strict success "
+             f"{c['success_rate']:.3f}; shares of all episodes whose first violation of each kind falls in a phase:", "",
+             "| violation | " + " | ".join(PHASES) + " | all |", "|---" * (len(PHASES) + 2) + "|"]
+    for kind, row in c["first_violation_share_by_phase"].items():
+        lines.append(f"| {kind} | " + " | ".join(f"{row[p]:.3f}" for p in PHASES) + f" | {sum(row.values()):.3f} |")
+    lines += ["", "Contact by part at its first step (an episode may count under several):", "",
+              "| part | share of episodes |", "|---|---|"]
+    lines += [f"| {p} | {v:.3f} |" for p, v in c["contact_share_by_part"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("run", help="a DoorOpen run or kept policy directory")
+    p.add_argument("--out", required=True)
+    p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument("--worlds", type=int, default=250, help="episodes per batch")
+    p.add_argument("--which", default="latest", choices=("latest", "best"))
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args(argv)
+    if a.episodes < 1 or a.worlds < 1:
+        p.error("--episodes and --worlds must be >= 1")
+    import jax
+
+    from door_rl import envs
+    from door_rl.envs import rewards
+    from door_rl.training import kept
+    from door_rl.training import loop as train
+
+    env_name, fields = train.run_env_fields(a.run)
+    if env_name != "DoorOpen":
+        p.error(f"{a.run} is a {env_name} run; this tool reads DoorOpen's strict rule")
+    worlds = min(a.worlds, a.episodes)
+    env = envs.make("DoorOpen", **{**fields, "max_worlds": worlds})
+    deterministic, _, _ = kept.policy_functions(a.run, env, which=a.which)
+    probe_names = [name for name, _, _ in rewards.ARM_PROBES]
+    run_batch = jax.jit(lambda k: rollout_batch(env, deterministic, k, worlds))
+    t0, episodes, b = time.perf_counter(), [], 0
+    while len(episodes) < a.episodes:
+        recs = jax.device_get(run_batch(jax.random.fold_in(jax.random.PRNGKey(20_000 + a.seed), b)))
+        episodes += first_violations(recs, probe_names, env.dt)[: a.episodes - len(episodes)]
+        b += 1
+    record = {"run": a.run, "which": a.which, "env_fields": fields, "seed": a.seed, "device": jax.devices()[0].device_kind,
+              "wall_s": round(time.perf_counter() - t0, 1), "counts": counts(episodes, probe_names), "episodes": episodes}
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "violation_phases.json").write_text(json.dumps(record, indent=1))
+    (out / "violation_phases.md").write_text(markdown(record))
+    print(markdown(record))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
