@@ -11,7 +11,7 @@ def records(steps=6, worlds=3):
     z = np.zeros((steps, worlds))
     return {"alive": np.ones((steps, worlds)), "success": z.copy(), "contact": z.copy(), "door_speed": z.copy(),
             "grasp_speed": z.copy(), "fingers_closed": z.copy(), "latch_released": z.copy().astype(bool),
-            "door_rad": z.copy(), "handle_rad": z.copy(), "probe": np.zeros((steps, worlds, 4), bool),
+            "door_rad": z.copy(), "handle_rad": z.copy(), "distance_m": z.copy() + 0.5, "probe": np.zeros((steps, worlds, 4), bool),
             "base": z.copy().astype(bool)}
 
 
@@ -34,7 +34,8 @@ def test_first_violation_phase_and_part():
     r["contact"][4:, 2] = 1.0
     eps = vp.first_violations(r, PROBES, dt=0.02)
     assert eps[0] == {"success": False, "contact": {"step": 1, "time_s": 0.02, "phase": "approach", "door_deg": 0.0,
-                                                    "handle_deg": 0.0, "parts": ["palm"]}}
+                                                    "handle_deg": 0.0, "grasp_to_target_cm": 50.0,
+                                                    "parts": ["palm"]}}
     assert eps[1]["door_speed"]["phase"] == "turn" and eps[1]["door_speed"]["step"] == 3
     assert eps[1]["contact"]["phase"] == "swing" and eps[1]["contact"]["parts"] == ["base_chassis"]
     assert eps[1]["contact"]["door_deg"] == 20.0 and "grasp_speed" not in eps[1]

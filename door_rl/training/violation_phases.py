@@ -7,7 +7,8 @@ from the normal reset, in batches of `--worlds`, to the episode's end or its suc
 episode it records the first step of each of the strict rule's violations (contact, door
 overspeed, grasp-point overspeed) and, at that step, the phase of the opening: "approach" (the
 fingers not yet closed on the lever), "turn" (closed on it at least once, the latch still
-holding) or "swing" (the latch released), the door and handle angles, and for a contact which
+holding) or "swing" (the latch released), the door and handle angles, the grasp point's distance
+to its target on the lever, and for a contact which
 part touched: the base's chassis, or which of the arm's probe points (door_rl.envs.rewards.ARM_PROBES).
 Writes DIR/violation_phases.json (the per-episode records and the counts) and
 DIR/violation_phases.md (counts by violation x phase, contacts by part), so a reward designer
@@ -57,7 +58,8 @@ def rollout_batch(env, deterministic, key, worlds: int):
                "latch_released": (nxt.pipeline_state.qpos[:, env.handle_qpos] >= env.latch.unlatch_angle_rad)
                | (nxt.pipeline_state.qpos[:, env.door_qpos] >= env.latch.closed_tolerance_rad),
                "door_rad": nxt.pipeline_state.qpos[:, env.door_qpos],
-               "handle_rad": nxt.pipeline_state.qpos[:, env.handle_qpos], "probe": probe, "base": base}
+               "handle_rad": nxt.pipeline_state.qpos[:, env.handle_qpos], "distance_m": nxt.metrics["reward/distance"],
+               "probe": probe, "base": base}
         return (nxt, alive & (nxt.done < 0.5)), rec
 
     _, recs = jax.lax.scan(body, (state, jnp.ones(worlds, bool)), None, length=env.config.episode_length)
@@ -80,7 +82,8 @@ def first_violations(recs: dict, probe_names, dt: float) -> list[dict]:
             phase = "swing" if r["latch_released"][t, w] else ("turn" if grasped_yet[t, w] else "approach")
             v = {"step": t, "time_s": round(t * dt, 3), "phase": phase,
                  "door_deg": round(float(np.degrees(r["door_rad"][t, w])), 2),
-                 "handle_deg": round(float(np.degrees(r["handle_rad"][t, w])), 2)}
+                 "handle_deg": round(float(np.degrees(r["handle_rad"][t, w])), 2),
+                 "grasp_to_target_cm": round(float(100 * r["distance_m"][t, w]), 2)}
             if kind == "contact":
                 v["parts"] = ([n for n, hit in zip(probe_names, r["probe"][t, w]) if hit]
                               + (["base_chassis"] if r["base"][t, w] else []))
