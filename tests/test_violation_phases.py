@@ -45,3 +45,19 @@ def test_first_violation_phase_and_part():
     assert c["first_violation_share_by_phase"]["contact"] == {"approach": 1 / 3, "turn": 0.0, "swing": 1 / 3}
     assert c["contact_share_by_part"]["palm"] == 1 / 3 and c["contact_share_by_part"]["base_chassis"] == 1 / 3
     assert "| contact | 0.333 | 0.000 | 0.333 | 0.667 |" in vp.markdown({"run": "r", "which": "latest", "counts": c})
+
+
+def test_probes_touching_panel_names_the_probe_inside():
+    import jax.numpy as jnp
+
+    from door_rl.envs import rewards
+
+    panel = (jnp.zeros(3), jnp.eye(3), jnp.asarray([0.02, 0.4, 1.0]))  # a 4 cm x 0.8 m x 2 m box at the origin
+    points = jnp.asarray([[0.5, 0.0, 0.0],     # 0.48 m in front of the face: clear
+                          [0.06, 0.1, 0.2],    # 4 cm from the face: inside the 5 cm radius
+                          [0.0, 0.46, 0.0],    # 6 cm past the side edge: clear
+                          [0.0, 0.0, -1.04]])  # 4 cm below the bottom edge: inside
+    flags = rewards.probes_touching_panel(points, *panel)
+    assert flags.tolist() == [False, True, False, True]
+    assert bool(rewards.arm_touches_panel(points, *panel))
+    assert not bool(rewards.arm_touches_panel(points[jnp.asarray([0, 2])], *panel))

@@ -402,6 +402,10 @@ class DoorEnv(Env):
         """R_c's test (rewards.arm_touches_panel) against this world's panel."""
         return rewards.arm_touches_panel(self._arm_probe_points(data), *self._panel_box(data, info))
 
+    def probes_touching_panel(self, data, info):
+        """Which of the arm's probe points (rewards.ARM_PROBES, in order) touch this world's panel [P]."""
+        return rewards.probes_touching_panel(self._arm_probe_points(data), *self._panel_box(data, info))
+
     def _panel_box(self, data, info):
         """This world's panel as a box: centre [3], rotation [3, 3] (axes as columns), half sizes [3]."""
         return (data.geom_xpos[self.panel_geom], data.geom_xmat[self.panel_geom].reshape(3, 3),

@@ -62,14 +62,19 @@ def motion_term(q_target, prev_q_target):
     return -jnp.sum(jnp.abs(q_target - prev_q_target), axis=-1)
 
 
-def arm_touches_panel(probe_points, panel_pos, panel_rot, panel_half_size, radius=ARM_PROBE_RADIUS_M):
-    """R_c's test: whether any probe point lies inside the panel's box grown by `radius` on every side.
+def probes_touching_panel(probe_points, panel_pos, panel_rot, panel_half_size, radius=ARM_PROBE_RADIUS_M):
+    """Per probe point [P]: whether it lies inside the panel's box grown by `radius` on every side.
 
     probe_points: [P, 3] world positions; panel_pos [3], panel_rot [3, 3] (columns: the box's
     axes), panel_half_size [3]: the panel's box (the door's own size: it varies per world).
     """
     local = (probe_points - panel_pos) @ panel_rot
-    return jnp.any(jnp.all(jnp.abs(local) < panel_half_size + radius, axis=-1))
+    return jnp.all(jnp.abs(local) < panel_half_size + radius, axis=-1)
+
+
+def arm_touches_panel(probe_points, panel_pos, panel_rot, panel_half_size, radius=ARM_PROBE_RADIUS_M):
+    """R_c's test: whether any probe point touches the panel (`probes_touching_panel`)."""
+    return jnp.any(probes_touching_panel(probe_points, panel_pos, panel_rot, panel_half_size, radius))
 
 
 # The 9 edge-by-edge axes of the separating-axis test, as (i, j): a's axis i crossed with b's axis j.

@@ -34,32 +34,19 @@ def rollout_batch(env, deterministic, key, worlds: int):
     import jax
     import jax.numpy as jnp
 
-    from door_rl.envs import rewards
-
     state = jax.vmap(env.reset)(jax.random.split(key, worlds))
-
-    def parts(st):
-        data, info = st.pipeline_state, st.info
-        local = jax.vmap(lambda d, i: (env._arm_probe_points(d) - env._panel_box(d, i)[0]) @ env._panel_box(d, i)[1])(
-            data, info)
-        half = jax.vmap(lambda d, i: env._panel_box(d, i)[2])(data, info)
-        probe = jnp.all(jnp.abs(local) < half[:, None, :] + rewards.ARM_PROBE_RADIUS_M, axis=-1)  # [worlds, P]
-        base = jax.vmap(env._base_touches_panel)(data, info)
-        return probe, base
 
     def body(carry, _):
         st, alive = carry
         nxt = jax.vmap(env.step)(st, deterministic(st.obs))
-        probe, base = parts(nxt)
+        sig = jax.vmap(env.eval_signals)(nxt)
         v = nxt.info["episode_violations"]
         rec = {"alive": alive, "success": nxt.metrics["reward/success"], "contact": v["contact"],
                "door_speed": v["door_speed"], "grasp_speed": v["grasp_speed"],
-               "fingers_closed": nxt.info["fingers_closed"].astype(jnp.float32),
-               "latch_released": (nxt.pipeline_state.qpos[:, env.handle_qpos] >= env.latch.unlatch_angle_rad)
-               | (nxt.pipeline_state.qpos[:, env.door_qpos] >= env.latch.closed_tolerance_rad),
+               "fingers_closed": sig["fingers_closed"].astype(jnp.float32), "latch_released": sig["latch_released"],
                "door_rad": nxt.pipeline_state.qpos[:, env.door_qpos],
-               "handle_rad": nxt.pipeline_state.qpos[:, env.handle_qpos], "distance_m": nxt.metrics["reward/distance"],
-               "probe": probe, "base": base}
+               "handle_rad": nxt.pipeline_state.qpos[:, env.handle_qpos], "distance_m": sig["distance_m"],
+               "probe": jax.vmap(env.probes_touching_panel)(nxt.pipeline_state, nxt.info), "base": sig["base_contact"]}
         return (nxt, alive & (nxt.done < 0.5)), rec
 
     _, recs = jax.lax.scan(body, (state, jnp.ones(worlds, bool)), None, length=env.config.episode_length)
