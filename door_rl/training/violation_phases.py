@@ -24,16 +24,19 @@ import json
 import time
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+
+from door_rl import envs
+from door_rl.envs import rewards
+from door_rl.envs.tasks import DoorOpen
 
 PHASES = ("approach", "turn", "swing")
 
 
 def rollout_batch(env, deterministic, key, worlds: int):
     """Per-step records [T, worlds] of one episode per world under the deterministic policy."""
-    import jax
-    import jax.numpy as jnp
-
     state = jax.vmap(env.reset)(jax.random.split(key, worlds))
 
     def body(carry, _):
@@ -41,8 +44,7 @@ def rollout_batch(env, deterministic, key, worlds: int):
         nxt = jax.vmap(env.step)(st, deterministic(st.obs))
         sig = jax.vmap(env.eval_signals)(nxt)
         v = nxt.info["episode_violations"]
-        rec = {"alive": alive, "success": nxt.metrics["reward/success"], "contact": v["contact"],
-               "door_speed": v["door_speed"], "grasp_speed": v["grasp_speed"],
+        rec = {"alive": alive, "success": nxt.metrics["reward/success"], **{k: v[k] for k in DoorOpen.VIOLATIONS},
                "fingers_closed": sig["fingers_closed"].astype(jnp.float32), "latch_released": sig["latch_released"],
                "door_rad": nxt.pipeline_state.qpos[:, env.door_qpos],
                "handle_rad": nxt.pipeline_state.qpos[:, env.handle_qpos], "distance_m": sig["distance_m"],
@@ -61,7 +63,7 @@ def first_violations(recs: dict, probe_names, dt: float) -> list[dict]:
     out = []
     for w in range(alive.shape[1]):
         ep = {"success": bool((r["success"][:, w] * alive[:, w]).sum() > 0)}
-        for kind in ("contact", "door_speed", "grasp_speed"):
+        for kind in DoorOpen.VIOLATIONS:
             seen = (r[kind][:, w] > 0.5) & alive[:, w]
             if not seen.any():
                 continue
@@ -82,7 +84,7 @@ def first_violations(recs: dict, probe_names, dt: float) -> list[dict]:
 def counts(episodes: list[dict], probe_names) -> dict:
     n = len(episodes)
     table = {kind: {ph: sum(1 for e in episodes if kind in e and e[kind]["phase"] == ph) / n for ph in PHASES}
-             for kind in ("contact", "door_speed", "grasp_speed")}
+             for kind in DoorOpen.VIOLATIONS}
     by_part = {p: sum(1 for e in episodes if "contact" in e and p in e["contact"]["parts"]) / n
                for p in (*probe_names, "base_chassis")}
     return {"episodes": n, "success_rate": sum(e["success"] for e in episodes) / n,
@@ -113,10 +115,6 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     if a.episodes < 1 or a.worlds < 1:
         p.error("--episodes and --worlds must be >= 1")
-    import jax
-
-    from door_rl import envs
-    from door_rl.envs import rewards
     from door_rl.training import kept
     from door_rl.training import loop as train
 
