@@ -39,7 +39,8 @@ COLUMNS = (("success", "eval/success_rate", "{:.3f}"), ("time to success [s]", "
             "{:.2f} / {:.2f}"),
            ("episodes with contact", "eval/contact_episode_rate", "{:.2f}"),
            ("saturated actions", "eval/saturated_action_share_mean", "{:.2f}"),
-           ("action change²", "eval/action_change_sq_mean", "{:.3f}"))
+           ("action change²", "eval/action_change_sq_mean", "{:.3f}"),
+           ("base commands past the acceleration limit [steps/episode]", "eval/base_overaccel_steps_mean", "{:.1f}"))
 
 
 def cell(m: dict, keys, fmt: str) -> str:

@@ -1,5 +1,5 @@
 """DoorOpen's strict success (no contact, door and grasp speeds within limits), its reward terms
-(door_overspeed, grasp_overspeed, action_rate), the evaluation's added metrics, and old runs
+(door_overspeed, grasp_overspeed, action_rate, base_overaccel), the evaluation's added metrics, and old runs
 keeping the door-angle rule."""
 
 import json
@@ -51,7 +51,13 @@ def test_defaults_and_config_checks():
     with pytest.raises(ValueError, match="success_max_door_vel_rad_s"):
         EnvConfig(success_max_door_vel_rad_s=-1.0)
     s = RewardScales()
-    assert float(s.door_overspeed) == float(s.grasp_overspeed) == float(s.action_rate) == 0.0
+    assert float(s.door_overspeed) == float(s.grasp_overspeed) == float(s.action_rate) == float(s.base_overaccel) == 0.0
+    # The limits the base_overaccel term measures against are the runner's.
+    from door_rl.deploy.safety import SafetyConfig
+
+    assert tuple(EnvConfig().base_accel_limit) == tuple(SafetyConfig().base_accel_limit)
+    with pytest.raises(ValueError, match=r"base_accel_limit\[2\] must be in \[0.01, 100\]"):
+        EnvConfig(base_accel_limit=(2.0, 2.0, 0.0))
 
 
 def test_strict_rule_rejects_contact_door_speed_and_grasp_speed(env, world):
@@ -136,6 +142,12 @@ def test_new_reward_terms_equal_hand_values(env, world):
     assert float(rewards.overspeed_term(jnp.asarray(0.4), 1.0)) == 0.0
     a, b = jnp.array([0.5, -1.0, 0.0]), jnp.array([0.0, 1.0, 0.25])
     assert float(rewards.action_rate_term(a, b)) == pytest.approx(0.25 + 4.0 + 0.0625)
+    # Base commands: x from 0 to 0.5 (0.25 m/s at 0.5 m/s per unit: 12.5 m/s² over 0.02 s, 10.5 past
+    # 2), y within its limit (0.5 m/s² < 2), yaw from 1 to -1 (2 rad/s: 100 rad/s², 96 past 4).
+    speed, limit = (0.5, 0.5, 1.0), (2.0, 2.0, 4.0)
+    term = rewards.base_overaccel_term(jnp.array([0.5, 0.02, -1.0]), jnp.array([0.0, 0.0, 1.0]), speed, limit, 0.02)
+    assert float(term) == pytest.approx(10.5 + 96.0, rel=1e-5)
+    assert float(rewards.base_overaccel_term(jnp.array([0.08, -0.08, 0.08]), jnp.zeros(3), speed, limit, 0.02)) == 0.0
 
     data = _opened(env, world.pipeline_state, door_vel=-1.75)
     body = int(env.mj_model.site_bodyid[env.grasp_site])
@@ -147,12 +159,15 @@ def test_new_reward_terms_equal_hand_values(env, world):
     assert float(terms["door_overspeed"]) == pytest.approx(0.75, abs=1e-6)
     assert float(terms["grasp_overspeed"]) == pytest.approx(0.5, abs=1e-6)
     assert float(terms["action_rate"]) == pytest.approx(1.0 + 1.0)
+    # The yaw command from 0 to -1: 1 rad/s in one 0.02 s step, 50 rad/s², 46 past the 4 rad/s² limit.
+    assert env.config.base_speed[2] == 1.0 and env.config.base_accel_limit[2] == 4.0
+    assert float(terms["base_overaccel"]) == pytest.approx(46.0, rel=1e-5)
     # Weighed into the reward as penalties; at the default scales (0) the reward is unchanged.
     t = {k: v for k, v in terms.items() if k not in ("success", "progress")}
     base = rewards.combine(t, RewardScales(), False)
     scaled = rewards.combine(t, RewardScales(door_overspeed=jnp.asarray(2.0), grasp_overspeed=jnp.asarray(3.0),
-                                             action_rate=jnp.asarray(0.1)), False)
-    assert float(base - scaled) == pytest.approx(2.0 * 0.75 + 3.0 * 0.5 + 0.1 * 2.0, rel=1e-5)
+                                             action_rate=jnp.asarray(0.1), base_overaccel=jnp.asarray(0.01)), False)
+    assert float(base - scaled) == pytest.approx(2.0 * 0.75 + 3.0 * 0.5 + 0.1 * 2.0 + 0.01 * 46.0, rel=1e-5)
     without = {k: v for k, v in t.items() if k not in rewards.EXTRA_PENALTIES}
     assert float(rewards.combine(without, RewardScales(), False)) == float(base)
 
@@ -224,13 +239,17 @@ def test_summaries_of_the_added_metrics():
 def test_the_evaluator_reports_target_and_violations_per_episode(env):
     from door_rl.training.evaluate import make_evaluator
 
-    zero_policy = lambda params, stats, obs: jnp.zeros((obs.shape[0], env.action_size))  # noqa: E731
-    per = jax.device_get(make_evaluator(env, zero_policy, NUM_WORLDS, episode_length=3)({}, {}, jax.random.PRNGKey(2)))
+    # Arm still, the base turning at full yaw rate from the first step: the one change from
+    # standstill is past the acceleration limit (1 rad/s in 0.02 s), the steps after it are not.
+    turn_policy = lambda params, stats, obs: jnp.zeros((obs.shape[0], env.action_size)).at[:, 9].set(1.0)  # noqa: E731
+    per = jax.device_get(make_evaluator(env, turn_policy, NUM_WORLDS, episode_length=3)({}, {}, jax.random.PRNGKey(2)))
+    assert (per["base_overaccel_steps"] == 1.0).all()
     for k in ("door_reached_target", "violation_contact", "violation_door_speed", "violation_grasp_speed"):
         assert per[k].shape == (NUM_WORLDS,) and per[k].dtype == bool, k
     assert not per["door_reached_target"].any() and not per["success"].any()  # three steps from a closed door
     s = summarize(per)
     assert s["eval/failure_door_not_at_target_rate"] == 1.0 and s["eval/failure_at_target_with_violation_rate"] == 0.0
+    assert s["eval/base_overaccel_steps_mean"] == 1.0
 
 
 def test_an_old_run_config_loads_with_the_door_angle_rule(tmp_path):

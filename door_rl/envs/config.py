@@ -72,6 +72,9 @@ class EnvConfig:
         the limit of the `grasp_overspeed` reward term.
       joint_step_rad: the largest change of each arm joint's target per step (action ±1).
       base_speed: DoorOpen's base velocity at action ±1: x, y [m/s] (base frame), yaw [rad/s].
+      base_accel_limit: the platform's acceleration limits x, y [m/s²], yaw [rad/s²] that
+        `RewardScales.base_overaccel` measures the commanded velocity's change against; the
+        default is the runner's (`door_rl.deploy.safety.SafetyConfig.base_accel_limit`).
       terminate_on_success: end the episode when the task succeeds.
       contacts_per_world: contact slots reserved per world for impl="warp".
       max_worlds: the largest batch the env will be vmapped over with impl="warp": MuJoCo
@@ -143,6 +146,7 @@ class EnvConfig:
     success_max_grasp_speed_m_s: float = 1.0
     joint_step_rad: tuple[float, ...] = (0.04, 0.04, 0.04, 0.08, 0.08, 0.08)
     base_speed: tuple[float, float, float] = (0.5, 0.5, 1.0)
+    base_accel_limit: tuple[float, float, float] = (2.0, 2.0, 4.0)
     terminate_on_success: bool = True
     contacts_per_world: int = 24
     max_worlds: int = 1024
@@ -191,6 +195,10 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.base_speed must have 3 values, got {len(self.base_speed)}")
         for i, v in enumerate(self.base_speed):
             check_range(f"EnvConfig.base_speed[{i}]", v, 0.0, 2.0)
+        if len(self.base_accel_limit) != 3:
+            raise ValueError(f"EnvConfig.base_accel_limit must have 3 values, got {len(self.base_accel_limit)}")
+        for i, v in enumerate(self.base_accel_limit):
+            check_range(f"EnvConfig.base_accel_limit[{i}]", v, 0.01, 100.0)
         check_range("EnvConfig.expert_start_probability", self.expert_start_probability, 0.0, 1.0)
         for field in ("obs_latency_steps", "act_latency_steps"):
             value = getattr(self, field)
@@ -278,8 +286,9 @@ class RewardScales:
     """Weights of the named reward terms (a pytree, changeable without recompiling).
 
     reward = distance·R_d + action·R_a + motion·R_m + task·R_t - collision·R_c
-             - door_overspeed·R_dv - grasp_overspeed·R_gv - action_rate·R_ar; see docs/rewards.md.
-    The last three are DoorOpen's (DoorReach has no such terms) and weigh 0 by default, so a
+             - door_overspeed·R_dv - grasp_overspeed·R_gv - action_rate·R_ar
+             - base_overaccel·R_ba; see docs/rewards.md.
+    The last four are DoorOpen's (DoorReach has no such terms) and weigh 0 by default, so a
     config that does not set them rewards as before; docs/rewards.md gives the weights for a
     new DoorOpen run. Sparse mode uses only the task and collision terms.
     """
@@ -295,6 +304,8 @@ class RewardScales:
     grasp_overspeed: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.0))
     # ||a_t - a_{t-1}||² of the clipped actions (a_{-1} = 0), a penalty
     action_rate: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.0))
+    # Σ max(0, |commanded base acceleration| - EnvConfig.base_accel_limit) [m/s², rad/s²], a penalty
+    base_overaccel: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.0))
 
 
 # The expert's default schedule lasts 9.6 s (door_rl.expert.ExpertConfig); a start time is a point of it.

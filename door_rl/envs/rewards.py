@@ -113,8 +113,20 @@ def action_rate_term(action, prev_action):
     return jnp.sum((action - prev_action) ** 2, axis=-1)
 
 
+def base_overaccel_term(base_action, prev_base_action, base_speed, accel_limit, dt_s):
+    """Σ max(0, |Δv| / dt - a_max) over the base's x, y, yaw velocity commands (>= 0; a penalty's raw term).
+
+    Δv is the change of the commanded velocity (the actions times `base_speed`: m/s, m/s,
+    rad/s) over one control step of `dt_s`; `accel_limit` the platform's limits (m/s², m/s²,
+    rad/s²). A runner's envelope clamps any change past them, so a policy that commands one
+    is no longer the policy that was trained; the term says by how much [m/s² and rad/s²].
+    """
+    dv = jnp.abs(base_action - prev_base_action) * jnp.asarray(base_speed)
+    return jnp.sum(jnp.maximum(dv / dt_s - jnp.asarray(accel_limit), 0.0), axis=-1)
+
+
 # Penalty terms some tasks add (DoorOpen's), each subtracted with its scale (RewardScales' field of the same name).
-EXTRA_PENALTIES = ("door_overspeed", "grasp_overspeed", "action_rate")
+EXTRA_PENALTIES = ("door_overspeed", "grasp_overspeed", "action_rate", "base_overaccel")
 
 
 def combine(terms: dict, scales, sparse: bool):

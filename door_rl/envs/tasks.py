@@ -186,6 +186,7 @@ class DoorOpen(DoorEnv):
             held, held_turned = jnp.maximum(held, off_latch), jnp.maximum(held_turned, off_latch)
         progress = 0.2 * held + 0.3 * held_turned + 0.5 * swung
         task = progress - info["progress"] + success
+        prev_action = info.get("prev_action", jnp.zeros_like(action))
         return {
             "distance": rewards.distance_term(info["achieved_goal"], info["desired_goal"]),
             "action": rewards.action_term(q_norm),
@@ -196,7 +197,9 @@ class DoorOpen(DoorEnv):
                                                      self.config.success_max_door_vel_rad_s),
             "grasp_overspeed": rewards.overspeed_term(info.get("grasp_speed", zero),
                                                       self.config.success_max_grasp_speed_m_s),
-            "action_rate": rewards.action_rate_term(action, info.get("prev_action", jnp.zeros_like(action))),
+            "action_rate": rewards.action_rate_term(action, prev_action),
+            "base_overaccel": rewards.base_overaccel_term(action[7:10], prev_action[7:10], self.config.base_speed,
+                                                          self.config.base_accel_limit, self.dt),
             "success": success,
             "progress": progress,
         }

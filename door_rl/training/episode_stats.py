@@ -33,12 +33,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from door_rl import envs, expert
-from door_rl.envs import scripted
+from door_rl.envs import rewards, scripted
 from door_rl.envs.config import StartCurriculum, check_start_times
 from door_rl.validation import parse_assignments
 
 # DoorOpen's reward terms, the penalties of the strict rule included (door_rl.envs.rewards).
-TERMS = ("distance", "action", "motion", "task", "collision", "door_overspeed", "grasp_overspeed", "action_rate")
+TERMS = ("distance", "action", "motion", "task", "collision", *rewards.EXTRA_PENALTIES)
 
 
 def start_states(env, key, num_worlds: int, start_time_s: float | None = None):
@@ -94,7 +94,7 @@ def summarize(env, recs: dict) -> dict:
     sc = env.reward_scales
     weight = {"distance": float(sc.distance), "action": float(sc.action), "motion": float(sc.motion),
               "task": float(sc.task), "collision": -float(sc.collision),
-              **{k: -float(getattr(sc, k)) for k in ("door_overspeed", "grasp_overspeed", "action_rate")}}
+              **{k: -float(getattr(sc, k)) for k in rewards.EXTRA_PENALTIES}}
     ret = (r["reward"] * alive).sum(0)
     closed = r["fingers_closed"] > 0.5
     first_closed = np.where(closed.any(0), np.argmax(closed, 0), -1)

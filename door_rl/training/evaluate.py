@@ -13,7 +13,9 @@ of those with the base's chassis on the panel, the share of action entries at sa
 until the latch released (handle past the unlatch angle or door off the latch; False if the latch
 never released or the handle was never grasped before), whether the door reached its target angle
 at some step, and which of the strict rule's violations (contact, door overspeed, grasp-point
-overspeed) the episode saw: the summaries break the failures down by them.
+overspeed) the episode saw: the summaries break the failures down by them; with a mobile base,
+the number of steps whose base velocity command changed faster than `EnvConfig.base_accel_limit`
+(the steps a runner's envelope would clamp; the first step's change is from standstill).
 
 Layer: training (may import door_rl.algos, door_rl.envs, door_rl.expert, door_rl.robot, door_rl.validation).
 """
@@ -25,6 +27,8 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from door_rl.envs import rewards
 
 
 def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int | None = None) -> Callable:
@@ -64,6 +68,7 @@ def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int
         }
         door = "door_speed" in sig0  # the door tasks' extra signals (PointReach has none)
         latch = "latch_released" in sig0  # DoorOpen's
+        base = bool(getattr(env, "mobile_base", False))
         if door:
             carry0.update(peak_door_speed=sig0["door_speed"], peak_grasp_speed=sig0["grasp_speed"],
                           contact_steps=sig0["contact"].astype(jnp.float32),
@@ -72,6 +77,8 @@ def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int
             carry0.update(released=sig0["latch_released"], grasped=sig0["fingers_closed"] & ~sig0["latch_released"],
                           grasp_broken=jnp.zeros(num_episodes, bool), at_target=sig0["door_at_target"],
                           violations=sig0["violations"])
+        if base:
+            carry0["base_overaccel_steps"] = zeros
 
         def body(c, t):
             action = jnp.clip(policy(params, obs_stats, c["state"].obs), -1.0, 1.0)
@@ -102,6 +109,10 @@ def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int
                            grasp_broken=c["grasp_broken"] | let_go,
                            at_target=c["at_target"] | (alive & sig["door_at_target"]),
                            violations={k: v | (alive & sig["violations"][k]) for k, v in c["violations"].items()})
+            if base:
+                over = rewards.base_overaccel_term(action[:, 7:10], c["prev_action"][:, 7:10], env.config.base_speed,
+                                                   env.config.base_accel_limit, dt) > 0.0
+                out["base_overaccel_steps"] = c["base_overaccel_steps"] + a * over
             return {
                 **out,
                 "state": nxt,
@@ -126,6 +137,8 @@ def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int
             extra["grasp_held_until_unlatch"] = c["released"] & c["grasped"] & ~c["grasp_broken"]
             extra["door_reached_target"] = c["at_target"]
             extra.update({f"violation_{k}": v for k, v in c["violations"].items()})
+        if base:
+            extra["base_overaccel_steps"] = c["base_overaccel_steps"]
         return {
             "success": c["success"],
             "final_distance_m": c["final_distance"],
@@ -174,6 +187,8 @@ def _added_summaries(e: dict) -> dict:
         })
     if "base_contact_steps" in e:  # the base's chassis on the panel, counted or not by the collision test
         out["eval/base_contact_episode_rate"] = float((e["base_contact_steps"] > 0).mean())
+    if "base_overaccel_steps" in e:
+        out["eval/base_overaccel_steps_mean"] = float(e["base_overaccel_steps"].mean())
     if "grasp_held_until_unlatch" in e:
         out["eval/grasp_held_until_unlatch_rate"] = float(e["grasp_held_until_unlatch"].mean())
     if "door_reached_target" in e:
