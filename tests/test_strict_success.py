@@ -1,5 +1,5 @@
 """DoorOpen's strict success (no contact, door and grasp speeds within limits), its reward terms
-(door_overspeed, grasp_overspeed, action_rate, base_overaccel), the evaluation's added metrics, and old runs
+(door_overspeed, grasp_overspeed, action_rate, base_overaccel, ungrasped_turn), the evaluation's added metrics, and old runs
 keeping the door-angle rule."""
 
 import json
@@ -51,7 +51,8 @@ def test_defaults_and_config_checks():
     with pytest.raises(ValueError, match="success_max_door_vel_rad_s"):
         EnvConfig(success_max_door_vel_rad_s=-1.0)
     s = RewardScales()
-    assert float(s.door_overspeed) == float(s.grasp_overspeed) == float(s.action_rate) == float(s.base_overaccel) == 0.0
+    penalties = ("door_overspeed", "grasp_overspeed", "action_rate", "base_overaccel", "ungrasped_turn")
+    assert penalties == rewards.EXTRA_PENALTIES and all(float(getattr(s, k)) == 0.0 for k in penalties)
     # The limits the base_overaccel term measures against are the runner's.
     from door_rl.deploy.safety import SafetyConfig
 
@@ -162,6 +163,19 @@ def test_new_reward_terms_equal_hand_values(env, world):
     # The yaw command from 0 to -1: 1 rad/s in one 0.02 s step, 50 rad/s², 46 past the 4 rad/s² limit.
     assert env.config.base_speed[2] == 1.0 and env.config.base_accel_limit[2] == 4.0
     assert float(terms["base_overaccel"]) == pytest.approx(46.0, rel=1e-5)
+    assert float(terms["ungrasped_turn"]) == 0.0  # the handle at rest
+
+    # The handle pressed to 15° (half the 30° unlatch angle) with the fingers open: 0.5 on the
+    # latch, half that with the door 1.5° open (half its 3° catch zone), none once off it.
+    pressed = data.replace(qpos=data.qpos.at[env.handle_qpos].set(math.radians(15.0))
+                           .at[env.door_qpos].set(0.0))
+    for door_deg, want in ((0.0, 0.5), (1.5, 0.25), (10.0, 0.0)):
+        d = pressed.replace(qpos=pressed.qpos.at[env.door_qpos].set(math.radians(door_deg)))
+        i = {**info, "fingers_closed": jnp.asarray(False)}
+        assert float(env._reward_terms(d, i, action, info["q_target"])["ungrasped_turn"]) == pytest.approx(want, abs=1e-5)
+    held = {**info, "fingers_closed": jnp.asarray(True)}
+    assert float(env._reward_terms(pressed, held, action, info["q_target"])["ungrasped_turn"]) == 0.0
+    assert float(rewards.ungrasped_turn_term(jnp.asarray(1.0), jnp.asarray(0.0), jnp.asarray(0.0))) == 1.0
     # Weighed into the reward as penalties; at the default scales (0) the reward is unchanged.
     t = {k: v for k, v in terms.items() if k not in ("success", "progress")}
     base = rewards.combine(t, RewardScales(), False)

@@ -287,8 +287,8 @@ class RewardScales:
 
     reward = distance·R_d + action·R_a + motion·R_m + task·R_t - collision·R_c
              - door_overspeed·R_dv - grasp_overspeed·R_gv - action_rate·R_ar
-             - base_overaccel·R_ba; see docs/rewards.md.
-    The last four are DoorOpen's (DoorReach has no such terms) and weigh 0 by default, so a
+             - base_overaccel·R_ba - ungrasped_turn·R_ut; see docs/rewards.md.
+    The last five are DoorOpen's (DoorReach has no such terms) and weigh 0 by default, so a
     config that does not set them rewards as before; docs/rewards.md gives the weights for a
     new DoorOpen run. Sparse mode uses only the task and collision terms.
     """
@@ -306,6 +306,8 @@ class RewardScales:
     action_rate: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.0))
     # Σ max(0, |commanded base acceleration| - EnvConfig.base_accel_limit) [m/s², rad/s²], a penalty
     base_overaccel: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.0))
+    # handle turned (0-1 of the unlatch angle) without the fingers closed on it, on the latch, a penalty
+    ungrasped_turn: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.0))
 
 
 # The expert's default schedule lasts 9.6 s (door_rl.expert.ExpertConfig); a start time is a point of it.

@@ -125,8 +125,18 @@ def base_overaccel_term(base_action, prev_base_action, base_speed, accel_limit, 
     return jnp.sum(jnp.maximum(dv / dt_s - jnp.asarray(accel_limit), 0.0), axis=-1)
 
 
+def ungrasped_turn_term(turned, grasped, off_latch):
+    """turned · (1 - grasped) · (1 - off_latch): the handle turned (0-1 of the unlatch angle) while
+    the fingers are not closed on it and the latch can still catch (all in [0, 1]; a penalty's raw term).
+
+    A lever pressed down by the open gripper's fingers, or knocked by the wrist, unlatches the
+    door as well as a turned grasp does; the door is then pulled by hooking it, not held.
+    """
+    return turned * (1.0 - grasped) * (1.0 - off_latch)
+
+
 # Penalty terms some tasks add (DoorOpen's), each subtracted with its scale (RewardScales' field of the same name).
-EXTRA_PENALTIES = ("door_overspeed", "grasp_overspeed", "action_rate", "base_overaccel")
+EXTRA_PENALTIES = ("door_overspeed", "grasp_overspeed", "action_rate", "base_overaccel", "ungrasped_turn")
 
 
 def combine(terms: dict, scales, sparse: bool):

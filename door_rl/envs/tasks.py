@@ -179,10 +179,10 @@ class DoorOpen(DoorEnv):
         # level instead would make holding the door half open worth more than opening it.
         held = grasped
         held_turned = turned * grasped
+        off_latch = jnp.clip(door_angle / self.latch.closed_tolerance_rad, 0.0, 1.0)
         if self.config.stages_done_when_door_open:
             # Off the latch (past its catch zone) the grasp and the turn have done their job: count
             # them as done, so a grasp that slips while the door swings does not cost 0.5.
-            off_latch = jnp.clip(door_angle / self.latch.closed_tolerance_rad, 0.0, 1.0)
             held, held_turned = jnp.maximum(held, off_latch), jnp.maximum(held_turned, off_latch)
         progress = 0.2 * held + 0.3 * held_turned + 0.5 * swung
         task = progress - info["progress"] + success
@@ -200,6 +200,7 @@ class DoorOpen(DoorEnv):
             "action_rate": rewards.action_rate_term(action, prev_action),
             "base_overaccel": rewards.base_overaccel_term(action[7:10], prev_action[7:10], self.config.base_speed,
                                                           self.config.base_accel_limit, self.dt),
+            "ungrasped_turn": rewards.ungrasped_turn_term(turned, grasped, off_latch),
             "success": success,
             "progress": progress,
         }
