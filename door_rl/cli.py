@@ -320,6 +320,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if "eval/base_contact_episode_rate" in m:
         print(f"contact in {m['eval/contact_episode_rate']:.3f} of the episodes; the base's chassis on the panel in "
               f"{m['eval/base_contact_episode_rate']:.3f}")
+    if "eval/base_overaccel_steps_mean" in m:
+        print(f"base commands changing faster than its acceleration limits: {m['eval/base_overaccel_steps_mean']:.1f} "
+              f"steps per episode (a runner's envelope clamps them)")
     return 0
 
 
