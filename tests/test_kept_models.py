@@ -40,6 +40,29 @@ def test_episode_stats_rolls_a_kept_policy_out_in_its_own_frame(monkeypatch):
     assert built["observe_as_right_hinged"] is False
 
 
+def test_episode_stats_weighs_the_returns_as_the_run_was_trained(monkeypatch):
+    # A run trained with penalties switched on (reward_overrides) is scored with them; the tool
+    # used to weigh every run's returns with the default RewardScales.
+    from door_rl import envs
+    from door_rl.training import episode_stats
+
+    built = {}
+
+    def make(name, **fields):
+        built.update(fields)
+        raise _Built
+
+    monkeypatch.setattr(envs, "make", make)
+    with pytest.raises(_Built):
+        episode_stats.main([str(ROOT / "trained" / "door_open_ppo_strict_grasp"), "--worlds", "2", "--no-expert"])
+    scales = built["reward_scales"]
+    assert float(scales.ungrasped_turn) == 1.0 and float(scales.door_overspeed) == 1.0
+    assert float(scales.action_rate) == pytest.approx(0.02)
+    with pytest.raises(_Built):  # a run without overrides keeps the defaults
+        episode_stats.main([str(KEPT_OPEN), "--worlds", "2", "--no-expert"])
+    assert built["reward_scales"] is None
+
+
 def _snapshot(folder: Path) -> dict:
     return {str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns)
             for p in sorted(folder.rglob("*")) if p.is_file()}

@@ -9,7 +9,9 @@ config names (its own env fields, e.g. the mirror frame of a kept policy), `--en
 where the expert's plan is at T seconds (`door_rl.envs.curriculum`), and the expert continues
 its plan from T. Reported per mode (the run's deterministic policy,
 its stochastic policy, the expert with `expert.ExpertConfig()`'s schedule), as means over worlds:
-success, the return and each weighted reward term summed over the episode, the smallest
+success, the return and each weighted reward term summed over the episode (under the run's own
+reward weights, its `reward_overrides`, for the expert as for the policy; the defaults with
+`--expert-only`), the smallest
 gripper-to-grasp-point distance, the share of steps with the fingers closed on the lever, the
 largest handle and door angles, the first step with the fingers closed and the first with the
 handle past the unlatch angle, the return before and after that step, and the share of steps at
@@ -193,18 +195,24 @@ def main(argv=None):
         overrides.setdefault("expert_start_probability", 1.0)
     if not a.expert_only and not a.run_dir:
         p.error("give a run directory, or --expert-only")
-    fields = dict(overrides)
+    fields, scales = dict(overrides), None
     if a.run_dir:
+        from door_rl.training import env_spec
         from door_rl.training import loop as train
 
-        # The run's own env fields (say, the mirror frame a kept policy runs in), --env-set on top.
+        # The run's own env fields (say, the mirror frame a kept policy runs in), --env-set on top,
+        # and its reward weights: the returns are the ones it was trained on, the expert's too.
         env_name, fields = train.run_env_fields(a.run_dir, overrides)
         if env_name != "DoorOpen":
             p.error(f"{a.run_dir} is a {env_name} run; this tool reports DoorOpen's stages")
-    env = envs.make("DoorOpen", max_worlds=a.worlds, **fields)
+        config, _ = train.load_configs(a.run_dir)
+        scales = env_spec.reward_scales(env_name, getattr(config, "reward_overrides", ()))
+    env = envs.make("DoorOpen", max_worlds=a.worlds, reward_scales=scales, **fields)
     key = jax.random.PRNGKey(a.seed)
     modes, record = {}, {"worlds": a.worlds, "seed": a.seed, "env_overrides": overrides, "env_fields": fields,
-                         "start_time_s": a.start_time}
+                         "start_time_s": a.start_time,
+                         "reward_scales": {k: float(getattr(env.reward_scales, k))
+                                           for k in env.reward_scales.__dataclass_fields__}}
     if not a.expert_only:
         policies, record["policy"] = policy_modes(a.run_dir, env)
         modes.update(policies)
