@@ -28,8 +28,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from door_rl.envs import rewards
-
 
 def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int | None = None) -> Callable:
     """A jitted `evaluate(params, obs_stats, key) -> per-episode arrays` for `num_episodes` worlds.
@@ -68,7 +66,7 @@ def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int
         }
         door = "door_speed" in sig0  # the door tasks' extra signals (PointReach has none)
         latch = "latch_released" in sig0  # DoorOpen's
-        base = bool(getattr(env, "mobile_base", False))
+        base = "reward/base_overaccel" in state.metrics  # DoorOpen's (a mobile base)
         if door:
             carry0.update(peak_door_speed=sig0["door_speed"], peak_grasp_speed=sig0["grasp_speed"],
                           contact_steps=sig0["contact"].astype(jnp.float32),
@@ -110,8 +108,8 @@ def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int
                            at_target=c["at_target"] | (alive & sig["door_at_target"]),
                            violations={k: v | (alive & sig["violations"][k]) for k, v in c["violations"].items()})
             if base:
-                over = rewards.base_overaccel_term(action[:, 7:10], c["prev_action"][:, 7:10], env.config.base_speed,
-                                                   env.config.base_accel_limit, dt) > 0.0
+                # The env's own term of this step (on the action sent, from standstill at the first).
+                over = nxt.metrics["reward/base_overaccel"] > 0.0
                 out["base_overaccel_steps"] = c["base_overaccel_steps"] + a * over
             return {
                 **out,
