@@ -331,3 +331,40 @@ def test_episode_stats_splits_the_saturation_by_action_entry(env):
     share = episode_stats.summarize(env, recs)["saturated_share_by_entry"]
     assert len(share) == A
     assert share[6] == 1.0 and share[0] == pytest.approx(1 / 7, abs=1e-4) and share[1] == 0.0
+
+
+def test_the_env_clamps_the_base_as_the_runners_envelope_does():
+    """EnvConfig.base_accel_clamp: the base's commands change per step no faster than the runner's
+    SafetyEnvelope lets them, command for command, and the term counts the ones it changed."""
+    from door_rl.deploy.safety import SafetyConfig, SafetyEnvelope
+    from door_rl.robot.scene_model import planar_to_world
+
+    clamped = envs.make("DoorOpen", impl="warp", terminate_on_success=False, max_worlds=1, base_accel_clamp=True)
+    assert "base_cmd" not in jax.jit(envs.make("DoorOpen", impl="warp", max_worlds=1).reset)(jax.random.PRNGKey(0)).info
+    with pytest.raises(ValueError, match="base_accel_clamp must be true or false"):
+        EnvConfig(base_accel_clamp=1)
+    speed = np.asarray(clamped.config.base_speed)
+    envelope = SafetyEnvelope(SafetyConfig(base_accel_limit=clamped.config.base_accel_limit,
+                                           base_vel_limit=tuple(speed)), [-3.0] * 6, [3.0] * 6, clamped.dt,
+                              mobile_base=True)
+    envelope.reset(np.zeros(6), 0.0)
+    step = jax.jit(clamped.step)
+    state = jax.jit(clamped.reset)(jax.random.PRNGKey(5))
+    np.testing.assert_array_equal(state.info["base_cmd"], np.zeros(3))
+    rng = np.random.default_rng(0)
+    base_actions = [[1.0, -1.0, 1.0], [1.0, -1.0, 1.0], [0.0, 0.0, 0.0], *rng.uniform(-1, 1, (3, 3)), [0.05, 0.0, 0.0],
+                    [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.02, 0.01, -0.05]]  # the last two within the limit
+    seen = set()
+    for k, base in enumerate(base_actions):
+        action = jnp.zeros(clamped.action_size).at[7:10].set(jnp.asarray(base, jnp.float32))
+        yaw = float(state.pipeline_state.qpos[clamped.base_qpos[2]])
+        state = step(state, action)
+        want = envelope.limit_base(np.asarray(base) * speed, k)
+        np.testing.assert_allclose(np.asarray(state.info["base_cmd"]) * speed, want, atol=1e-6)
+        # the servos' command: the clamped velocity, turned into the world's frame at this step's start
+        np.testing.assert_allclose(state.pipeline_state.ctrl[clamped.base_act], planar_to_world(want, yaw, xp=np),
+                                   atol=1e-6)
+        changed = not np.allclose(want, np.asarray(base) * speed, atol=1e-6)
+        assert (float(state.metrics["reward/base_overaccel"]) > 0.0) == changed, k
+        seen.add(changed)
+    assert seen == {True, False}

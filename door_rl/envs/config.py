@@ -75,6 +75,13 @@ class EnvConfig:
       base_accel_limit: the platform's acceleration limits x, y [m/s²], yaw [rad/s²] that
         `RewardScales.base_overaccel` measures the commanded velocity's change against; the
         default is the runner's (`door_rl.deploy.safety.SafetyConfig.base_accel_limit`).
+      base_accel_clamp: clamp each base velocity command's change per control step to
+        `base_accel_limit` · dt, against the previous clamped command, before the servos act on
+        it: the runner's envelope does exactly this (`SafetyConfig.base_accel_limit`), so with it
+        on a policy is trained on the base it will drive. Off: the base follows the policy's
+        command at once (saved runs whose config has no such field load with it off). The
+        `base_overaccel` term and `reward/base_overaccel` then count the commands the clamp
+        changed.
       terminate_on_success: end the episode when the task succeeds.
       contacts_per_world: contact slots reserved per world for impl="warp".
       max_worlds: the largest batch the env will be vmapped over with impl="warp": MuJoCo
@@ -147,6 +154,7 @@ class EnvConfig:
     joint_step_rad: tuple[float, ...] = (0.04, 0.04, 0.04, 0.08, 0.08, 0.08)
     base_speed: tuple[float, float, float] = (0.5, 0.5, 1.0)
     base_accel_limit: tuple[float, float, float] = (2.0, 2.0, 4.0)
+    base_accel_clamp: bool = False
     terminate_on_success: bool = True
     contacts_per_world: int = 24
     max_worlds: int = 1024
@@ -212,7 +220,8 @@ class EnvConfig:
         for name in ("obs_latency_random", "act_latency_random"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"EnvConfig.{name} must be true or false, got {getattr(self, name)!r}")
-        for name in ("stages_done_when_door_open", "observe_as_right_hinged", "collision_includes_base"):
+        for name in ("stages_done_when_door_open", "observe_as_right_hinged", "collision_includes_base",
+                     "base_accel_clamp"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"EnvConfig.{name} must be true or false, got {getattr(self, name)!r}")
 

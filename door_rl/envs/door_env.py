@@ -203,6 +203,10 @@ class DoorEnv(Env):
         }
         if curriculum is not None:
             info["expert_start"] = from_expert
+        if self.mobile_base and self.config.base_accel_clamp:  # the clamp starts from the base's start command
+            yaw = data.qpos[self.base_qpos[2]]
+            info["base_cmd"] = (planar_from_world(data.ctrl[self.base_act], yaw, xp=jnp)
+                                / jnp.asarray(self.config.base_speed))
         if self.observation_perturbed:
             k_err, k_obs = jax.random.split(jax.random.fold_in(key_in, 2))
             info["obs_rng"] = k_obs
@@ -252,9 +256,13 @@ class DoorEnv(Env):
         info = dict(state.info)
         model = self._world_model(info["door"])
         data = state.pipeline_state
-        applied = action
+        sent = action  # the command that leaves the controller; `action` stays the policy's for the rewards
+        if "base_cmd" in info:  # EnvConfig.base_accel_clamp: the runner's base acceleration envelope
+            step_max = jnp.asarray(self.config.base_accel_limit) * self.dt / jnp.asarray(self.config.base_speed)
+            sent = action.at[7:10].set(jnp.clip(action[7:10], info["base_cmd"] - step_max, info["base_cmd"] + step_max))
+        applied = sent
         if self.config.act_latency_steps > 0:  # the servos act on the command of `act_latency_steps` steps ago
-            applied, info["action_history"] = _delayed(info["action_history"], action, info.get("act_latency"))
+            applied, info["action_history"] = _delayed(info["action_history"], sent, info.get("act_latency"))
         q_target = jnp.clip(info["q_target"] + applied[:6] * jnp.asarray(self.config.joint_step_rad), self.q_lo, self.q_hi)
         ctrl = data.ctrl.at[self.arm_act].set(q_target)
         ctrl = ctrl.at[self.gripper_act].set(0.5 * (applied[6] + 1.0) * self.finger_travel_m)
@@ -275,8 +283,10 @@ class DoorEnv(Env):
         finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
         info["q_target"] = q_target
         info.update(self._goal_info(data, info))
-        terms = self._reward_terms(data, info, action, state.info["q_target"])
+        terms = self._reward_terms(data, info, action, state.info["q_target"])  # info["base_cmd"]: still the last
         info["prev_action"] = action
+        if "base_cmd" in info:
+            info["base_cmd"] = sent[7:10]
         info["progress"] = terms.get("progress", info["progress"])
         reward, success = self._reward(terms, info)
         if self.observation_perturbed:

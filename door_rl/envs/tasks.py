@@ -198,7 +198,9 @@ class DoorOpen(DoorEnv):
             "grasp_overspeed": rewards.overspeed_term(info.get("grasp_speed", zero),
                                                       self.config.success_max_grasp_speed_m_s),
             "action_rate": rewards.action_rate_term(action, prev_action),
-            "base_overaccel": rewards.base_overaccel_term(action[7:10], prev_action[7:10], self.config.base_speed,
+            # Against the last command sent where the env clamps it as the runner does (base_accel_clamp).
+            "base_overaccel": rewards.base_overaccel_term(action[7:10], info.get("base_cmd", prev_action[7:10]),
+                                                          self.config.base_speed,
                                                           self.config.base_accel_limit, self.dt),
             "ungrasped_turn": rewards.ungrasped_turn_term(turned, grasped, off_latch),
             "success": success,
