@@ -244,6 +244,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     reward_overrides = {**dict(base.get("reward_overrides", {}) or {}), **parse_assignments(args.reward_set, "--reward-set")}
     if reward_overrides:
         fields["reward_overrides"] = reward_overrides
+    ranges = {**dict(base.get("randomization_overrides", {}) or {}),
+              **parse_assignments(args.randomization_set, "--randomization-set")}
+    if ranges:
+        fields["randomization_overrides"] = ranges
     try:
         config = cls.from_dict(fields)
         env_spec.check_config(config)
@@ -545,13 +549,17 @@ def build_parser(algo: str = "ppo") -> argparse.ArgumentParser:
                    help="override an EnvConfig field, e.g. --env-set episode_length=100 (repeatable)")
     p.add_argument("--reward-set", action="append", metavar="NAME=VALUE",
                    help="override a reward weight (RewardScales), e.g. --reward-set action_rate=0.01 (repeatable)")
+    p.add_argument("--randomization-set", action="append", metavar="NAME=[LO,HI]",
+                   help="train on other ranges of the episode draws (Randomization's fields), e.g. "
+                        "--randomization-set grasp_friction=[0.6,1.8] (repeatable; the run's evaluations use them too)")
     p.add_argument("--devices", default="all",
                    help="devices to split the worlds over: 'all' (default) or the first N")
     p.add_argument("--distributed", action="store_true",
                    help="multi-host: call jax.distributed.initialize() first (see door_rl/parallel.py)")
     p.add_argument("--stop-after-chunks", type=_positive_int, default=None,
                    help="stop with a checkpoint after this many chunks (continue later with --resume)")
-    _add_dataclass_args(p, registry.config_class(algo), skip=("env_overrides", "reward_overrides"),
+    _add_dataclass_args(p, registry.config_class(algo),
+                        skip=("env_overrides", "reward_overrides", "randomization_overrides"),
                         renames={"env_name": "env", "total_env_steps": "total_steps"})
     _add_dataclass_args(p, RunConfig)
     p.set_defaults(func=cmd_train)

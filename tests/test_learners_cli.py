@@ -5,6 +5,7 @@ format version 1 (PPO's, as every kept policy has) still loads."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -55,7 +56,6 @@ def test_a_learner_trains_resumes_exactly_and_evaluates(algo, tmp_path, monkeypa
 
 def test_a_version_1_config_still_loads_as_ppo(tmp_path):
     import shutil
-    from pathlib import Path
 
     kept = Path(__file__).resolve().parent.parent / "trained" / "door_reach_ppo"
     record = json.loads((kept / "config.json").read_text())
@@ -68,3 +68,33 @@ def test_a_version_1_config_still_loads_as_ppo(tmp_path):
     (tmp_path / "v1" / "config.json").write_text(json.dumps(record))
     with pytest.raises(ValueError, match="version 1 config.json holds PPO runs only"):
         training.load_configs(tmp_path / "v1")
+
+
+def test_the_training_ranges_reach_the_env_and_leave_old_hashes_alone(tmp_path):
+    """PPOConfig.randomization_overrides (`door-rl train --randomization-set`): the run's env draws
+    from them, an evaluation's ranges go on top, config.json keeps them, and a config without
+    them hashes as before (its saved checkpoints still resume)."""
+    from door_rl.algos.config import PPOConfig
+    from door_rl.training import env_spec, loop
+
+    config = PPOConfig(env_name="DoorReach", num_envs=4, unroll_length=4, num_minibatches=2, total_env_steps=16,
+                       randomization_overrides={"grasp_friction": [0.6, 1.8], "door_damping": [1.0, 20.0]})
+    d = json.loads(json.dumps(config.to_dict()))
+    assert d["randomization_overrides"] == {"door_damping": [1.0, 20.0], "grasp_friction": [0.6, 1.8]}
+    assert PPOConfig.from_dict(d) == config
+    env = env_spec.make_env(config)
+    np.testing.assert_allclose(env.randomization.grasp_friction, [0.6, 1.8])
+    np.testing.assert_allclose(env.randomization.door_damping, [1.0, 20.0])
+    default = training.make_env(config.replace(randomization_overrides=())).randomization
+    np.testing.assert_array_equal(env.randomization.handle_stiffness, default.handle_stiffness)
+    at_eval = env_spec.make_env(config, randomization_overrides={"grasp_friction": [0.7, 0.9]}).randomization
+    np.testing.assert_allclose(at_eval.grasp_friction, [0.7, 0.9])
+    np.testing.assert_allclose(at_eval.door_damping, [1.0, 20.0])
+    with pytest.raises(ValueError, match="'stiffness' is not a Randomization field"):
+        env_spec.check_config(config.replace(randomization_overrides={"stiffness": [1, 2]}))
+    # the hash of a config saved before the field existed
+    kept_dir = Path(__file__).resolve().parent.parent / "trained" / "door_reach_trpo"
+    kept = training.load_configs(kept_dir)
+    meta = checkpoint.latest_meta(kept_dir / "checkpoints")
+    assert loop._config_hash(*kept) == meta["config_hash"]
+    assert loop._config_hash(config, kept[1]) != loop._config_hash(config.replace(randomization_overrides=()), kept[1])

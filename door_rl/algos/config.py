@@ -31,6 +31,10 @@ class OnPolicyConfig:
       env_overrides: EnvConfig fields to change, as (name, value) pairs, e.g. (("episode_length", 100),).
       reward_overrides: RewardScales fields to change (the reward's weights, docs/rewards.md), as
         (name, value) pairs or a dict, e.g. {"door_overspeed": 1.0}; empty keeps the env's defaults.
+      randomization_overrides: ranges of the episode draws to train on (`Randomization` fields:
+        [lo, hi], or a number for `right_hinge_probability` and `arm_start_noise_rad`), as pairs
+        or a dict, e.g. {"grasp_friction": [0.6, 1.8]}; empty keeps the env's defaults. The
+        run's evaluations draw from the same ranges.
       num_envs: parallel worlds per seed.
       unroll_length: steps per world collected before each update.
       total_env_steps: environment steps per seed; rounded down to whole iterations.
@@ -47,6 +51,7 @@ class OnPolicyConfig:
     env_name: str = "DoorReach"
     env_overrides: tuple = ()
     reward_overrides: tuple = ()
+    randomization_overrides: tuple = ()
     num_envs: int = 2048
     unroll_length: int = 32
     total_env_steps: int = 20_000_000
@@ -71,6 +76,7 @@ class OnPolicyConfig:
             raise ValueError(f"{n('env_name')} must be a registered environment's name, got {self.env_name!r}")
         object.__setattr__(self, "env_overrides", _as_pairs(self.env_overrides))
         object.__setattr__(self, "reward_overrides", _as_pairs(self.reward_overrides))
+        object.__setattr__(self, "randomization_overrides", _as_pairs(self.randomization_overrides))
         object.__setattr__(self, "policy_hidden", tuple(int(w) for w in self.policy_hidden))
         object.__setattr__(self, "value_hidden", tuple(int(w) for w in self.value_hidden))
         for name, lo, hi in (("num_envs", 1, 1 << 20), ("unroll_length", 1, 10_000), ("total_env_steps", 1, 1 << 50)):
@@ -103,6 +109,8 @@ class OnPolicyConfig:
         d = dataclasses.asdict(self)
         d["env_overrides"] = dict(self.env_overrides)
         d["reward_overrides"] = dict(self.reward_overrides)
+        d["randomization_overrides"] = {k: list(v) if isinstance(v, tuple) else v
+                                        for k, v in self.randomization_overrides}
         return d
 
     @classmethod

@@ -48,6 +48,7 @@ def check_config(config) -> None:
     """A learner config's env fields and reward weights, checked (see `check_env_fields`)."""
     check_env_fields(config.env_name, config.env_overrides)
     reward_scales(config.env_name, getattr(config, "reward_overrides", ()))
+    randomization(training_ranges(config))
 
 
 def randomization(overrides) -> "envs.Randomization | None":
@@ -78,15 +79,23 @@ def randomization(overrides) -> "envs.Randomization | None":
     return r
 
 
+def training_ranges(config) -> dict:
+    """The episode draws' ranges a config trains on that differ from the env's defaults ({field: value})."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in getattr(config, "randomization_overrides", ())}
+
+
 def make_env(config, num_seeds: int = 1, extra_worlds: int = 0, randomization_overrides=None):
     """The single-world environment of a run, with MuJoCo Warp's shared buffers sized for all its
-    worlds (and the episode draws' ranges changed by `randomization_overrides`, see `randomization`)."""
+    worlds, drawing its episodes from the config's ranges (`randomization_overrides` of the
+    learner config) with `randomization_overrides` here on top (an evaluation on other doors; see
+    `randomization`)."""
     check_config(config)
     overrides = dict(config.env_overrides)
     overrides.setdefault("max_worlds", max(config.num_envs * num_seeds, extra_worlds))
     scales = reward_scales(config.env_name, getattr(config, "reward_overrides", ()))
+    ranges = {**training_ranges(config), **dict(randomization_overrides or {})}
     return envs.make(config.env_name, config=envs.default_config(config.env_name, **overrides),
-                     randomization=randomization(randomization_overrides), reward_scales=scales)
+                     randomization=randomization(ranges), reward_scales=scales)
 
 
 def goal_interface(env) -> GoalInterface | None:

@@ -195,7 +195,7 @@ def main(argv=None):
         overrides.setdefault("expert_start_probability", 1.0)
     if not a.expert_only and not a.run_dir:
         p.error("give a run directory, or --expert-only")
-    fields, scales = dict(overrides), None
+    fields, scales, ranges = dict(overrides), None, None
     if a.run_dir:
         from door_rl.training import env_spec
         from door_rl.training import loop as train
@@ -207,9 +207,13 @@ def main(argv=None):
             p.error(f"{a.run_dir} is a {env_name} run; this tool reports DoorOpen's stages")
         config, _ = train.load_configs(a.run_dir)
         scales = env_spec.reward_scales(env_name, getattr(config, "reward_overrides", ()))
-    env = envs.make("DoorOpen", max_worlds=a.worlds, reward_scales=scales, **fields)
+        ranges = env_spec.training_ranges(config)  # the doors it was trained on
+    from door_rl.training.env_spec import randomization
+
+    env = envs.make("DoorOpen", max_worlds=a.worlds, reward_scales=scales, randomization=randomization(ranges), **fields)
     key = jax.random.PRNGKey(a.seed)
     modes, record = {}, {"worlds": a.worlds, "seed": a.seed, "env_overrides": overrides, "env_fields": fields,
+                         "randomization_overrides": ranges or {},
                          "start_time_s": a.start_time,
                          "reward_scales": {k: float(getattr(env.reward_scales, k))
                                            for k in env.reward_scales.__dataclass_fields__}}

@@ -48,7 +48,7 @@ FORMAT_VERSION = 2
 # Fields added to a learner's config after runs were saved with it: left out of the config hash
 # while at their defaults, so those runs still resume (their checkpoints carry the old hash).
 _FIELDS_ADDED_LATER = {"value_clip": 0.0, "target_kl": 0.0, "dual_clip": 0.0, "reward_overrides": {},
-                       "action_bound_coef": 0.0, "action_bound": 0.9}
+                       "action_bound_coef": 0.0, "action_bound": 0.9, "randomization_overrides": {}}
 
 
 # ----------------------------------------------------------------------------- run files

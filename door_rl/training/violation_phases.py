@@ -122,7 +122,11 @@ def main(argv=None) -> int:
     if env_name != "DoorOpen":
         p.error(f"{a.run} is a {env_name} run; this tool reads DoorOpen's strict rule")
     worlds = min(a.worlds, a.episodes)
-    env = envs.make("DoorOpen", **{**fields, "max_worlds": worlds})
+    from door_rl.training import env_spec
+
+    config, _ = train.load_configs(a.run)  # the doors it was trained on
+    env = envs.make("DoorOpen", randomization=env_spec.randomization(env_spec.training_ranges(config)),
+                    **{**fields, "max_worlds": worlds})
     deterministic, _, _ = kept.policy_functions(a.run, env, which=a.which)
     probe_names = [name for name, _, _ in rewards.ARM_PROBES]
     run_batch = jax.jit(lambda k: rollout_batch(env, deterministic, k, worlds))
