@@ -75,8 +75,13 @@ def main(argv=None) -> int:
         (out / "robustness.json").write_text(json.dumps(
             {"run": str(a.run), "episodes_per_seed": a.episodes, "seed": a.seed, "date": time.strftime("%Y-%m-%d"),
              "device": jax.devices()[0].device_kind, "conditions": records}, indent=2, default=float))
+    from door_rl.training import env_spec
+
+    trained_on = env_spec.training_ranges(training.load_configs(a.run)[0])
+    note = (f"; the run trains on other ranges than the defaults the conditions name: "
+            f"{json.dumps(trained_on, separators=(', ', ': '))}" if trained_on else "")
     lines = [f"`python experiments/robustness.py {a.run} --episodes {a.episodes}`, {time.strftime('%Y-%m-%d')}, "
-             f"{jax.devices()[0].device_kind}; mean over the run's seeds", "",
+             f"{jax.devices()[0].device_kind}; mean over the run's seeds{note}", "",
              "| condition | " + " | ".join(c for c, _, _ in COLUMNS) + " |", "|---" * (len(COLUMNS) + 1) + "|"]
     for name, rec in records.items():
         m = rec["mean_over_seeds"]
