@@ -333,14 +333,14 @@ def test_episode_stats_splits_the_saturation_by_action_entry(env):
     assert share[6] == 1.0 and share[0] == pytest.approx(1 / 7, abs=1e-4) and share[1] == 0.0
 
 
-def test_the_env_clamps_the_base_as_the_runners_envelope_does():
+def test_the_env_clamps_the_base_as_the_runners_envelope_does(world):
     """EnvConfig.base_accel_clamp: the base's commands change per step no faster than the runner's
     SafetyEnvelope lets them, command for command, and the term counts the ones it changed."""
     from door_rl.deploy.safety import SafetyConfig, SafetyEnvelope
     from door_rl.robot.scene_model import planar_to_world
 
     clamped = envs.make("DoorOpen", impl="warp", terminate_on_success=False, max_worlds=1, base_accel_clamp=True)
-    assert "base_cmd" not in jax.jit(envs.make("DoorOpen", impl="warp", max_worlds=1).reset)(jax.random.PRNGKey(0)).info
+    assert "base_cmd" not in world.info  # off by default
     with pytest.raises(ValueError, match="base_accel_clamp must be true or false"):
         EnvConfig(base_accel_clamp=1)
     speed = np.asarray(clamped.config.base_speed)
