@@ -195,9 +195,10 @@ def main(argv=None):
         overrides.setdefault("expert_start_probability", 1.0)
     if not a.expert_only and not a.run_dir:
         p.error("give a run directory, or --expert-only")
+    from door_rl.training import env_spec
+
     fields, scales, ranges = dict(overrides), None, None
     if a.run_dir:
-        from door_rl.training import env_spec
         from door_rl.training import loop as train
 
         # The run's own env fields (say, the mirror frame a kept policy runs in), --env-set on top,
@@ -208,9 +209,8 @@ def main(argv=None):
         config, _ = train.load_configs(a.run_dir)
         scales = env_spec.reward_scales(env_name, getattr(config, "reward_overrides", ()))
         ranges = env_spec.training_ranges(config)  # the doors it was trained on
-    from door_rl.training.env_spec import randomization
-
-    env = envs.make("DoorOpen", max_worlds=a.worlds, reward_scales=scales, randomization=randomization(ranges), **fields)
+    env = envs.make("DoorOpen", max_worlds=a.worlds, reward_scales=scales, randomization=env_spec.randomization(ranges),
+                    **fields)
     key = jax.random.PRNGKey(a.seed)
     modes, record = {}, {"worlds": a.worlds, "seed": a.seed, "env_overrides": overrides, "env_fields": fields,
                          "randomization_overrides": ranges or {},
