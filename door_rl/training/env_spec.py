@@ -81,7 +81,7 @@ def randomization(overrides) -> "envs.Randomization | None":
 
 def training_ranges(config) -> dict:
     """The episode draws' ranges a config trains on that differ from the env's defaults ({field: value})."""
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in getattr(config, "randomization_overrides", ())}
+    return dict(getattr(config, "randomization_overrides", ()))
 
 
 def make_env(config, num_seeds: int = 1, extra_worlds: int = 0, randomization_overrides=None):
