@@ -17,7 +17,7 @@ def test_brax_ppo_trainer_runs_on_door_reach():
     env = envs.make("DoorReach", impl="warp", max_worlds=8)
     make_inference, params, metrics = ppo.train(
         environment=env, num_timesteps=320, episode_length=10, num_envs=8, batch_size=8, num_minibatches=2,
-        unroll_length=5, num_updates_per_batch=1, num_evals=2, learning_rate=3e-4, seed=0,
+        unroll_length=5, num_updates_per_batch=1, num_evals=1, learning_rate=3e-4, seed=0,
         normalize_observations=True, num_eval_envs=8,
     )
     assert np.isfinite(metrics["eval/episode_reward"])

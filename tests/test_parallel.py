@@ -115,22 +115,29 @@ CLI_SCRIPT = textwrap.dedent("""
             "--update-epochs", "1", "--total-steps", str(8 * 4 * 3), "--policy-hidden", "16", "--value-hidden", "16",
             "--chunk-iterations", "1", "--checkpoint-every", "1", "--eval-episodes", "4", "--tensorboard", "false",
             "--env-set", "episode_length=6", "--devices", "all"]
-    assert cli.main(args + ["--out", out, "--stop-after-chunks", "2"]) == 0
-    first = checkpoint.list_steps(out + "/checkpoints")
-    assert cli.main(["train", "--resume", out, "--devices", "all"]) == 0
-    rows = read_csv(out + "/metrics.csv")
-    print(json.dumps({"first": first, "steps": checkpoint.list_steps(out + "/checkpoints"),
-                      "iterations": [int(r["iteration"]) for r in rows],
-                      "finished": json.load(open(out + "/summary.json"))["finished"]}))
+    if sys.argv[2] == "start":
+        assert cli.main(args + ["--out", out, "--stop-after-chunks", "2"]) == 0
+        print(json.dumps({"first": checkpoint.list_steps(out + "/checkpoints")}))
+    else:
+        assert cli.main(["train", "--resume", out, "--devices", "all"]) == 0
+        rows = read_csv(out + "/metrics.csv")
+        print(json.dumps({"steps": checkpoint.list_steps(out + "/checkpoints"),
+                          "iterations": [int(r["iteration"]) for r in rows],
+                          "finished": json.load(open(out + "/summary.json"))["finished"]}))
 """)
 
 
 def test_the_command_line_trains_checkpoints_and_resumes_on_four_devices(tmp_path):
+    # The resume runs in a second process, as after a kill; it loads the first one's executables
+    # from the session's persistent compilation cache (tests/conftest.py) instead of compiling
+    # again (within one process MuJoCo Warp's FFI calls get new ids, so the cache cannot hit).
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
-    proc = subprocess.run([sys.executable, "-c", CLI_SCRIPT, str(tmp_path / "run")], capture_output=True, text=True,
-                          env=env, timeout=900)
-    assert proc.returncode == 0, proc.stderr[-4000:] + proc.stdout[-2000:]
-    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    result = {}
+    for phase in ("start", "resume"):
+        proc = subprocess.run([sys.executable, "-c", CLI_SCRIPT, str(tmp_path / "run"), phase], capture_output=True,
+                              text=True, env=env, timeout=900)
+        assert proc.returncode == 0, proc.stderr[-4000:] + proc.stdout[-2000:]
+        result.update(json.loads(proc.stdout.strip().splitlines()[-1]))
     assert result["first"] == [1, 2]
     assert result["steps"][-1] == 3 and result["finished"]
     assert result["iterations"] == [1, 2, 3, 3], result  # three chunks, then the final evaluation's row
