@@ -11,6 +11,7 @@ from nbclient import NotebookClient
 REPO_ROOT = Path(__file__).resolve().parent.parent
 NOTEBOOKS_DIR = REPO_ROOT / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOKS_DIR.glob("*.ipynb"))
+CELL_TIMEOUT_S = 600
 
 
 def test_notebooks_exist():
@@ -38,9 +39,14 @@ def test_notebook_runs(notebook: Path, monkeypatch: pytest.MonkeyPatch):
     monkeypatch.setenv("DOOR_RL_SMALL", "1")
 
     nb = nbformat.read(notebook, as_version=4)
+    # A cell stuck until the timeout leaves no trace of where: 30 s before the timeout would end a
+    # notebook stuck from its start (every notebook takes far less in small mode), the kernel
+    # writes every thread's Python stack to its stderr, which pytest captures and shows on failure.
+    nb.cells.insert(0, nbformat.v4.new_code_cell(
+        f"import faulthandler, sys\nfaulthandler.dump_traceback_later({CELL_TIMEOUT_S - 30}, file=sys.__stderr__)"))
     client = NotebookClient(
         nb,
-        timeout=600,
+        timeout=CELL_TIMEOUT_S,
         kernel_name="python3",
         resources={"metadata": {"path": str(NOTEBOOKS_DIR)}},
     )
