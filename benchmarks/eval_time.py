@@ -37,7 +37,7 @@ def main(argv=None) -> int:
                    help="RUN=EPISODES pairs")
     p.add_argument("--out", default=None, help="also write the rows as JSON here")
     a = p.parse_args(argv)
-    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": "", "DOOR_RL_JAX_CACHE": "0"}
+    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": ""}  # set (even empty): neither JAX nor door_rl turns the cache on
     rows = []
     for spec in a.runs:
         run, _, episodes = spec.partition("=")
