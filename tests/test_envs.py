@@ -266,13 +266,17 @@ def check_observation_against_physics(env, s):
 
 def test_jax_and_warp_implementations_agree_on_reset(reach):
     # impl="jax" compiles a physics step slowly on the CPU (minutes for this scene), so only the
-    # reset (one forward pass) is compared: both must build and place the same doors.
+    # reset (one forward pass) is compared: both must build and place the same doors. The jax
+    # reset is compiled for one world and called per key (a third less compile than vmapped).
     env_jax = envs.make("DoorReach", impl="jax", episode_length=3)
     keys = reach.keys[:2]
-    s_jax = jax.jit(jax.vmap(env_jax.reset))(keys)
-    s_warp = jax.jit(jax.vmap(reach.env.reset))(keys)
-    np.testing.assert_allclose(np.asarray(s_jax.obs), np.asarray(s_warp.obs), atol=1e-4)
-    np.testing.assert_allclose(np.asarray(s_jax.info["desired_goal"]), np.asarray(s_warp.info["desired_goal"]), atol=1e-5)
+    reset_jax = jax.jit(env_jax.reset)
+    s_jax = [reset_jax(k) for k in keys]
+    s_warp = reach.reset(reach.keys)  # the session's compiled reset; its first worlds have these keys
+    for w, s in enumerate(s_jax):
+        np.testing.assert_allclose(np.asarray(s.obs), np.asarray(s_warp.obs[w]), atol=1e-4)
+        np.testing.assert_allclose(np.asarray(s.info["desired_goal"]), np.asarray(s_warp.info["desired_goal"][w]),
+                                   atol=1e-5)
 
 
 def test_door_open_task_term_pays_the_change_of_its_progress_potential(task):

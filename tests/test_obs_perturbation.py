@@ -20,8 +20,15 @@ HOLD = np.zeros((NUM_WORLDS, 7), np.float32)
 HOLD[:, 6] = 1.0  # joint targets kept, the gripper open as at the start
 
 
+_COMPILED = {}
+
+
 def rollout(env, actions):
-    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+    # One pair of jitted functions per env: a new jax.jit of the same env would trace and compile
+    # it again (and MuJoCo Warp's FFI calls get new ids per trace, so no compile cache helps).
+    if id(env) not in _COMPILED:
+        _COMPILED[id(env)] = env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+    _, reset, step = _COMPILED[id(env)]
     s = reset(jax.random.split(jax.random.PRNGKey(3), NUM_WORLDS))
     states = [s]
     for a in actions:
