@@ -327,6 +327,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if "eval/base_overaccel_steps_mean" in m:
         print(f"base commands changing faster than its acceleration limits: {m['eval/base_overaccel_steps_mean']:.1f} "
               f"steps per episode (a runner's envelope clamps them)")
+    if "eval/latch_released_rate" in m:
+        print(f"latch released in {m['eval/latch_released_rate']:.3f} of the episodes: the handle held until then "
+              f"{m['eval/grasp_held_until_unlatch_rate']:.3f}, never grasped before {m['eval/unlatched_without_grasp_rate']:.3f}, "
+              f"grasped and let go before {m['eval/unlatched_after_letting_go_rate']:.3f}")
     return 0
 
 

@@ -231,6 +231,18 @@ def test_summaries_of_the_added_metrics():
     assert s["eval/peak_door_vel_max_rad_s"] == 1.5 and s["eval/contact_episode_rate"] == 0.5
     assert s["eval/saturated_action_share_mean"] == pytest.approx(0.2)
     assert s["eval/grasp_held_until_unlatch_rate"] == 0.5
+    # Why a hold fails: of five episodes, four unlatched: one held, one never grasped, two let go
+    # (one of them grasped again before the latch released: still let go). The fifth never unlatched.
+    parts = {"latch_released": np.array([True, True, True, True, False]),
+             "grasped_before_unlatch": np.array([True, False, True, True, True]),
+             "grasp_let_go_before_unlatch": np.array([False, False, True, True, False])}
+    held = parts["latch_released"] & parts["grasped_before_unlatch"] & ~parts["grasp_let_go_before_unlatch"]
+    h = summarize({**{k: np.zeros(5) for k in ("success", "final_distance_m", "episode_length", "action_change_sq",
+                                                "joint_accel_sq")}, **parts, "grasp_held_until_unlatch": held})
+    assert h["eval/latch_released_rate"] == 0.8 and h["eval/grasp_held_until_unlatch_rate"] == 0.2
+    assert h["eval/unlatched_without_grasp_rate"] == 0.2 and h["eval/unlatched_after_letting_go_rate"] == 0.4
+    assert h["eval/grasp_held_until_unlatch_rate"] + h["eval/unlatched_without_grasp_rate"] + \
+        h["eval/unlatched_after_letting_go_rate"] == pytest.approx(h["eval/latch_released_rate"])
     assert summarize({**per, "time_to_success_s": np.full(2, np.nan)})["eval/time_to_success_mean_s"] == -1.0
     assert all(math.isfinite(v) for v in s.values())
     # The failures by cause: of four episodes, one success, one never at the target, two at the
@@ -258,9 +270,11 @@ def test_the_evaluator_reports_target_and_violations_per_episode(env):
     turn_policy = lambda params, stats, obs: jnp.zeros((obs.shape[0], env.action_size)).at[:, 9].set(1.0)  # noqa: E731
     per = jax.device_get(make_evaluator(env, turn_policy, NUM_WORLDS, episode_length=3)({}, {}, jax.random.PRNGKey(2)))
     assert (per["base_overaccel_steps"] == 1.0).all()
-    for k in ("door_reached_target", "violation_contact", "violation_door_speed", "violation_grasp_speed"):
+    for k in ("door_reached_target", "violation_contact", "violation_door_speed", "violation_grasp_speed",
+              "latch_released", "grasped_before_unlatch", "grasp_let_go_before_unlatch"):
         assert per[k].shape == (NUM_WORLDS,) and per[k].dtype == bool, k
     assert not per["door_reached_target"].any() and not per["success"].any()  # three steps from a closed door
+    assert not per["latch_released"].any() and not per["grasped_before_unlatch"].any()
     s = summarize(per)
     assert s["eval/failure_door_not_at_target_rate"] == 1.0 and s["eval/failure_at_target_with_violation_rate"] == 0.0
     assert s["eval/base_overaccel_steps_mean"] == 1.0

@@ -136,6 +136,10 @@ def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int
                          contact_steps=c["contact_steps"], base_contact_steps=c["base_contact_steps"])
         if latch:
             extra["grasp_held_until_unlatch"] = c["released"] & c["grasped"] & ~c["grasp_broken"]
+            # Its parts, for why a hold fails: the latch released at all, the fingers closed on the
+            # lever at some step before that, and let go of it (at least once) before that.
+            extra.update(latch_released=c["released"], grasped_before_unlatch=c["grasped"],
+                         grasp_let_go_before_unlatch=c["grasp_broken"])
             extra["door_reached_target"] = c["at_target"]
             extra.update({f"violation_{k}": v for k, v in c["violations"].items()})
         if base:
@@ -192,6 +196,15 @@ def _added_summaries(e: dict) -> dict:
         out["eval/base_overaccel_steps_mean"] = float(e["base_overaccel_steps"].mean())
     if "grasp_held_until_unlatch" in e:
         out["eval/grasp_held_until_unlatch_rate"] = float(e["grasp_held_until_unlatch"].mean())
+    if "latch_released" in e:
+        # The episodes whose latch released, split three ways (the shares add up to the first):
+        # held until then (the rate above), never closed on the lever before it released (pressed
+        # open-fingered, or the grasp test never passed), or closed on it and let go before it did.
+        released, grasped = e["latch_released"] > 0.5, e["grasped_before_unlatch"] > 0.5
+        let_go = e["grasp_let_go_before_unlatch"] > 0.5
+        out["eval/latch_released_rate"] = float(released.mean())
+        out["eval/unlatched_without_grasp_rate"] = float((released & ~grasped).mean())
+        out["eval/unlatched_after_letting_go_rate"] = float((released & grasped & let_go).mean())
     if "door_reached_target" in e:
         # The failures by cause, as shares of all episodes: the door never reached its target, or
         # it did in an episode that broke the strict rule (each violation counted apart; one
