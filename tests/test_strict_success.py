@@ -126,6 +126,14 @@ def test_box_overlap_against_hand_cases_and_sampled_points():
         assert test or not sampled, k
 
 
+def test_the_grasp_tests_parts_at_a_fresh_reset(env, world):
+    # The gripper starts open and away from the lever: every condition fails, the lengths say by how much.
+    parts = jax.device_get(env.grasp_test_parts(world.pipeline_state))
+    assert not parts["commanded_closed"] and not parts["stopped_by_bar"] and not parts["on_axis"]
+    assert parts["finger_opening_m"] > env.lever_radius_m + 0.004 and parts["axis_distance_m"] > 0.05
+    assert not bool(env._fingers_closed_on_handle(world.pipeline_state))
+
+
 def test_the_collision_test_sees_the_base_in_the_panel(env, world, monkeypatch):
     import dataclasses
 

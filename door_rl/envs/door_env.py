@@ -392,16 +392,24 @@ class DoorEnv(Env):
 
     def _fingers_closed_on_handle(self, data):
         """Gripper commanded shut, fingers stopped by the lever, grasp point on the lever's axis."""
+        parts = self.grasp_test_parts(data)
+        return parts["commanded_closed"] & parts["stopped_by_bar"] & parts["on_axis"]
+
+    def grasp_test_parts(self, data) -> dict:
+        """The grasp test's three conditions for one world, and the two lengths [m] two of them
+        compare: the finger opening (stopped by the bar: between half the lever's radius and the
+        radius + 4 mm) and the grasp point's distance to the lever's axis segment (on it: under
+        the radius + 6 mm). Which condition fails says why a hold is lost."""
         opening = data.qpos[self.finger_qpos[0]]
-        commanded_closed = data.ctrl[self.gripper_act] < 0.5 * self.finger_travel_m
-        stopped_by_bar = (opening > 0.5 * self.lever_radius_m) & (opening < self.lever_radius_m + 0.004)
-        # Distance from the grasp point to the lever's axis segment.
         c = data.geom_xpos[self.lever_geom]
         axis = data.geom_xmat[self.lever_geom].reshape(3, 3)[:, 2]
         p = data.site_xpos[self.grasp_site] - c
         t = jnp.clip(jnp.dot(p, axis), -self.lever_half_length_m, self.lever_half_length_m)
-        on_axis = jnp.linalg.norm(p - t * axis) < self.lever_radius_m + 0.006
-        return commanded_closed & stopped_by_bar & on_axis
+        axis_distance = jnp.linalg.norm(p - t * axis)
+        return {"commanded_closed": data.ctrl[self.gripper_act] < 0.5 * self.finger_travel_m,
+                "stopped_by_bar": (opening > 0.5 * self.lever_radius_m) & (opening < self.lever_radius_m + 0.004),
+                "on_axis": axis_distance < self.lever_radius_m + 0.006,
+                "finger_opening_m": opening, "axis_distance_m": axis_distance}
 
     def _arm_probe_points(self, data):
         """World positions [P, 3] of the collision term's probe points (rewards.ARM_PROBES)."""

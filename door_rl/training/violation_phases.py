@@ -10,9 +10,17 @@ fingers not yet closed on the lever), "turn" (closed on it at least once, the la
 holding) or "swing" (the latch released), the door and handle angles, the grasp point's distance
 to its target on the lever, and for a contact which
 part touched: the base's chassis, or which of the arm's probe points (door_rl.envs.rewards.ARM_PROBES).
+It also records how the episode held the handle until the latch released (the evaluation's
+`grasp_held_until_unlatch`): "held", "never_grasped" (the fingers never closed on the lever
+before the latch released), "let_go" (closed on it, then not, before the latch released) or
+"not_released"; and for the last two failures which of the grasp test's conditions
+(`DoorEnv.grasp_test_parts`: gripper commanded shut, fingers stopped by the bar, grasp point on
+the lever's axis) failed, at the last step before the release or at the first let-go, with the
+episode's grasp friction and handle stiffness draws.
 Writes DIR/violation_phases.json (the per-episode records and the counts) and
-DIR/violation_phases.md (counts by violation x phase, contacts by part), so a reward designer
-sees which failure to work on and where in the opening it happens.
+DIR/violation_phases.md (counts by violation x phase, contacts by part, holds by outcome and
+failed condition), so a reward designer sees which failure to work on and where in the opening
+it happens.
 
 Layer: training (may import door_rl.algos, door_rl.envs, door_rl.expert, door_rl.robot, door_rl.validation).
 """
@@ -33,6 +41,8 @@ from door_rl.envs import rewards
 from door_rl.envs.tasks import DoorOpen
 
 PHASES = ("approach", "turn", "swing")
+HOLDS = ("held", "never_grasped", "let_go", "not_released")
+GRASP_CONDITIONS = ("commanded_closed", "stopped_by_bar", "on_axis")
 
 
 def rollout_batch(env, deterministic, key, worlds: int):
@@ -48,11 +58,38 @@ def rollout_batch(env, deterministic, key, worlds: int):
                "fingers_closed": sig["fingers_closed"].astype(jnp.float32), "latch_released": sig["latch_released"],
                "door_rad": nxt.pipeline_state.qpos[:, env.door_qpos],
                "handle_rad": nxt.pipeline_state.qpos[:, env.handle_qpos], "distance_m": sig["distance_m"],
-               "probe": jax.vmap(env.probes_touching_panel)(nxt.pipeline_state, nxt.info), "base": sig["base_contact"]}
+               "probe": jax.vmap(env.probes_touching_panel)(nxt.pipeline_state, nxt.info), "base": sig["base_contact"],
+               **{f"grip_{k}": v for k, v in jax.vmap(env.grasp_test_parts)(nxt.pipeline_state).items()}}
         return (nxt, alive & (nxt.done < 0.5)), rec
 
     _, recs = jax.lax.scan(body, (state, jnp.ones(worlds, bool)), None, length=env.config.episode_length)
-    return recs
+    door = state.info["door_params"]
+    return {**recs, "grasp_friction": door["grasp_friction"], "handle_stiffness": door["handle_stiffness"]}
+
+
+def hold_outcome(r: dict, w: int) -> dict:
+    """How world `w`'s episode held the handle until the latch released, and for a failed hold
+    which grasp-test conditions held at the step that decided it (see the module docstring)."""
+    alive = r["alive"][:, w].astype(bool)
+    released = (r["latch_released"][:, w] > 0.5) & alive
+    closed = (r["fingers_closed"][:, w] > 0.5) & alive
+    out = {"grasp_friction": round(float(r["grasp_friction"][w]), 3),
+           "handle_stiffness": round(float(r["handle_stiffness"][w]), 3)}
+    if not released.any():
+        return {"hold": "not_released", **out}
+    t_release = int(np.argmax(released))
+    before = closed[:t_release]
+    if not before.any():
+        kind, t = "never_grasped", max(t_release - 1, 0)
+    else:
+        first = int(np.argmax(before))
+        gaps = np.nonzero(~before[first:])[0]
+        if not gaps.size:
+            return {"hold": "held", **out}
+        kind, t = "let_go", first + int(gaps[0])
+    return {"hold": kind, "step": t, **{c: bool(r[f"grip_{c}"][t, w]) for c in GRASP_CONDITIONS},
+            "finger_opening_mm": round(1000 * float(r["grip_finger_opening_m"][t, w]), 2),
+            "axis_distance_mm": round(1000 * float(r["grip_axis_distance_m"][t, w]), 2), **out}
 
 
 def first_violations(recs: dict, probe_names, dt: float) -> list[dict]:
@@ -77,6 +114,7 @@ def first_violations(recs: dict, probe_names, dt: float) -> list[dict]:
                 v["parts"] = ([n for n, hit in zip(probe_names, r["probe"][t, w]) if hit]
                               + (["base_chassis"] if r["base"][t, w] else []))
             ep[kind] = v
+        ep["hold"] = hold_outcome(r, w)
         out.append(ep)
     return out
 
@@ -87,8 +125,17 @@ def counts(episodes: list[dict], probe_names) -> dict:
              for kind in DoorOpen.VIOLATIONS}
     by_part = {p: sum(1 for e in episodes if "contact" in e and p in e["contact"]["parts"]) / n
                for p in (*probe_names, "base_chassis")}
+    holds = {}
+    for kind in HOLDS:
+        these = [e["hold"] for e in episodes if e["hold"]["hold"] == kind]
+        row = {"share": len(these) / n,
+               "grasp_friction_mean": float(np.mean([h["grasp_friction"] for h in these])) if these else None}
+        if kind in ("never_grasped", "let_go"):  # which conditions failed (shares of these episodes)
+            row.update({f"{c}_failed": (sum(not h[c] for h in these) / len(these)) if these else None
+                        for c in GRASP_CONDITIONS})
+        holds[kind] = row
     return {"episodes": n, "success_rate": sum(e["success"] for e in episodes) / n,
-            "first_violation_share_by_phase": table, "contact_share_by_part": by_part}
+            "first_violation_share_by_phase": table, "contact_share_by_part": by_part, "hold": holds}
 
 
 def markdown(record: dict) -> str:
@@ -101,6 +148,15 @@ def markdown(record: dict) -> str:
     lines += ["", "Contact by part at its first step (an episode may count under several):", "",
               "| part | share of episodes |", "|---|---|"]
     lines += [f"| {p} | {v:.3f} |" for p, v in c["contact_share_by_part"].items()]
+    fmt = lambda v: "—" if v is None else f"{v:.3f}"  # noqa: E731
+    lines += ["", "The handle until the latch released: share of all episodes, their mean grasp friction "
+              "draw, and for a failed hold the share of those episodes whose grasp-test condition failed "
+              "(at the last step before the release, or at the first let-go):", "",
+              "| outcome | share | grasp friction | " + " | ".join(f"not {c}" for c in GRASP_CONDITIONS) + " |",
+              "|---" * (3 + len(GRASP_CONDITIONS)) + "|"]
+    for kind, row in c["hold"].items():
+        lines.append(f"| {kind} | {row['share']:.3f} | {fmt(row['grasp_friction_mean'])} | "
+                     + " | ".join(fmt(row.get(f"{k}_failed")) for k in GRASP_CONDITIONS) + " |")
     return "\n".join(lines) + "\n"
 
 
