@@ -131,6 +131,7 @@ def test_the_grasp_tests_parts_at_a_fresh_reset(env, world):
     parts = jax.device_get(env.grasp_test_parts(world.pipeline_state))
     assert not parts["commanded_closed"] and not parts["stopped_by_bar"] and not parts["on_axis"]
     assert parts["finger_opening_m"] > env.lever_radius_m + 0.004 and parts["axis_distance_m"] > 0.05
+    assert parts["commanded_opening_m"] >= 0.5 * env.finger_travel_m
     assert not bool(env._fingers_closed_on_handle(world.pipeline_state))
 
 

@@ -396,10 +396,11 @@ class DoorEnv(Env):
         return parts["commanded_closed"] & parts["stopped_by_bar"] & parts["on_axis"]
 
     def grasp_test_parts(self, data) -> dict:
-        """The grasp test's three conditions for one world, and the two lengths [m] two of them
-        compare: the finger opening (stopped by the bar: between half the lever's radius and the
-        radius + 4 mm) and the grasp point's distance to the lever's axis segment (on it: under
-        the radius + 6 mm). Which condition fails says why a hold is lost."""
+        """The grasp test's three conditions for one world, and the lengths [m] they compare: the
+        commanded finger opening (shut: under half the finger travel), the finger opening (stopped
+        by the bar: between half the lever's radius and the radius + 4 mm) and the grasp point's
+        distance to the lever's axis segment (on it: under the radius + 6 mm). Which condition
+        fails says why a hold is lost."""
         opening = data.qpos[self.finger_qpos[0]]
         c = data.geom_xpos[self.lever_geom]
         axis = data.geom_xmat[self.lever_geom].reshape(3, 3)[:, 2]
@@ -409,7 +410,8 @@ class DoorEnv(Env):
         return {"commanded_closed": data.ctrl[self.gripper_act] < 0.5 * self.finger_travel_m,
                 "stopped_by_bar": (opening > 0.5 * self.lever_radius_m) & (opening < self.lever_radius_m + 0.004),
                 "on_axis": axis_distance < self.lever_radius_m + 0.006,
-                "finger_opening_m": opening, "axis_distance_m": axis_distance}
+                "commanded_opening_m": data.ctrl[self.gripper_act], "finger_opening_m": opening,
+                "axis_distance_m": axis_distance}
 
     def _arm_probe_points(self, data):
         """World positions [P, 3] of the collision term's probe points (rewards.ARM_PROBES)."""

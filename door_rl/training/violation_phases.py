@@ -88,6 +88,7 @@ def hold_outcome(r: dict, w: int) -> dict:
             return {"hold": "held", **out}
         kind, t = "let_go", first + int(gaps[0])
     return {"hold": kind, "step": t, **{c: bool(r[f"grip_{c}"][t, w]) for c in GRASP_CONDITIONS},
+            "commanded_opening_mm": round(1000 * float(r["grip_commanded_opening_m"][t, w]), 2),
             "finger_opening_mm": round(1000 * float(r["grip_finger_opening_m"][t, w]), 2),
             "axis_distance_mm": round(1000 * float(r["grip_axis_distance_m"][t, w]), 2), **out}
 
