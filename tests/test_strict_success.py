@@ -132,6 +132,7 @@ def test_the_grasp_tests_parts_at_a_fresh_reset(env, world):
     assert not parts["commanded_closed"] and not parts["stopped_by_bar"] and not parts["on_axis"]
     assert parts["finger_opening_m"] > env.lever_radius_m + 0.004 and parts["axis_distance_m"] > 0.05
     assert parts["commanded_opening_m"] >= 0.5 * env.finger_travel_m
+    assert 0.0 <= parts["lever_tilt_rad"] <= np.pi / 2
     assert not bool(env._fingers_closed_on_handle(world.pipeline_state))
 
 

@@ -15,6 +15,7 @@ def records(steps=6, worlds=3):
             "base": z.copy().astype(bool), "grip_commanded_closed": z.copy().astype(bool),
             "grip_stopped_by_bar": z.copy().astype(bool), "grip_on_axis": z.copy().astype(bool),
             "grip_commanded_opening_m": z.copy() + 0.04, "grip_finger_opening_m": z.copy() + 0.04, "grip_axis_distance_m": z.copy() + 0.1,
+            "grip_lever_tilt_rad": z.copy() + np.radians(30.0),
             "grasp_friction": np.linspace(0.6, 1.8, worlds), "handle_stiffness": np.full(worlds, 2.0)}
 
 
@@ -76,6 +77,7 @@ def test_how_the_handle_was_held_until_the_latch_released():
     assert [h["hold"] for h in holds] == ["held", "never_grasped", "let_go", "not_released"]
     assert holds[1] == {"hold": "never_grasped", "step": 3, "commanded_closed": False, "stopped_by_bar": True,
                         "on_axis": True, "commanded_opening_mm": 40.0, "finger_opening_mm": 12.0, "axis_distance_mm": 100.0,
+                        "lever_tilt_deg": 30.0, "handle_deg": 0.0,
                         "grasp_friction": 1.0, "handle_stiffness": 2.0}
     assert holds[2]["step"] == 3 and not holds[2]["on_axis"] and holds[2]["commanded_closed"]
     assert holds[2]["axis_distance_mm"] == 21.0

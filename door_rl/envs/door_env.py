@@ -121,6 +121,8 @@ class DoorEnv(Env):
         self.finger_travel_m = float(m.actuator_ctrlrange[self.gripper_act, 1])
         self.lever_radius_m = float(m.geom_size[self.lever_geom, 0])
         self.lever_half_length_m = float(m.geom_size[self.lever_geom, 1])
+        self.finger_body = m.body("finger_left").id  # its slide axis is the fingers' closing direction
+        self.finger_slide_axis = jnp.asarray(m.jnt_axis[m.joint("finger_left").id], jnp.float32)
         self.waist_xy = np.asarray(m.body_pos[ids.arm_mount_body, :2])
         self.frame0_pos = jnp.asarray(m.body_pos[ids.arm_mount_body])  # base welded at the origin
 
@@ -400,7 +402,8 @@ class DoorEnv(Env):
         commanded finger opening (shut: under half the finger travel), the finger opening (stopped
         by the bar: between half the lever's radius and the radius + 4 mm) and the grasp point's
         distance to the lever's axis segment (on it: under the radius + 6 mm). Which condition
-        fails says why a hold is lost."""
+        fails says why a hold is lost. And the lever's tilt [rad] out of the plane square to the
+        fingers' closing direction: a lever held at a tilt θ spreads them to r / cos θ."""
         opening = data.qpos[self.finger_qpos[0]]
         c = data.geom_xpos[self.lever_geom]
         axis = data.geom_xmat[self.lever_geom].reshape(3, 3)[:, 2]
@@ -411,7 +414,8 @@ class DoorEnv(Env):
                 "stopped_by_bar": (opening > 0.5 * self.lever_radius_m) & (opening < self.lever_radius_m + 0.004),
                 "on_axis": axis_distance < self.lever_radius_m + 0.006,
                 "commanded_opening_m": data.ctrl[self.gripper_act], "finger_opening_m": opening,
-                "axis_distance_m": axis_distance}
+                "axis_distance_m": axis_distance, "lever_tilt_rad": jnp.arcsin(jnp.clip(jnp.abs(jnp.dot(
+                    axis, data.xmat[self.finger_body].reshape(3, 3) @ self.finger_slide_axis)), 0.0, 1.0))}
 
     def _arm_probe_points(self, data):
         """World positions [P, 3] of the collision term's probe points (rewards.ARM_PROBES)."""

@@ -90,7 +90,9 @@ def hold_outcome(r: dict, w: int) -> dict:
     return {"hold": kind, "step": t, **{c: bool(r[f"grip_{c}"][t, w]) for c in GRASP_CONDITIONS},
             "commanded_opening_mm": round(1000 * float(r["grip_commanded_opening_m"][t, w]), 2),
             "finger_opening_mm": round(1000 * float(r["grip_finger_opening_m"][t, w]), 2),
-            "axis_distance_mm": round(1000 * float(r["grip_axis_distance_m"][t, w]), 2), **out}
+            "axis_distance_mm": round(1000 * float(r["grip_axis_distance_m"][t, w]), 2),
+            "lever_tilt_deg": round(float(np.degrees(r["grip_lever_tilt_rad"][t, w])), 1),
+            "handle_deg": round(float(np.degrees(r["handle_rad"][t, w])), 1), **out}
 
 
 def first_violations(recs: dict, probe_names, dt: float) -> list[dict]:
