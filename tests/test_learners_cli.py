@@ -45,7 +45,8 @@ def test_a_learner_trains_resumes_exactly_and_evaluates(algo, tmp_path, monkeypa
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     header = next(iter(_rows(tmp_path / "full" / "metrics.csv")))
     wanted = {"trpo": ("loss/kl", "loss/backtracks", "loss/xHx", "loss/cg_residual", "loss/explained_variance"),
-              "improved_ppo": ("relabel/success_rate", "loss/explained_variance")}[algo]
+              "improved_ppo": ("relabel/success_rate", "loss/explained_variance", "loss/relabelled_approx_kl",
+                               "loss/relabelled_clip_frac")}[algo]
     assert set(wanted) <= set(header), sorted(header)
     config, _ = training.load_configs(tmp_path / "split")
     assert type(config).__name__ == {"trpo": "TRPOConfig", "improved_ppo": "ImprovedPPOConfig"}[algo]

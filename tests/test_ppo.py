@@ -79,6 +79,24 @@ def test_ppo_loss_terms_equal_hand_computed_values():
     assert float(t["clip_frac"]) == pytest.approx(0.5)  # 1.5 and 0.5 are outside [0.8, 1.2]
 
 
+def test_the_kl_and_clip_share_of_collected_and_relabelled_samples_are_apart():
+    # Two collected samples (ratios 1.1 and 0.9) and two relabelled ones, one of them far in the
+    # tail (log ratio 12, as a goal the action was not drawn for gives) and one weighing 0.
+    old = jnp.zeros(4)
+    new = jnp.array([math.log(1.1), math.log(0.9), 12.0, 5.0])
+    z = jnp.zeros(4)
+    weight, collected = jnp.array([1.0, 1.0, 1.0, 0.0]), jnp.array([1.0, 1.0, 0.0, 0.0])
+    t = ppo.ppo_loss_terms(new, old, z, z, z, z, 0.2, weight=weight, collected=collected)
+    kl = lambda r: (r - 1) - math.log(r)  # noqa: E731
+    assert float(t["approx_kl"]) == pytest.approx((kl(1.1) + kl(0.9)) / 2, rel=1e-5)
+    assert float(t["clip_frac"]) == 0.0
+    assert float(t["relabelled_approx_kl"]) == pytest.approx(kl(math.exp(12.0)), rel=1e-5)
+    assert float(t["relabelled_clip_frac"]) == 1.0
+    # Without the mask every weighted sample counts, the tail one dominating.
+    mixed = ppo.ppo_loss_terms(new, old, z, z, z, z, 0.2, weight=weight)
+    assert float(mixed["approx_kl"]) > 1e4 and "relabelled_approx_kl" not in mixed
+
+
 def test_dual_clip_bounds_samples_with_a_negative_advantage():
     old = jnp.zeros(4)
     # ratios 5, 1.5, 5, 0.5 with advantages -1, -1, +1, -1

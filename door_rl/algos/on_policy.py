@@ -86,7 +86,8 @@ class Algorithm(NamedTuple):
     init_opt(params) -> opt_state.
     update(ctx, params, opt_state, batch, key) -> (params, opt_state, losses {name: scalar}):
       batch holds [T, B, ...] arrays of this device's worlds: obs (normalised), action,
-      log_prob, advantage, target, value, weight (1 for collected samples).
+      log_prob, advantage, target, value, weight (1 for collected samples); with an
+      extend_batch also collected (1 for the collected samples, 0 for the appended ones).
     extend_batch(ctx, params, stats, tr, key) -> batch of the same keys to append along the
       worlds axis (improved PPO's relabelled goals), or None.
     extra_fields: names the rollout must record besides the transition (see
@@ -179,6 +180,9 @@ def make_learner(config, vec_env: VecEnv, algorithm: Algorithm, axis_name: str |
         if algorithm.extend_batch is not None:
             # Its own key (folded from the update's), so the collected batch's draws do not move.
             extra, extra_metrics = algorithm.extend_batch(ctx, ts.params, stats, tr, jax.random.fold_in(k_update, 7))
+            # Which samples were collected (the update's diagnostics keep them apart from the added ones).
+            batch = {**batch, "collected": jnp.ones_like(batch["weight"])}
+            extra = {**extra, "collected": jnp.zeros_like(extra["weight"])}
             batch = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b], axis=1), batch, extra)
         params, opt_state, losses = algorithm.update(ctx, ts.params, ts.opt_state, batch, k_update)
         # The normaliser learns from this rollout after the update, so that the update used the

@@ -34,7 +34,7 @@ MAX_ABS_LOG_RATIO = 20.0
 
 
 def ppo_loss_terms(new_log_prob, old_log_prob, advantages, values, value_targets, entropy, clip_eps: float,
-                   old_values=None, value_clip: float = 0.0, weight=None, dual_clip: float = 0.0):
+                   old_values=None, value_clip: float = 0.0, weight=None, dual_clip: float = 0.0, collected=None):
     """The clipped surrogate of eq. (6), the value loss and diagnostics, from network outputs ([N] each).
 
     Returns a dict: policy (−mean min(ρA, clip(ρ, 1±ε)A)), value (½ mean (V − target)², or with
@@ -43,11 +43,18 @@ def ppo_loss_terms(new_log_prob, old_log_prob, advantages, values, value_targets
     [N] every mean is the weighted one (improved PPO's relabelled samples). With `dual_clip`
     c > 1 a sample with A < 0 contributes max(min(ρA, clip(ρ)A), cA): bounded, and no
     gradient once ρ > c.
+
+    With `collected` [N] (1 for a collected sample, 0 for a relabelled one; needs `weight`),
+    approx_kl and clip_frac are those of the collected samples, and relabelled_approx_kl and
+    relabelled_clip_frac those of the others. A relabelled sample's action was drawn for another
+    goal and may lie many standard deviations out, where a small change of the policy moves its
+    log-probability a lot: mixed in, such samples make approx_kl (and a target-KL stop) say
+    little about how far the policy moved on the states it acts in.
     """
-    if weight is None:
-        mean = jnp.mean
-    else:
-        mean = lambda x: jnp.sum(weight * x) / jnp.maximum(jnp.sum(weight), 1e-8)  # noqa: E731
+    def weighted_mean(w):
+        return lambda x: jnp.sum(w * x) / jnp.maximum(jnp.sum(w), 1e-8)
+
+    mean = jnp.mean if weight is None else weighted_mean(weight)
     log_ratio = jnp.clip(new_log_prob - old_log_prob, -MAX_ABS_LOG_RATIO, MAX_ABS_LOG_RATIO)
     ratio = jnp.exp(log_ratio)
     surrogate = jnp.minimum(ratio * advantages, jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps) * advantages)
@@ -57,13 +64,14 @@ def ppo_loss_terms(new_log_prob, old_log_prob, advantages, values, value_targets
     if value_clip > 0:
         clipped = old_values + jnp.clip(values - old_values, -value_clip, value_clip)
         value_err = jnp.maximum(value_err, (clipped - value_targets) ** 2)
-    return {
-        "policy": -mean(surrogate),
-        "value": 0.5 * mean(value_err),
-        "entropy": mean(entropy),
-        "approx_kl": mean((ratio - 1.0) - log_ratio),
-        "clip_frac": mean((jnp.abs(ratio - 1.0) > clip_eps).astype(jnp.float32)),
-    }
+    kl = (ratio - 1.0) - log_ratio
+    clipped = (jnp.abs(ratio - 1.0) > clip_eps).astype(jnp.float32)
+    terms = {"policy": -mean(surrogate), "value": 0.5 * mean(value_err), "entropy": mean(entropy)}
+    if collected is None:
+        return {**terms, "approx_kl": mean(kl), "clip_frac": mean(clipped)}
+    on, off = weighted_mean(weight * collected), weighted_mean(weight * (1.0 - collected))
+    return {**terms, "approx_kl": on(kl), "clip_frac": on(clipped),
+            "relabelled_approx_kl": off(kl), "relabelled_clip_frac": off(clipped)}
 
 
 def ppo_loss(net: networks.ActorCritic, params, batch: dict, config: PPOConfig, adv_mean=None, adv_std=None,
@@ -86,7 +94,8 @@ def ppo_loss(net: networks.ActorCritic, params, batch: dict, config: PPOConfig, 
     entropy = jnp.broadcast_to(networks.gaussian_entropy(log_std), new_log_prob.shape)
     terms = ppo_loss_terms(new_log_prob, batch["log_prob"], adv, values, batch["target"], entropy, config.clip_eps,
                            old_values=batch.get("value"), value_clip=config.value_clip,
-                           weight=batch["weight"] if weighted else None, dual_clip=config.dual_clip)
+                           weight=batch["weight"] if weighted else None, dual_clip=config.dual_clip,
+                           collected=batch.get("collected") if weighted else None)
     # The bonus sees the log std capped (PPOConfig.entropy_max_log_std); the logged entropy is the policy's.
     bonus = jnp.mean(networks.gaussian_entropy(jnp.minimum(log_std, config.entropy_max_log_std)))
     total = terms["policy"] + config.value_coef * terms["value"] - config.entropy_coef * bonus
