@@ -78,14 +78,17 @@ def test_how_the_handle_was_held_until_the_latch_released():
     assert holds[1] == {"hold": "never_grasped", "step": 3, "commanded_closed": False, "stopped_by_bar": True,
                         "on_axis": True, "commanded_opening_mm": 40.0, "finger_opening_mm": 12.0, "axis_distance_mm": 100.0,
                         "lever_tilt_deg": 30.0, "handle_deg": 0.0,
-                        "grasp_friction": 1.0, "handle_stiffness": 2.0}
+                        "grasp_friction": 1.0, "handle_stiffness": 2.0, "release_step": 4}
     assert holds[2]["step"] == 3 and not holds[2]["on_axis"] and holds[2]["commanded_closed"]
+    assert (holds[2]["grasp_step"], holds[2]["gap_steps"], holds[2]["release_step"]) == (1, 1, 6)
+    assert (holds[0]["grasp_step"], holds[0]["release_step"]) == (2, 5) and holds[1]["release_step"] == 4
     assert holds[2]["axis_distance_mm"] == 21.0
     c = vp.counts(eps, PROBES)["hold"]
     assert {k: row["share"] for k, row in c.items()} == {k: 0.25 for k in vp.HOLDS}
     assert c["never_grasped"]["commanded_closed_failed"] == 1.0 and c["never_grasped"]["on_axis_failed"] == 0.0
     assert c["let_go"]["on_axis_failed"] == 1.0 and c["let_go"]["stopped_by_bar_failed"] == 0.0
     assert c["held"]["grasp_friction_mean"] == 0.6 and "on_axis_failed" not in c["held"]
+    assert c["let_go"]["brief_gap_share"] == 1.0
     md = vp.markdown({"run": "r", "which": "latest", "counts": vp.counts(eps, PROBES)})
     assert "| never_grasped | 0.250 | 1.000 | 1.000 | 0.000 | 0.000 |" in md
     assert "| held | 0.250 | 0.600 | — | — | — |" in md

@@ -85,8 +85,13 @@ def hold_outcome(r: dict, w: int) -> dict:
         first = int(np.argmax(before))
         gaps = np.nonzero(~before[first:])[0]
         if not gaps.size:
-            return {"hold": "held", **out}
+            return {"hold": "held", "grasp_step": first, "release_step": t_release, **out}
         kind, t = "let_go", first + int(gaps[0])
+        # How long the fingers stayed off (until closed again or the release): a step or two is
+        # a bounce of the closing fingers off the bar, longer a hold lost.
+        regrasp = np.nonzero(before[t:])[0]
+        out.update(grasp_step=first, gap_steps=int(regrasp[0]) if regrasp.size else t_release - t)
+    out["release_step"] = t_release
     return {"hold": kind, "step": t, **{c: bool(r[f"grip_{c}"][t, w]) for c in GRASP_CONDITIONS},
             "commanded_opening_mm": round(1000 * float(r["grip_commanded_opening_m"][t, w]), 2),
             "finger_opening_mm": round(1000 * float(r["grip_finger_opening_m"][t, w]), 2),
@@ -136,6 +141,8 @@ def counts(episodes: list[dict], probe_names) -> dict:
         if kind in ("never_grasped", "let_go"):  # which conditions failed (shares of these episodes)
             row.update({f"{c}_failed": (sum(not h[c] for h in these) / len(these)) if these else None
                         for c in GRASP_CONDITIONS})
+        if kind == "let_go":  # off the lever for at most two steps before closing on it again
+            row["brief_gap_share"] = (sum(h["gap_steps"] <= 2 for h in these) / len(these)) if these else None
         holds[kind] = row
     return {"episodes": n, "success_rate": sum(e["success"] for e in episodes) / n,
             "first_violation_share_by_phase": table, "contact_share_by_part": by_part, "hold": holds}
@@ -160,6 +167,8 @@ def markdown(record: dict) -> str:
     for kind, row in c["hold"].items():
         lines.append(f"| {kind} | {row['share']:.3f} | {fmt(row['grasp_friction_mean'])} | "
                      + " | ".join(fmt(row.get(f"{k}_failed")) for k in GRASP_CONDITIONS) + " |")
+    lines += ["", f"Of the let-go episodes, the fingers off the lever for at most two steps before closing on it "
+              f"again: {fmt(c['hold']['let_go'].get('brief_gap_share'))}."]
     return "\n".join(lines) + "\n"
 
 
