@@ -16,7 +16,8 @@ before the latch released), "let_go" (closed on it, then not, before the latch r
 "not_released"; and for the last two failures which of the grasp test's conditions
 (`DoorEnv.grasp_test_parts`: gripper commanded shut, fingers stopped by the bar, grasp point on
 the lever's axis) failed, at the last step before the release or at the first let-go, with the
-episode's grasp friction and handle stiffness draws.
+episode's grasp friction and handle stiffness draws, the steps of its first grasp and of the
+release, and how many steps a let-go lasted.
 Writes DIR/violation_phases.json (the per-episode records and the counts) and
 DIR/violation_phases.md (counts by violation x phase, contacts by part, holds by outcome and
 failed condition), so a reward designer sees which failure to work on and where in the opening
@@ -87,8 +88,8 @@ def hold_outcome(r: dict, w: int) -> dict:
         if not gaps.size:
             return {"hold": "held", "grasp_step": first, "release_step": t_release, **out}
         kind, t = "let_go", first + int(gaps[0])
-        # How long the fingers stayed off (until closed again or the release): a step or two is
-        # a bounce of the closing fingers off the bar, longer a hold lost.
+        # How long the fingers stayed off (until closed again or the release): a step or two off
+        # and closed again is a flicker of the grasp test, longer a hold lost.
         regrasp = np.nonzero(before[t:])[0]
         out.update(grasp_step=first, gap_steps=int(regrasp[0]) if regrasp.size else t_release - t)
     out["release_step"] = t_release
