@@ -26,21 +26,28 @@ SCRIPT = textwrap.dedent("""
     four = training.Trainer(config, run, devices=4)
     assert len(four.devices) == 4
     training.run(config, run, out + "/four", log=quiet, trainer=four, stop_after_chunks=2)
+    # A copy of the interrupted run resumes on the same four devices (the same compiled chunk).
+    import shutil
+    shutil.copytree(out + "/four", out + "/four_again")
+    training.run(config, run, out + "/four_again", resume=True, log=quiet, trainer=four)
     one = training.Trainer(config, run, devices=1)
     training.run(config, run, out + "/one", log=quiet, trainer=one)
     # The 4-device run's checkpoint continues on one device (the same compiled functions).
     training.run(config, run, out + "/four", resume=True, log=quiet, trainer=one)
-    rows = {name: [r for r in read_csv(out + "/" + name + "/metrics.csv")] for name in ("four", "one")}
+    rows = {name: [r for r in read_csv(out + "/" + name + "/metrics.csv")] for name in ("four", "one", "four_again")}
     keys = sorted(k for k in rows["one"][0] if k not in ("wall_s", "perf/sps"))
     diffs = []
-    for a, b in zip(rows["four"], rows["one"]):
+    assert len(rows["four_again"]) == len(rows["one"])
+    for a, b in [*zip(rows["four"], rows["one"]), *zip(rows["four_again"], rows["one"])]:
         for k in keys:
             x, y = a[k], b[k]
             if not (math.isnan(x) and math.isnan(y)):
                 diffs.append((abs(x - y) / max(1e-3, abs(y)), k, x, y))
-    a, _, _ = checkpoint.restore_latest(out + "/four/checkpoints")
     b, _, _ = checkpoint.restore_latest(out + "/one/checkpoints")
-    param_diff = max(float(np.max(np.abs(a[k] - b[k]))) for k in a if k.startswith("params."))
+    param_diff = 0.0
+    for name in ("four", "four_again"):
+        a, _, _ = checkpoint.restore_latest(out + "/" + name + "/checkpoints")
+        param_diff = max(param_diff, *(float(np.max(np.abs(a[k] - b[k]))) for k in a if k.startswith("params.")))
     # TRPO on the same path: its Fisher-vector products, line search and value fit averaged over
     # the axis give the one-device step.
     from door_rl.algos.config import TRPOConfig
@@ -114,30 +121,24 @@ CLI_SCRIPT = textwrap.dedent("""
     args = ["train", "--env", "DoorReach", "--num-envs", "8", "--unroll-length", "4", "--num-minibatches", "2",
             "--update-epochs", "1", "--total-steps", str(8 * 4 * 3), "--policy-hidden", "16", "--value-hidden", "16",
             "--chunk-iterations", "1", "--checkpoint-every", "1", "--eval-episodes", "4", "--tensorboard", "false",
-            "--env-set", "episode_length=6", "--devices", "all"]
-    if sys.argv[2] == "start":
-        assert cli.main(args + ["--out", out, "--stop-after-chunks", "2"]) == 0
-        print(json.dumps({"first": checkpoint.list_steps(out + "/checkpoints")}))
-    else:
-        assert cli.main(["train", "--resume", out, "--devices", "all"]) == 0
-        rows = read_csv(out + "/metrics.csv")
-        print(json.dumps({"steps": checkpoint.list_steps(out + "/checkpoints"),
-                          "iterations": [int(r["iteration"]) for r in rows],
-                          "finished": json.load(open(out + "/summary.json"))["finished"]}))
+            "--env-set", "episode_length=6", "--devices", "all", "--out", out]
+    assert cli.main(args) == 0
+    rows = read_csv(out + "/metrics.csv")
+    print(json.dumps({"steps": checkpoint.list_steps(out + "/checkpoints"),
+                      "iterations": [int(r["iteration"]) for r in rows],
+                      "finished": json.load(open(out + "/summary.json"))["finished"]}))
 """)
 
 
-def test_the_command_line_trains_checkpoints_and_resumes_on_four_devices(tmp_path):
-    # The resume runs in a second process, as after a kill; it loads the first one's executables
-    # from the session's persistent compilation cache (tests/conftest.py) instead of compiling
-    # again (within one process MuJoCo Warp's FFI calls get new ids, so the cache cannot hit).
+def test_the_command_line_trains_and_checkpoints_on_four_devices(tmp_path):
+    # Three chunks of DoorReach on four devices from the command line, each checkpointed. Resuming
+    # on four devices is covered on PointReach above (the same restore path, without a second
+    # DoorReach compile: in a new process a resumed run compiles its chunk again).
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
-    result = {}
-    for phase in ("start", "resume"):
-        proc = subprocess.run([sys.executable, "-c", CLI_SCRIPT, str(tmp_path / "run"), phase], capture_output=True,
-                              text=True, env=env, timeout=900)
-        assert proc.returncode == 0, proc.stderr[-4000:] + proc.stdout[-2000:]
-        result.update(json.loads(proc.stdout.strip().splitlines()[-1]))
-    assert result["first"] == [1, 2]
-    assert result["steps"][-1] == 3 and result["finished"]
+    proc = subprocess.run([sys.executable, "-c", CLI_SCRIPT, str(tmp_path / "run")], capture_output=True,
+                          text=True, env=env, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-4000:] + proc.stdout[-2000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["steps"] == [1, 2, 3] and result["finished"]
     assert result["iterations"] == [1, 2, 3, 3], result  # three chunks, then the final evaluation's row
+    assert "DoorReach / ppo on 4 device(s)" in proc.stdout
