@@ -15,14 +15,18 @@ def test_brax_ppo_trainer_runs_on_door_reach():
     compat.ensure_brax_compat()
 
     env = envs.make("DoorReach", impl="warp", max_worlds=8)
-    make_inference, params, metrics = ppo.train(
+    # Brax's training-episode metrics instead of its evaluator (which would compile a second
+    # rollout of the env): the finished training episodes' sums, reported through progress_fn.
+    seen = {}
+    make_inference, params, _ = ppo.train(
         environment=env, num_timesteps=320, episode_length=10, num_envs=8, batch_size=8, num_minibatches=2,
         unroll_length=5, num_updates_per_batch=1, num_evals=1, learning_rate=3e-4, seed=0,
-        normalize_observations=True, num_eval_envs=8,
+        normalize_observations=True, run_evals=False, log_training_metrics=True, training_metrics_steps=40,
+        progress_fn=lambda step, metrics: seen.update(metrics),
     )
-    assert np.isfinite(metrics["eval/episode_reward"])
-    # Our named reward terms come through Brax's eval metrics.
-    assert "eval/episode_reward/distance" in metrics
+    assert np.isfinite(seen["episode/sum_reward"]) and seen["episode/length"] == 10
+    # Our named reward terms come through Brax's episode metrics.
+    assert "episode/reward/distance" in seen and np.isfinite(seen["episode/reward/distance"])
     policy = make_inference(params, deterministic=True)
     action, _ = policy(jnp.zeros(env.observation_size), jax.random.PRNGKey(0))
     assert action.shape == (env.action_size,)
