@@ -700,7 +700,9 @@ def test_stages_done_when_door_open_follow_the_documented_ramp():
                 qpos = qpos0.copy()
                 qpos[m.jnt_qposadr[m.joint("door_hinge").id]] = math.radians(door_deg)
                 qpos[m.jnt_qposadr[m.joint("handle_hinge").id]] = math.radians(handle_deg)
-                data = type("Data", (), {"qpos": jnp.asarray(qpos)})()  # DoorOpen's potential reads joint angles
+                data = mujoco.MjData(m)  # the model's own kinematics at these joint angles
+                data.qpos[:] = qpos
+                mujoco.mj_forward(m, data)
                 terms = env._reward_terms(data, {**info, "fingers_closed": jnp.asarray(grasped)}, jnp.zeros(10),
                                           jnp.zeros(6))
                 o = min(math.radians(door_deg) / DOC_LATCH_ZONE, 1.0)

@@ -1,5 +1,5 @@
 """DoorOpen's strict success (no contact, door and grasp speeds within limits), its reward terms
-(door_overspeed, grasp_overspeed, action_rate, base_overaccel, ungrasped_turn), the evaluation's added metrics, and old runs
+(door_overspeed, grasp_overspeed, action_rate, base_overaccel, ungrasped_turn, off_axis_turn), the evaluation's added metrics, and old runs
 keeping the door-angle rule."""
 
 import json
@@ -51,7 +51,8 @@ def test_defaults_and_config_checks():
     with pytest.raises(ValueError, match="success_max_door_vel_rad_s"):
         EnvConfig(success_max_door_vel_rad_s=-1.0)
     s = RewardScales()
-    penalties = ("door_overspeed", "grasp_overspeed", "action_rate", "base_overaccel", "ungrasped_turn")
+    penalties = ("door_overspeed", "grasp_overspeed", "action_rate", "base_overaccel", "ungrasped_turn",
+                 "off_axis_turn")
     assert penalties == rewards.EXTRA_PENALTIES and all(float(getattr(s, k)) == 0.0 for k in penalties)
     # The limits the base_overaccel term measures against are the runner's.
     from door_rl.deploy.safety import SafetyConfig
@@ -186,11 +187,28 @@ def test_new_reward_terms_equal_hand_values(env, world):
     held = {**info, "fingers_closed": jnp.asarray(True)}
     assert float(env._reward_terms(pressed, held, action, info["q_target"])["ungrasped_turn"]) == 0.0
     assert float(rewards.ungrasped_turn_term(jnp.asarray(1.0), jnp.asarray(0.0), jnp.asarray(0.0))) == 1.0
+    # The grasp point 14 mm from the lever's axis (its radius 11 mm, the grasp test's bound 17 mm:
+    # half way) with the handle at 15°: 0.5 · 0.5 on the latch, a quarter of that half way through
+    # its catch zone at 1.5° (0.25 · 0.5), none on the axis or off the latch.
+    assert env.lever_radius_m == pytest.approx(0.011) and env.axis_bound_m == pytest.approx(0.017)
+    c = pressed.geom_xpos[env.lever_geom]
+    axis = pressed.geom_xmat[env.lever_geom].reshape(3, 3)[:, 2]
+    side = jnp.cross(axis, jnp.array([0.0, 0.0, 1.0]))
+    side = side / jnp.linalg.norm(side)
+    for offset_m, door_deg, want in ((0.014, 0.0, 0.25), (0.014, 1.5, 0.125), (0.005, 0.0, 0.0), (0.030, 0.0, 0.5),
+                                     (0.014, 10.0, 0.0)):
+        d = pressed.replace(site_xpos=pressed.site_xpos.at[env.grasp_site].set(c + offset_m * side),
+                            qpos=pressed.qpos.at[env.door_qpos].set(math.radians(door_deg)))
+        assert float(env.grasp_test_parts(d)["axis_distance_m"]) == pytest.approx(offset_m, abs=1e-6)
+        got = float(env._reward_terms(d, held, action, info["q_target"])["off_axis_turn"])
+        assert got == pytest.approx(want, abs=1e-5), (offset_m, door_deg)
+    assert float(rewards.off_axis_turn_term(jnp.asarray(1.0), jnp.asarray(0.02), jnp.asarray(0.0), 0.01, 0.02)) == 1.0
     # Weighed into the reward as penalties; at the default scales (0) the reward is unchanged.
     t = {k: v for k, v in terms.items() if k not in ("success", "progress")}
     base = rewards.combine(t, RewardScales(), False)
     scaled = rewards.combine(t, RewardScales(door_overspeed=jnp.asarray(2.0), grasp_overspeed=jnp.asarray(3.0),
-                                             action_rate=jnp.asarray(0.1), base_overaccel=jnp.asarray(0.01)), False)
+                                             action_rate=jnp.asarray(0.1), base_overaccel=jnp.asarray(0.01),
+                                             off_axis_turn=jnp.asarray(5.0)), False)
     assert float(base - scaled) == pytest.approx(2.0 * 0.75 + 3.0 * 0.5 + 0.1 * 2.0 + 0.01 * 46.0, rel=1e-5)
     without = {k: v for k, v in t.items() if k not in rewards.EXTRA_PENALTIES}
     assert float(rewards.combine(without, RewardScales(), False)) == float(base)

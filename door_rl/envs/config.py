@@ -296,8 +296,8 @@ class RewardScales:
 
     reward = distance·R_d + action·R_a + motion·R_m + task·R_t - collision·R_c
              - door_overspeed·R_dv - grasp_overspeed·R_gv - action_rate·R_ar
-             - base_overaccel·R_ba - ungrasped_turn·R_ut; see docs/rewards.md.
-    The last five are DoorOpen's (DoorReach has no such terms) and weigh 0 by default, so a
+             - base_overaccel·R_ba - ungrasped_turn·R_ut - off_axis_turn·R_oa; see docs/rewards.md.
+    The last six are DoorOpen's (DoorReach has no such terms) and weigh 0 by default, so a
     config that does not set them rewards as before; docs/rewards.md gives the weights for a
     new DoorOpen run. Sparse mode uses only the task and collision terms.
     """
@@ -317,6 +317,9 @@ class RewardScales:
     base_overaccel: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.0))
     # handle turned (0-1 of the unlatch angle) without the fingers closed on it, on the latch, a penalty
     ungrasped_turn: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.0))
+    # the grasp point's drift (0-1) from the lever's radius to the grasp test's bound while the
+    # handle turns (0-1 of the unlatch angle) on the latch, a penalty
+    off_axis_turn: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(0.0))
 
 
 # The expert's default schedule lasts 9.6 s (door_rl.expert.ExpertConfig); a start time is a point of it.

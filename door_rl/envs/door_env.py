@@ -120,6 +120,8 @@ class DoorEnv(Env):
         self.q_hi = jnp.asarray(ARM_DH.q_max_rad)
         self.finger_travel_m = float(m.actuator_ctrlrange[self.gripper_act, 1])
         self.lever_radius_m = float(m.geom_size[self.lever_geom, 0])
+        # The grasp test's bound on the grasp point's distance to the lever's axis: the radius + 6 mm.
+        self.axis_bound_m = self.lever_radius_m + 0.006
         self.lever_half_length_m = float(m.geom_size[self.lever_geom, 1])
         self.finger_body = m.body("finger_left").id  # its slide axis is the fingers' closing direction
         self.finger_slide_axis = jnp.asarray(m.jnt_axis[m.joint("finger_left").id], jnp.float32)
@@ -412,7 +414,7 @@ class DoorEnv(Env):
         axis_distance = jnp.linalg.norm(p - t * axis)
         return {"commanded_closed": data.ctrl[self.gripper_act] < 0.5 * self.finger_travel_m,
                 "stopped_by_bar": (opening > 0.5 * self.lever_radius_m) & (opening < self.lever_radius_m + 0.004),
-                "on_axis": axis_distance < self.lever_radius_m + 0.006,
+                "on_axis": axis_distance < self.axis_bound_m,
                 "commanded_opening_m": data.ctrl[self.gripper_act], "finger_opening_m": opening,
                 "axis_distance_m": axis_distance, "lever_tilt_rad": jnp.arcsin(jnp.clip(jnp.abs(jnp.dot(
                     axis, data.xmat[self.finger_body].reshape(3, 3) @ self.finger_slide_axis)), 0.0, 1.0))}

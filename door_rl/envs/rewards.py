@@ -135,8 +135,22 @@ def ungrasped_turn_term(turned, grasped, off_latch):
     return turned * (1.0 - grasped) * (1.0 - off_latch)
 
 
+def off_axis_turn_term(turned, axis_distance_m, off_latch, radius_m, bound_m):
+    """turned · clip((d - r) / (d_max - r), 0, 1) · (1 - off_latch): how far the grasp point has
+    drifted from the lever's axis while the handle turns on the latch (in [0, 1]; a penalty's raw term).
+
+    d is the grasp point's distance [m] to the lever's axis, r the lever's radius (a hand centred on
+    the bar is within it) and d_max the grasp test's bound (past it the fingers no longer count as
+    closed on the lever, and `ungrasped_turn` pays instead). A hand sliding along the lever's
+    radius as it turns is a hold about to be lost; the graded term says so before the test fails.
+    """
+    drift = jnp.clip((axis_distance_m - radius_m) / (bound_m - radius_m), 0.0, 1.0)
+    return turned * drift * (1.0 - off_latch)
+
+
 # Penalty terms some tasks add (DoorOpen's), each subtracted with its scale (RewardScales' field of the same name).
-EXTRA_PENALTIES = ("door_overspeed", "grasp_overspeed", "action_rate", "base_overaccel", "ungrasped_turn")
+EXTRA_PENALTIES = ("door_overspeed", "grasp_overspeed", "action_rate", "base_overaccel", "ungrasped_turn",
+                   "off_axis_turn")
 
 
 def combine(terms: dict, scales, sparse: bool):

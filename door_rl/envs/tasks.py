@@ -203,6 +203,8 @@ class DoorOpen(DoorEnv):
                                                           self.config.base_speed,
                                                           self.config.base_accel_limit, self.dt),
             "ungrasped_turn": rewards.ungrasped_turn_term(turned, grasped, off_latch),
+            "off_axis_turn": rewards.off_axis_turn_term(turned, self.grasp_test_parts(data)["axis_distance_m"],
+                                                        off_latch, self.lever_radius_m, self.axis_bound_m),
             "success": success,
             "progress": progress,
         }
