@@ -141,8 +141,8 @@ def off_axis_turn_term(turned, axis_distance_m, off_latch, radius_m, bound_m):
 
     d is the grasp point's distance [m] to the lever's axis, r the lever's radius (a hand centred on
     the bar is within it) and d_max the grasp test's bound (past it the fingers no longer count as
-    closed on the lever, and `ungrasped_turn` pays instead). A hand sliding along the lever's
-    radius as it turns is a hold about to be lost; the graded term says so before the test fails.
+    closed on the lever, and `ungrasped_turn` pays instead). A hand sliding off the lever as it
+    turns is a hold about to be lost; the graded term says so before the test fails.
     """
     drift = jnp.clip((axis_distance_m - radius_m) / (bound_m - radius_m), 0.0, 1.0)
     return turned * drift * (1.0 - off_latch)
