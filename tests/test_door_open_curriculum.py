@@ -170,7 +170,11 @@ def test_stages_count_as_done_once_the_door_is_off_the_latch(cur, placed):
     qpos = placed.pipeline_state.qpos
 
     def progress(e, world):
-        data = types.SimpleNamespace(qpos=qpos[world])  # DoorOpen's potential reads joint angles only
+        # The world's own arrays that DoorOpen's reward terms read (its joint angles, and for the
+        # grasp test and `off_axis_turn` the command and the poses of the lever and the hand).
+        ps = placed.pipeline_state
+        data = types.SimpleNamespace(**{k: getattr(ps, k)[world]
+                                        for k in ("qpos", "ctrl", "geom_xpos", "geom_xmat", "site_xpos", "xmat")})
         info = {k: v[world] for k, v in placed.info.items() if k in ("achieved_goal", "desired_goal", "q_target", "progress",
                                                                      "collision")}
         info["fingers_closed"] = jnp.asarray(False)
