@@ -31,18 +31,12 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--out")
     a = p.parse_args(argv)
-    from door_rl import envs
-    from door_rl.training import env_spec, kept
-    from door_rl.training import loop as train
-    from door_rl.training.violation_phases import rollout_batch
+    from door_rl.training.violation_phases import door_open_policy, rollout_batch
 
-    env_name, fields = train.run_env_fields(a.run)
-    if env_name != "DoorOpen":
-        p.error(f"{a.run} is a {env_name} run; this measures DoorOpen's grasp")
-    config, _ = train.load_configs(a.run)
-    env = envs.make("DoorOpen", randomization=env_spec.randomization(env_spec.training_ranges(config)),
-                    **{**fields, "max_worlds": a.episodes})
-    deterministic, _, _ = kept.policy_functions(a.run, env, which=a.which)
+    try:
+        env, deterministic, _ = door_open_policy(a.run, a.episodes, a.which)
+    except ValueError as e:
+        p.error(str(e))
     r = jax.device_get(jax.jit(lambda k: rollout_batch(env, deterministic, k, a.episodes))(jax.random.PRNGKey(a.seed)))
     d_mm = np.asarray(r["grip_axis_distance_m"]) * 1000.0
     alive, released = np.asarray(r["alive"]), np.asarray(r["latch_released"]) > 0.5

@@ -173,6 +173,22 @@ def markdown(record: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def door_open_policy(run: str, worlds: int, which: str = "latest"):
+    """(env, deterministic policy, env fields) of a DoorOpen run in its own config, on the doors it
+    was trained on, for `worlds` worlds; ValueError for a run of another task."""
+    from door_rl.training import env_spec, kept
+    from door_rl.training import loop as train
+
+    env_name, fields = train.run_env_fields(run)
+    if env_name != "DoorOpen":
+        raise ValueError(f"{run} is a {env_name} run; this tool reads DoorOpen's strict rule and grasp")
+    config, _ = train.load_configs(run)
+    env = envs.make("DoorOpen", randomization=env_spec.randomization(env_spec.training_ranges(config)),
+                    **{**fields, "max_worlds": worlds})
+    deterministic, _, _ = kept.policy_functions(run, env, which=which)
+    return env, deterministic, fields
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("run", help="a DoorOpen run or kept policy directory")
@@ -184,19 +200,11 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     if a.episodes < 1 or a.worlds < 1:
         p.error("--episodes and --worlds must be >= 1")
-    from door_rl.training import kept
-    from door_rl.training import loop as train
-
-    env_name, fields = train.run_env_fields(a.run)
-    if env_name != "DoorOpen":
-        p.error(f"{a.run} is a {env_name} run; this tool reads DoorOpen's strict rule")
     worlds = min(a.worlds, a.episodes)
-    from door_rl.training import env_spec
-
-    config, _ = train.load_configs(a.run)  # the doors it was trained on
-    env = envs.make("DoorOpen", randomization=env_spec.randomization(env_spec.training_ranges(config)),
-                    **{**fields, "max_worlds": worlds})
-    deterministic, _, _ = kept.policy_functions(a.run, env, which=a.which)
+    try:
+        env, deterministic, fields = door_open_policy(a.run, worlds, a.which)
+    except ValueError as e:
+        p.error(str(e))
     probe_names = [name for name, _, _ in rewards.ARM_PROBES]
     run_batch = jax.jit(lambda k: rollout_batch(env, deterministic, k, worlds))
     t0, episodes, b = time.perf_counter(), [], 0
