@@ -123,6 +123,29 @@ def test_keep_policy_writes_one_marker_and_the_copy_loads_like_the_original(tmp_
         training.keep_policy(KEPT_REACH, kept)
 
 
+def test_keep_policy_of_one_seed_keeps_that_seeds_policy_and_says_which(tmp_path):
+    import json
+
+    import jax
+    import numpy as np
+
+    from door_rl import training
+
+    trpo = KEPT_REACH.parent / "door_reach_trpo"  # four seeds
+    with pytest.raises(ValueError, match=r"seed_index must be an integer in \[0, 3\]"):
+        training.keep_policy(trpo, tmp_path / "bad", seed_index=4)
+    assert not (tmp_path / "bad").exists()  # refused before anything was written
+    kept = training.keep_policy(trpo, tmp_path / "seed2", seed_index=2)
+    record = json.loads((kept / "config.json").read_text())
+    assert record["run"]["seeds"] == 1 and record["kept_seed"] == {"seed_index": 2, "of_seeds": 4}
+    _, run_config, params, stats, _, _ = training.load_policy(kept)
+    _, _, all_params, all_stats, _, _ = training.load_policy(trpo)
+    assert run_config.seeds == 1
+    for a, b in zip(jax.tree_util.tree_leaves((params, stats)), jax.tree_util.tree_leaves((all_params, all_stats))):
+        assert a.shape == (1,) + b.shape[1:]
+        np.testing.assert_array_equal(a[0], b[2])
+
+
 def test_policy_functions_are_the_learners_policy(tmp_path):
     # One policy for every tool: deterministic = the learner's `policy`, stochastic = its sampling.
     import types

@@ -14,7 +14,7 @@ import numpy as np
 
 from door_rl.algos import networks, normalizer, ppo
 from door_rl.training import checkpoint, env_spec
-from door_rl.training.loop import change_env_fields, env_sizes, load_configs, seed_keys
+from door_rl.training.loop import change_env_fields, env_sizes, keep_one_seed, load_configs, seed_keys
 
 
 POLICY_PREFIXES = ("params.", "obs_stats.")  # the checkpoint entries a policy needs
@@ -92,7 +92,8 @@ def policy_functions(run_dir, env, seed: int = 0, which: str = "latest"):
     return deterministic, stochastic, info
 
 
-def keep_policy(out_dir, dest, deploy_env_overrides: dict | None = None, which: str = "latest") -> Path:
+def keep_policy(out_dir, dest, deploy_env_overrides: dict | None = None, which: str = "latest",
+                seed_index: int | None = None) -> Path:
     """Copies a run's configuration, logs and summaries and a policy-only checkpoint to `dest`
     (`checkpoint.keep_run`).
 
@@ -101,14 +102,27 @@ def keep_policy(out_dir, dest, deploy_env_overrides: dict | None = None, which: 
     is to be run with that differ from its training (say, `observe_as_right_hinged`); they are
     written into the kept config and listed under "changed_after_training" in it. `which="best"`
     keeps each seed's best policy (`RunConfig.keep_best`); its meta names the iterations.
+    `seed_index`: keep that seed only (a one-seed policy, `run.seeds` 1 in the kept config, the
+    source seed named under "kept_seed"), e.g. the seed of a sweep that reached the target; the
+    run's logs stay whole. Its evaluation draws seed 0's episodes, not the source seed's.
     """
     src, dest = Path(out_dir), Path(dest)
+    config, run_config = load_configs(src)
     if deploy_env_overrides:
-        config, _ = load_configs(src)
         env_spec.check_env_fields(config.env_name, dict(config.env_overrides) | dict(deploy_env_overrides))
+    if seed_index is not None and not (isinstance(seed_index, int) and 0 <= seed_index < run_config.seeds):
+        raise ValueError(f"seed_index must be an integer in [0, {run_config.seeds - 1}] ({src} has "
+                         f"{run_config.seeds} seed(s)), got {seed_index!r}")
     _, _, params, stats, meta, path = load_policy(src, which=which)
     tree = {"params": jax.device_get(params), "obs_stats": jax.device_get(stats)}
+    if seed_index is not None:
+        tree = jax.tree_util.tree_map(lambda x: x[seed_index:seed_index + 1], tree)
+        # Per-seed entries of a best checkpoint's meta follow the one seed kept.
+        meta = {k: ([v[seed_index]] if isinstance(v, list) and len(v) == run_config.seeds and k.endswith("_per_seed")
+                    else v) for k, v in meta.items()}
     checkpoint.keep_run(src, dest, tree, int(meta["iteration"]), path, meta=meta)
+    if seed_index is not None:
+        keep_one_seed(dest, seed_index, run_config.seeds)
     if deploy_env_overrides:
         change_env_fields(dest, deploy_env_overrides)
     return dest

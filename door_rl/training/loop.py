@@ -134,6 +134,15 @@ def change_env_fields(out_dir, fields: dict) -> None:
     checkpoint.write_json(path, record)
 
 
+def keep_one_seed(out_dir, seed_index: int, of_seeds: int) -> None:
+    """Rewrites a kept run's config.json for a checkpoint that holds one of its `of_seeds` seeds
+    (`keep_policy(seed_index=...)`): `run.seeds` 1, the source seed under "kept_seed"."""
+    record, path = _read_record(out_dir)
+    record["run"] = dict(record["run"]) | {"seeds": 1}
+    record["kept_seed"] = {"seed_index": int(seed_index), "of_seeds": int(of_seeds)}
+    checkpoint.write_json(path, record)
+
+
 def _old_env_fields(record: dict, section: dict) -> dict:
     """The learner section with the env fields added since the run was saved (config.env's
     ENV_FIELDS_ADDED_LATER) set to the values that keep its old meaning, where its config.json
