@@ -121,3 +121,29 @@ def test_a_documented_probe_inside_the_radius_is_penalized(reach, scene, probe):
     assert documented_term(scene) == 1.0
     assert env_term(reach, scene, door) == 1.0
 
+
+
+def test_the_palm_box_test_sees_a_palm_edge_on_the_panel_the_probes_miss(reach, scene):
+    # Hand along the panel with the fingers' closing axis (the palm box's long, 6 cm half side)
+    # pointing at it and the palm's centre 5.5 cm from the face: every probe is outside its 5 cm
+    # radius, but the palm's end is 0.5 cm into the panel (EnvConfig.collision_palm_box).
+    door = DoorParams(hinge_side="right")
+    scene.reset(door, Placement())
+    c, R, half = panel_frame(scene)
+    n, along, up = R[:, 0], R[:, 1], R[:, 2]
+    palm = c + (half[0] + 0.055) * n + 0.2 * along - 0.2 * up
+    pose_arm(scene, palm + PALM_BEHIND_GRASP_M * along, z6=along, y6=-n)
+    pts = documented_points(scene)
+    assert face_distance(scene, pts["palm"]) == pytest.approx(0.055, abs=1e-3)
+    assert documented_term(scene) == 0.0 and env_term(reach, scene, door) == 0.0
+    fields = reach._door_fields({"right_hinged": door.right_hinged, "handle_height_m": door.handle_height_m,
+                                 "door_width_m": door.door_width_m, "door_damping": door.door_damping,
+                                 "handle_stiffness": door.handle_stiffness, "grasp_friction": 1.0})
+    info = {"door": fields}
+    assert bool(reach._palm_touches_panel(scene.data, info))
+    assert not bool(reach._robot_touches_panel(scene.data, info))  # off by default
+    with_palm = envs.make("DoorReach", impl="warp", max_worlds=1, collision_palm_box=True)
+    assert bool(with_palm._robot_touches_panel(scene.data, info))
+    # 2 cm farther out the palm's end clears the panel too.
+    pose_arm(scene, palm + 0.02 * n + PALM_BEHIND_GRASP_M * along, z6=along, y6=-n)
+    assert not bool(with_palm._robot_touches_panel(scene.data, info))

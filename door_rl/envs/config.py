@@ -66,6 +66,12 @@ class EnvConfig:
         platform: a policy that does not give way is hit by its own door, which the arm's probes
         never see. Off: the arm's probes alone (the paper's R_c; saved runs whose config has no
         such field load with it off).
+      collision_palm_box: the collision test also checks the gripper's palm box (3 × 6 × 1.5 cm
+        half sizes) against the panel's box exactly. The palm probe, a 5 cm sphere at the box's
+        centre, misses the box's ends (6 cm from the centre): a hand held on the lever from the
+        side can rest a palm edge on the panel unseen (a from-scratch DoorOpen policy did, in
+        52 % of its stand-in episodes; docs/results.md). Off by default until the kept policies
+        are retrained with it; the robot sweep files turn it on.
       success_max_door_vel_rad_s: the strict rule's limit on the door's angular speed [rad/s];
         also the limit of the `door_overspeed` reward term.
       success_max_grasp_speed_m_s: the strict rule's limit on the grasp point's speed [m/s]; also
@@ -149,6 +155,7 @@ class EnvConfig:
     door_target_rad: float = math.radians(60.0)
     success_rule: str = "strict"
     collision_includes_base: bool = True
+    collision_palm_box: bool = False
     success_max_door_vel_rad_s: float = 1.0
     success_max_grasp_speed_m_s: float = 1.0
     joint_step_rad: tuple[float, ...] = (0.04, 0.04, 0.04, 0.08, 0.08, 0.08)
@@ -221,7 +228,7 @@ class EnvConfig:
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"EnvConfig.{name} must be true or false, got {getattr(self, name)!r}")
         for name in ("stages_done_when_door_open", "observe_as_right_hinged", "collision_includes_base",
-                     "base_accel_clamp"):
+                     "collision_palm_box", "base_accel_clamp"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"EnvConfig.{name} must be true or false, got {getattr(self, name)!r}")
 

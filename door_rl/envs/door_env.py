@@ -116,6 +116,8 @@ class DoorEnv(Env):
         self.probe_offsets = np.array([offset for _, _, offset in rewards.ARM_PROBES], np.float32)
         self.chassis_geom = m.geom("base_chassis").id
         self.chassis_half_size = jnp.asarray(m.geom_size[self.chassis_geom], jnp.float32)
+        self.palm_geom = m.geom("gripper_palm").id
+        self.palm_half_size = jnp.asarray(m.geom_size[self.palm_geom], jnp.float32)
         self.q_lo = jnp.asarray(ARM_DH.q_min_rad)
         self.q_hi = jnp.asarray(ARM_DH.q_max_rad)
         self.finger_travel_m = float(m.actuator_ctrlrange[self.gripper_act, 1])
@@ -438,12 +440,20 @@ class DoorEnv(Env):
                 info["door"]["geom_size"][self._panel_geom_row])
 
     def _robot_touches_panel(self, data, info):
-        """The collision test: the arm's probes, and with `EnvConfig.collision_includes_base` the
-        base's chassis box against the panel's box."""
-        arm = self._arm_touches_panel(data, info)
-        if not self.config.collision_includes_base:
-            return arm
-        return arm | self._base_touches_panel(data, info)
+        """The collision test: the arm's probes, with `EnvConfig.collision_palm_box` the palm's box
+        and with `EnvConfig.collision_includes_base` the base's chassis box against the panel's box."""
+        touch = self._arm_touches_panel(data, info)
+        if self.config.collision_palm_box:
+            touch = touch | self._palm_touches_panel(data, info)
+        if self.config.collision_includes_base:
+            touch = touch | self._base_touches_panel(data, info)
+        return touch
+
+    def _palm_touches_panel(self, data, info):
+        """The gripper's palm box against the panel's box (rewards.boxes_overlap). The palm probe's
+        5 cm sphere misses the box's ends, 6 cm from its centre along the fingers' opening axis."""
+        return rewards.boxes_overlap(data.geom_xpos[self.palm_geom], data.geom_xmat[self.palm_geom].reshape(3, 3),
+                                     self.palm_half_size, *self._panel_box(data, info))
 
     def _base_touches_panel(self, data, info):
         """The base's chassis box against the panel's box (rewards.boxes_overlap)."""
