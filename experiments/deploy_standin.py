@@ -20,7 +20,7 @@ KEPT = {"door_reach_ppo": "ppo", "door_reach_trpo": "trpo", "door_reach_improved
         "door_open_ppo": "ppo", "door_reach_ppo_robot": "ppo", "door_open_ppo_dr": "ppo", "door_open_ppo_strict": "ppo", "door_open_ppo_strict_base": "ppo",
         "door_open_ppo_strict_latency": "ppo", "door_open_ppo_strict_bound": "ppo", "door_open_ppo_strict_grasp": "ppo",
         "door_open_ppo_strict_hand_dr": "ppo",
-        "door_open_ppo_robot": "ppo"}
+        "door_open_ppo_robot": "ppo", "door_open_ppo_robot_palm": "ppo"}
 # The paper's three learners, trained as the paper trains them, are what Figure 17 compares.
 PROTOCOL = ("door_reach_ppo", "door_reach_trpo", "door_reach_improved_ppo")
 
