@@ -71,13 +71,17 @@ def face_distance(scene, p):
     return float(R[:, 0] @ (p - c) - half[0])
 
 
+def door_info(env, door: DoorParams) -> dict:
+    """The env's per-world `info` fields of `door` that its collision tests read."""
+    return {"door": env._door_fields({"right_hinged": door.right_hinged, "handle_height_m": door.handle_height_m,
+                                      "door_width_m": door.door_width_m, "door_damping": door.door_damping,
+                                      "handle_stiffness": door.handle_stiffness, "grasp_friction": 1.0})}
+
+
 def env_term(env, scene, door: DoorParams) -> float:
     """The env's collision flag on the scene's state, through the env's own per-world door fields and task terms."""
-    fields = env._door_fields({"right_hinged": door.right_hinged, "handle_height_m": door.handle_height_m,
-                               "door_width_m": door.door_width_m, "door_damping": door.door_damping,
-                               "handle_stiffness": door.handle_stiffness, "grasp_friction": 1.0})
     # The scene's bodies and geoms are numbered as the env's (its welded base drops joints only).
-    flag = env._arm_touches_panel(scene.data, {"door": fields})
+    flag = env._arm_touches_panel(scene.data, door_info(env, door))
     terms = env.goal_reward_terms(jnp.zeros(3), jnp.ones(3), {"fingers_closed": jnp.array(False), "collision": flag,
                                                                "q_normalized": jnp.zeros(6), "q_target": jnp.zeros(6),
                                                                "prev_q_target": jnp.zeros(6)})
@@ -136,10 +140,7 @@ def test_the_palm_box_test_sees_a_palm_edge_on_the_panel_the_probes_miss(reach, 
     pts = documented_points(scene)
     assert face_distance(scene, pts["palm"]) == pytest.approx(0.055, abs=1e-3)
     assert documented_term(scene) == 0.0 and env_term(reach, scene, door) == 0.0
-    fields = reach._door_fields({"right_hinged": door.right_hinged, "handle_height_m": door.handle_height_m,
-                                 "door_width_m": door.door_width_m, "door_damping": door.door_damping,
-                                 "handle_stiffness": door.handle_stiffness, "grasp_friction": 1.0})
-    info = {"door": fields}
+    info = door_info(reach, door)
     assert bool(reach._palm_touches_panel(scene.data, info))
     assert not bool(reach._robot_touches_panel(scene.data, info))  # off by default
     with_palm = envs.make("DoorReach", impl="warp", max_worlds=1, collision_palm_box=True)

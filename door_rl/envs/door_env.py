@@ -449,16 +449,19 @@ class DoorEnv(Env):
             touch = touch | self._base_touches_panel(data, info)
         return touch
 
+    def _box_touches_panel(self, data, info, geom: int, half_size):
+        """A box geom of the robot against this world's panel box (rewards.boxes_overlap)."""
+        return rewards.boxes_overlap(data.geom_xpos[geom], data.geom_xmat[geom].reshape(3, 3), half_size,
+                                     *self._panel_box(data, info))
+
     def _palm_touches_panel(self, data, info):
-        """The gripper's palm box against the panel's box (rewards.boxes_overlap). The palm probe's
-        5 cm sphere misses the box's ends, 6 cm from its centre along the fingers' opening axis."""
-        return rewards.boxes_overlap(data.geom_xpos[self.palm_geom], data.geom_xmat[self.palm_geom].reshape(3, 3),
-                                     self.palm_half_size, *self._panel_box(data, info))
+        """The gripper's palm box against the panel. The palm probe's 5 cm sphere misses the box's
+        ends, 6 cm from its centre along the fingers' opening axis."""
+        return self._box_touches_panel(data, info, self.palm_geom, self.palm_half_size)
 
     def _base_touches_panel(self, data, info):
-        """The base's chassis box against the panel's box (rewards.boxes_overlap)."""
-        return rewards.boxes_overlap(data.geom_xpos[self.chassis_geom], data.geom_xmat[self.chassis_geom].reshape(3, 3),
-                                     self.chassis_half_size, *self._panel_box(data, info))
+        """The base's chassis box against the panel."""
+        return self._box_touches_panel(data, info, self.chassis_geom, self.chassis_half_size)
 
     @functools.cached_property
     def _panel_geom_row(self) -> int:
