@@ -19,10 +19,12 @@ import io
 import os
 import sys
 import time
+import traceback
 from pathlib import Path
 
 import nbformat
 from nbclient import NotebookClient
+from nbclient.exceptions import CellExecutionError
 
 HERE = Path(__file__).resolve().parent
 TAG = "run-record"
@@ -69,6 +71,8 @@ def execute(path: Path, small: bool, machine: str) -> bool:
         NotebookClient(nb, timeout=3600, kernel_name="python3", resources={"metadata": {"path": str(HERE)}}).execute()
     except Exception as err:  # noqa: BLE001 (any failing cell: report it, keep the committed file)
         print(f"{path.name}: FAILED ({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})")
+        if not isinstance(err, CellExecutionError):  # not the notebook's own error: where it came from
+            traceback.print_exc()
         return False
     finally:
         os.environ.pop("DOOR_RL_SMALL", None)
