@@ -17,7 +17,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 KEPT = {"door_reach_ppo": "ppo", "door_reach_trpo": "trpo", "door_reach_improved_ppo": "improved_ppo",
-        "door_open_ppo": "ppo", "door_reach_ppo_robot": "ppo", "door_open_ppo_dr": "ppo", "door_open_ppo_strict": "ppo", "door_open_ppo_strict_base": "ppo",
+        "door_open_ppo": "ppo", "door_open_ppo_world_frame": "ppo", "door_reach_ppo_robot": "ppo", "door_open_ppo_dr": "ppo", "door_open_ppo_strict": "ppo", "door_open_ppo_strict_base": "ppo",
         "door_open_ppo_strict_latency": "ppo", "door_open_ppo_strict_bound": "ppo", "door_open_ppo_strict_grasp": "ppo",
         "door_open_ppo_strict_hand_dr": "ppo",
         "door_open_ppo_robot": "ppo", "door_open_ppo_robot_palm": "ppo"}

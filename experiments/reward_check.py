@@ -2,7 +2,7 @@
 three behaviours under the strict success rule, with the default reward weights and with the
 robot run's (experiments/ppo_door_open_robot.json: door_overspeed 1, grasp_overspeed 1,
 action_rate 0.01): the scripted §2.4 expert (world frame), the old kept policy
-(trained/door_open_ppo, in its own frame: fast, colliding, bang-bang), and holding still (zero
+(trained/door_open_ppo_world_frame, in its own frame: fast, colliding, bang-bang), and holding still (zero
 actions). A learner maximises the return, so unless the expert's return is the highest, the
 training run would be asked for the wrong thing. CPU, impl="warp", one episode per world; the
 return stops accumulating at the episode's end (success under the strict rule ends it).
@@ -29,7 +29,7 @@ from door_rl.expert import plan as expert
 from door_rl.training import env_spec, kept, loop
 
 ROBOT_WEIGHTS = {"door_overspeed": 1.0, "grasp_overspeed": 1.0, "action_rate": 0.01}
-OLD_POLICY = "trained/door_open_ppo"
+OLD_POLICY = "trained/door_open_ppo_world_frame"
 
 
 def episode_returns(env, first_action, action, steps: int, key, worlds: int):

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-KEPT_OPEN = ROOT / "trained" / "door_open_ppo"
+KEPT_OPEN = ROOT / "trained" / "door_open_ppo_world_frame"
 
 
 class _Built(Exception):
@@ -16,7 +16,7 @@ class _Built(Exception):
 
 
 def test_episode_stats_rolls_a_kept_policy_out_in_its_own_frame(monkeypatch):
-    # trained/door_open_ppo runs in the mirror frame its config names; the tool used to build the
+    # trained/door_open_ppo_world_frame runs in the mirror frame its config names; the tool used to build the
     # env from its command-line flags only, i.e. in the world frame.
     from door_rl import envs, training
     from door_rl.training import episode_stats

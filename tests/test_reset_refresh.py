@@ -178,7 +178,7 @@ def test_the_learner_refreshes_once_per_iteration_before_its_rollout():
     assert not np.any(np.all(np.asarray(ts.env_state.info["reset_rng"]) == np.asarray(first.info["reset_rng"]), -1))
 
 
-@pytest.mark.parametrize("kept", ["door_reach_ppo", "door_open_ppo"])
+@pytest.mark.parametrize("kept", ["door_reach_ppo", "door_open_ppo_world_frame"])
 def test_a_saved_run_without_the_field_loads_with_step_refresh(kept, tmp_path):
     run = tmp_path / kept
     run.mkdir()

@@ -25,7 +25,7 @@ from door_rl.robot import door
 from door_rl.sim.standin import (ARM_PROBES, PERCEPTION_MEDIAN_3D_ERROR_M, StandInConfig, StandInDriver,
                                  StandInRenderError, StandInStopped, perturbations_off)
 
-POLICIES = {"DoorReach": "trained/door_reach_ppo", "DoorOpen": "trained/door_open_ppo"}
+POLICIES = {"DoorReach": "trained/door_reach_ppo", "DoorOpen": "trained/door_open_ppo_world_frame"}
 
 
 @pytest.fixture(scope="module")

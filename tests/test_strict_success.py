@@ -311,7 +311,7 @@ def test_the_evaluator_reports_target_and_violations_per_episode(env):
 def test_an_old_run_config_loads_with_the_door_angle_rule(tmp_path):
     run = tmp_path / "old"
     run.mkdir()
-    shutil.copy(ROOT / "trained/door_open_ppo/config.json", run / "config.json")
+    shutil.copy(ROOT / "trained/door_open_ppo_world_frame/config.json", run / "config.json")
     record = json.loads((run / "config.json").read_text())
     assert "success_rule" not in record["env"]["config"]  # the format this is about
     config, run_config = loop.load_configs(run)
@@ -348,7 +348,7 @@ def test_a_checkpoint_without_the_violation_flags_restores_with_zeros(env, tmp_p
 def test_a_saved_runs_config_given_to_train_keeps_its_old_rule():
     # `door-rl train --config RUN/config.json` rebuilds that run: a DoorOpen run saved before the
     # strict rule keeps "door_angle" (and its per-step auto-reset), as loading the run does.
-    _, base, _ = cli._config_file(ROOT / "trained" / "door_open_ppo" / "config.json")
+    _, base, _ = cli._config_file(ROOT / "trained" / "door_open_ppo_world_frame" / "config.json")
     assert base["env_overrides"]["success_rule"] == "door_angle"
     assert base["env_overrides"]["reset_refresh"] == "step"
 

@@ -167,7 +167,7 @@ def jax_actions(config, params, stats, obs_size: int, act_size: int, obs) -> np.
     """The JAX policy's deterministic actions [n, act] for observations [n, obs] (float32), as
     training's jitted evaluation computes them: the parameters and statistics are arguments.
     (Closed over as constants, XLA folds them and rounds otherwise, e.g. the normaliser's
-    division becomes a multiplication by a folded reciprocal; door_open_ppo, a policy of large
+    division becomes a multiplication by a folded reciprocal; door_open_ppo_world_frame, a policy of large
     gain, then moves by 1.4e-5, beyond the parity tolerance.)"""
     def act(params, stats, obs):
         return jax_policy(config, params, stats, obs_size, act_size)(obs)
