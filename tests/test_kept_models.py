@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -66,6 +67,28 @@ def test_episode_stats_weighs_the_returns_as_the_run_was_trained(monkeypatch):
 def _snapshot(folder: Path) -> dict:
     return {str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns)
             for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_the_kept_door_open_policy_is_run_as_it_was_trained():
+    # trained/door_open_ppo is to be run on a robot: trained in the mirror frame it is deployed in
+    # (no field switched after training, as trained/door_open_ppo_world_frame's was), under the
+    # strict rule with every contact test the env has, and its README says where it came from.
+    from door_rl import training
+
+    kept = ROOT / "trained" / "door_open_ppo"
+    record = json.loads((kept / "config.json").read_text())
+    assert "changed_after_training" not in record
+    name, fields = training.run_env_fields(kept)
+    assert name == "DoorOpen"
+    assert fields["observe_as_right_hinged"] is True and fields["success_rule"] == "strict"
+    assert fields["collision_includes_base"] is True and fields["collision_palm_box"] is True
+    limits = record["env"]["config"]
+    assert limits["success_max_door_vel_rad_s"] <= 1.0 and limits["success_max_grasp_speed_m_s"] <= 1.0
+    assert "changed_after_training" in json.loads((KEPT_OPEN / "config.json").read_text())
+    evaluation = json.loads((kept / "eval_1000x_seed0.json").read_text())["mean_over_seeds"]
+    assert evaluation["eval/episodes"] == 1000 and evaluation["eval/success_rate"] >= 0.95
+    assert evaluation["eval/contact_episode_rate"] == 0.0 and evaluation["eval/saturated_action_share_mean"] <= 0.2
+    assert "trained/door_open_ppo" in (kept / "README.md").read_text()
 
 
 def test_results_dir_of_a_kept_model_is_outside_it(tmp_path, monkeypatch):
