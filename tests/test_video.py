@@ -217,6 +217,24 @@ _RENDER = textwrap.dedent("""
             first=vr.render_snapshot(scripted.frames[0], True, labels=False),
             last=vr.render_snapshot(scripted.frames[-1], True, labels=False),
             picture_height=vr.picture_height)
+    # The base camera's depth image of a DoorOpen door 0.6 m away, turned by 0.15 rad, and the
+    # door's plane fitted from it, beside the true plane (the door root's x = 0 plane: panel and
+    # walls are flush with it, its +x the door's outward normal).
+    from door_rl.perception.camera import CameraIntrinsics
+    from door_rl.perception.door_plane import fit_door_plane
+    drv = StandInDriver(StandInConfig.unperturbed(task="DoorOpen", platform_distance_m=(0.6, 0.6),
+                                                  yaw_error_rad=(0.15, 0.15)), seed=0)
+    depth = drv.render(160, 120, camera="base_camera", depth=True)
+    plane = fit_door_plane(CameraIntrinsics.from_model(drv.model, "base_camera", 160, 120), depth)
+    cid, root = drv.model.camera("base_camera").id, drv.model.body("door_root").id
+    cam_pos, cam_mat = drv.data.cam_xpos[cid], drv.data.cam_xmat[cid].reshape(3, 3)
+    n_world = drv.data.xmat[root].reshape(3, 3)[:, 0]
+    n_cam = n_world @ cam_mat
+    result["depth"] = {"shape": list(depth.shape), "dtype": str(depth.dtype), "zero_share": float((depth == 0).mean()),
+                       "fit_yaw_rad": plane.yaw_error_rad, "fit_pitch_rad": plane.pitch_error_rad,
+                       "fit_distance_m": plane.distance_m,
+                       "true_yaw_rad": float(np.arctan2(n_cam[0], n_cam[2])),
+                       "true_distance_m": float(abs(n_world @ (cam_pos - drv.data.xpos[root])))}
     t = time.perf_counter()
     paths = record_eval_videos(str(Path(sys.argv[2]) / "trained" / "door_reach_ppo"), out / "eval", episodes=1,
                                env_overrides={"episode_length": 40}, format="gif", log=None)
@@ -286,3 +304,14 @@ def test_record_eval_videos_writes_a_video_of_the_kept_reach_policy(rendered):
     assert len(paths) == 1 and Path(paths[0]).name == "episode_000.gif"
     frames = _gif_frames(paths[0])
     assert len(frames) >= 2 and frames[0].shape == (H, W, 3) and frames[0].mean() > 80
+
+
+def test_the_doors_plane_is_found_in_the_stand_ins_depth_image(rendered):
+    # The alignment phase's measurement on the renderer's own depth image (not the simulator's
+    # state): the camera's yaw to the door and its distance, against the scene's true plane.
+    r = rendered["depth"]
+    assert r["shape"] == [120, 160] and r["dtype"] == "float32"
+    assert abs(r["true_yaw_rad"]) > 0.1  # the platform stands turned to the door
+    assert r["fit_yaw_rad"] == pytest.approx(r["true_yaw_rad"], abs=0.01)
+    assert abs(r["fit_pitch_rad"]) < 0.02
+    assert r["fit_distance_m"] == pytest.approx(r["true_distance_m"], abs=0.01)

@@ -482,8 +482,10 @@ class StandInDriver:
             "right_hinged": self.episode.door_params.hinge_side == "right",
         }
 
-    def render(self, width: int = 640, height: int = 480, camera: str | int = -1) -> np.ndarray:
-        """An RGB image [height, width, 3] uint8 of the scene (MuJoCo's free camera by default).
+    def render(self, width: int = 640, height: int = 480, camera: str | int = -1, depth: bool = False) -> np.ndarray:
+        """An RGB image [height, width, 3] uint8 of the scene (MuJoCo's free camera by default), or
+        with `depth` the depth image [height, width] float32: metres along the camera's optical
+        axis, 0 where nothing was hit (the robot's own cameras: "base_camera", "wrist_camera").
 
         Raises:
           StandInRenderError: no OpenGL context could be made (a headless machine without
@@ -497,8 +499,14 @@ class StandInDriver:
         except Exception as err:  # noqa: BLE001 (which error depends on the GL backend)
             raise StandInRenderError(f"cannot render the stand-in's scene: {type(err).__name__}: {err}") from err
         try:
+            if depth:
+                renderer.enable_depth_rendering()
             renderer.update_scene(self.data, camera=camera)
-            return renderer.render().copy()
+            image = renderer.render().copy()
+            if depth:  # MuJoCo writes the far plane's distance where no geom was hit
+                image = np.where(image >= 0.999 * self.model.vis.map.zfar * self.model.stat.extent, 0.0, image)
+                image = image.astype(np.float32)
+            return image
         except Exception as err:  # noqa: BLE001
             raise StandInRenderError(f"cannot render the stand-in's scene: {type(err).__name__}: {err}") from err
         finally:
