@@ -31,8 +31,12 @@ def one(env: str, num_envs: int, unroll: int, chunk_iterations: int, chunks: int
         cache: str, workers: int | None, jax_cache: str = "") -> dict:
     run_dir = Path(tempfile.mkdtemp(prefix="door_rl_first_")) / "run"
     # jax_cache "": JAX's persistent compilation cache off (what a first run on a machine pays).
-    environ = dict(os.environ, WARP_CACHE_PATH=cache, DOOR_RL_WARP_PREBUILD="1" if prebuild else "0",
-                   JAX_COMPILATION_CACHE_DIR=jax_cache)
+    # CUDA_CACHE_PATH: the CUDA driver's own JIT cache (~/.nv/ComputeCache by default) outlives a
+    # run too; pointed with the Warp cache at this variant's folder, a second run of the script on
+    # one machine measures what its first did (2026-12-21: with only the Warp cache fresh, a
+    # machine that had built the env's kernels once prebuilt them in 13 s, its first time 56 s).
+    environ = dict(os.environ, WARP_CACHE_PATH=cache, CUDA_CACHE_PATH=os.path.join(cache, "cuda"),
+                   DOOR_RL_WARP_PREBUILD="1" if prebuild else "0", JAX_COMPILATION_CACHE_DIR=jax_cache)
     if workers is not None:
         environ["DOOR_RL_WARP_PREBUILD_WORKERS"] = str(workers)
     cmd = [sys.executable, "-m", "door_rl.cli", "train", "--env", env, "--num-envs", str(num_envs),
