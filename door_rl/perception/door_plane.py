@@ -154,10 +154,9 @@ def fit_door_plane(intr: CameraIntrinsics, depth, config: PlaneFitConfig = Plane
         raise NoDoorPlane(f"no near-vertical plane (tilt <= {config.max_tilt_deg} deg) holds "
                           f"{config.min_inlier_share:.0%} of the {len(points)} valid points (best: {share:.1%})")
     n, d = best
-    inliers = points[np.abs(points @ n - d) < config.inlier_m]
-    n, d = _refine(inliers)
-    inliers = points[np.abs(points @ n - d) < config.inlier_m]  # once more with the refined plane
-    n, d = _refine(inliers)
+    for _ in range(2):  # least squares on the inliers, then once more on the refined plane's
+        inliers = points[np.abs(points @ n - d) < config.inlier_m]
+        n, d = _refine(inliers)
     if d > 0:  # the normal towards the camera: the camera (the origin) on its positive side
         n, d = -n, -d
     residual = inliers @ n - d
