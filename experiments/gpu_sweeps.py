@@ -104,6 +104,7 @@ def run_concurrent(s, sdir: Path, a, t0: float, stopped_for_time: list) -> None:
     launching kernels one env step after another, so several share the device at little cost to
     each. A process still running at the deadline is stopped (its point resumes next call)."""
     import os
+    import signal
     import subprocess
 
     from door_rl.training import sweep as sweep_mod
@@ -129,10 +130,20 @@ def run_concurrent(s, sdir: Path, a, t0: float, stopped_for_time: list) -> None:
                 del running[name]
                 print(f"finished {s.name}:{name} (exit {proc.returncode}) at {time.perf_counter() - t0:.0f} s", flush=True)
         if left <= 0:
+            # SIGINT, not SIGKILL: the training loop saves the last finished chunk on
+            # KeyboardInterrupt, so the next call resumes the point instead of starting it over
+            # (a point checkpoints only every few chunks). Killed only if it does not stop in time.
+            for proc, _ in running.values():
+                proc.send_signal(signal.SIGINT)
             for name, (proc, log) in running.items():
-                proc.kill()
+                try:
+                    proc.wait(timeout=max(1.0, a.grace_s - (time.perf_counter() - t0 - a.deadline_s)))
+                    how = "interrupted at the deadline, checkpoint saved"
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    how = "killed at the deadline"
                 log.close()
-                stopped_for_time.append(f"{s.name}:{name} (stopped at the deadline)")
+                stopped_for_time.append(f"{s.name}:{name} ({how})")
             running = {}
         time.sleep(2.0)
     sweep_mod.write_summary(sdir, s.points)
@@ -170,6 +181,8 @@ def main(argv=None) -> int:
                    help="keep this finished point's policy as DEST (in kept.tar.gz); repeatable")
     p.add_argument("--skip", action="append", default=[], metavar="SWEEP:POINT",
                    help="leave this point for a later call (repeatable)")
+    p.add_argument("--grace-s", type=float, default=45.0,
+                   help="with --concurrent: how long a point interrupted at the deadline may take to save")
     p.add_argument("--concurrent", type=int, default=1,
                    help="run this many points at once, each in its own process (for small points)")
     a = p.parse_args(argv)
