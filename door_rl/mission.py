@@ -1,0 +1,522 @@
+"""The door opening with perception in the loop, phase by phase: align, look, locate, open.
+
+A robot stands in front of a closed door, turned against it. `run_mission` then
+1. **aligns** the platform: the base camera's depth image gives the door's plane
+   (`perception.door_plane`); the base turns until the camera looks along the door's normal
+   within `MissionConfig.align_tolerance_rad`;
+2. **looks**: the arm brings the wrist camera in front of the door, `look_standoff_m` from its
+   plane at `look_height_m` (the middle of the handle heights the robot expects), the camera's
+   axis along the normal; the base and the arm hold still while the images are taken;
+3. **locates** the handle: the kept detector finds its box in the wrist camera's image, and the
+   wrist camera's depth inside the box gives the handle's points standing out of the door plane;
+   the lever's axis and its 3/4 point (the grasp point the policies were trained to reach) come
+   from those points, the camera's pose from the measured joint angles (forward kinematics).
+   No box is "handle_not_found"; a box with no handle-like points behind it, or a handle at a
+   height or standoff no door here has, is "implausible_detection" — in both cases the arm goes
+   back to its parked pose and nothing is grasped. From here on nothing reads the handle's true
+   pose;
+4. **opens** the door: the arm parks, and the exported DoorOpen policy runs through the robot
+   runner (`deploy.Runner`, the code path a real robot takes) on a driver whose target is the
+   estimate (`EstimatedTargetDriver`): the grasp point is kept in the door frame and moved with
+   the handle and door angles the robot senses, about the hinge and handle axes of the door
+   model.
+
+What the robot is still told rather than seeing (`docs/mission.md`): its pose in the door frame
+(localisation, as the runner's contract has it), the hinge side, and the handle and door angles.
+The approach from 1.5–3 m is not part of this module yet.
+
+The robot is anything with the runner's driver methods plus `render(width, height, camera=...,
+depth=...)` for its two cameras (`sim.standin.StandInDriver` has them).
+
+Layer: mission (the top: may import every layer but the command line).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from door_rl.deploy.robot import RobotCommand, RobotState
+from door_rl.perception.camera import CameraIntrinsics, camera_to_world, unproject
+from door_rl.perception.door_plane import DoorPlane, NoDoorPlane, PlaneFitConfig, fit_door_plane
+from door_rl.validation import check_range
+
+OUTCOMES = ("opened", "open_failed", "handle_not_found", "implausible_detection", "not_aligned",
+            "no_door_in_view", "look_pose_unreachable")
+BASE_CAMERA, WRIST_CAMERA = "base_camera", "wrist_camera"
+# The handle catalogue the robot knows (xml/door.xml's lever): radius and where on its length
+# the grasp point sits (3/4 from the pivot, the paper's grasp).
+LEVER_RADIUS_M = 0.011
+LEVER_LENGTH_M = 0.13
+GRASP_FRACTION = 0.75
+# The handle pivot from the grasp point in the door frame at rest, left-hinged door (the handle
+# body's origin is on the door-normal axis M; the grasp site is (0.06, -0.0975, 0) from it).
+PIVOT_FROM_GRASP_DOOR_M = np.array([-0.06, 0.0975, 0.0])
+
+
+@dataclasses.dataclass(frozen=True)
+class MissionConfig:
+    """Tolerances, poses and timings of the sequence.
+
+    Attributes:
+      align_tolerance_rad: the base camera's yaw against the door's normal that ends alignment.
+      align_timeout_s: alignment gives up ("not_aligned") after this long.
+      align_gain_per_s, max_yaw_rate_rad_s: the base's yaw rate is gain x the yaw error, capped.
+      depth_width, depth_height: the base camera's depth image for the plane fit [px].
+      look_standoff_m: the wrist camera's distance from the door plane when it looks [m].
+      look_height_m: the wrist camera's height above the floor when it looks [m].
+      second_look_standoff_m: the second look's standoff, centred on the handle the first found [m].
+      look_move_s, relook_move_s, park_move_s: joint-space moves to the first look pose, from it
+        to the second, and back to the parked pose [s].
+      settle_s: still time before the images are taken [s].
+      image_width, image_height: the wrist camera's image for the detector [px].
+      score_threshold: the detector's score a box needs.
+      handle_height_m: (lo, hi) heights above the floor a handle may have; outside: rejected.
+      handle_standoff_m: (lo, hi) distances of the lever's axis in front of the door plane.
+      lever_length_m: (lo, hi) lengths the lever's points may span.
+      handle_step_m: a depth pixel nearer than the door plane by this is a handle point.
+      min_handle_points: fewer handle points in the box: rejected.
+      door_open_rad: the door angle (sensed) that ends the opening.
+      open_timeout_steps: the opening's control periods (None: the policy's episode length).
+    """
+
+    align_tolerance_rad: float = math.radians(0.5)
+    align_timeout_s: float = 8.0
+    align_gain_per_s: float = 2.0
+    max_yaw_rate_rad_s: float = 0.5
+    depth_width: int = 160
+    depth_height: int = 120
+    look_standoff_m: float = 0.40
+    look_height_m: float = 1.0
+    second_look_standoff_m: float = 0.30
+    look_move_s: float = 2.0
+    relook_move_s: float = 1.0
+    park_move_s: float = 1.5
+    settle_s: float = 0.4
+    image_width: int = 320
+    image_height: int = 240
+    score_threshold: float = 0.5
+    handle_height_m: tuple = (0.7, 1.3)
+    handle_standoff_m: tuple = (0.02, 0.12)
+    lever_length_m: tuple = (0.06, 0.25)
+    handle_step_m: float = 0.02
+    min_handle_points: int = 20
+    door_open_rad: float = math.radians(60.0)
+    open_timeout_steps: int | None = None
+
+    def __post_init__(self):
+        for name, lo, hi in (("align_tolerance_rad", 1e-4, 0.5), ("align_timeout_s", 0.1, 120.0),
+                             ("align_gain_per_s", 0.01, 20.0), ("max_yaw_rate_rad_s", 0.01, 3.0),
+                             ("look_standoff_m", 0.15, 1.0), ("look_height_m", 0.3, 1.6),
+                             ("second_look_standoff_m", 0.15, 1.0), ("relook_move_s", 0.1, 20.0),
+                             ("look_move_s", 0.1, 20.0), ("park_move_s", 0.1, 20.0), ("settle_s", 0.0, 10.0),
+                             ("score_threshold", 0.0, 1.0), ("handle_step_m", 0.002, 0.2),
+                             ("door_open_rad", 0.05, math.radians(95.0))):
+            check_range(f"MissionConfig.{name}", getattr(self, name), lo, hi)
+        for name in ("depth_width", "depth_height", "image_width", "image_height", "min_handle_points"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 4096):
+                raise ValueError(f"MissionConfig.{name} must be an integer in [1, 4096], got {v!r}")
+        for name in ("handle_height_m", "handle_standoff_m", "lever_length_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, tuple) and len(v) == 2 and 0.0 <= v[0] < v[1] <= 3.0):
+                raise ValueError(f"MissionConfig.{name} must be a pair (lo, hi) with 0 <= lo < hi <= 3 m, got {v!r}")
+        if self.open_timeout_steps is not None and not (isinstance(self.open_timeout_steps, int)
+                                                        and 1 <= self.open_timeout_steps <= 100_000):
+            raise ValueError(f"MissionConfig.open_timeout_steps must be None or an integer in [1, 100000], "
+                             f"got {self.open_timeout_steps!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotGeometry:
+    """What the robot knows of itself (its calibration), read once from the MJCF: the base
+    camera's pose in frame 0, frame 0's height above the floor, the wrist camera's intrinsics."""
+
+    base_camera_pos: np.ndarray  # [3] in frame 0
+    base_camera_mat: np.ndarray  # [3, 3], columns the camera's axes in frame 0
+    frame0_height_m: float
+    mj_model: object  # for the wrist camera's mount (perception.robot_cameras)
+
+    @classmethod
+    def from_model(cls, mj_model) -> "RobotGeometry":
+        import mujoco
+
+        d = mujoco.MjData(mj_model)
+        mujoco.mj_forward(mj_model, d)
+        site = mj_model.site("arm_frame0").id
+        cam = mj_model.camera(BASE_CAMERA).id
+        f0_pos, f0_rot = d.site_xpos[site].copy(), d.site_xmat[site].reshape(3, 3).copy()
+        return cls(base_camera_pos=f0_rot.T @ (d.cam_xpos[cam] - f0_pos),
+                   base_camera_mat=f0_rot.T @ d.cam_xmat[cam].reshape(3, 3),
+                   frame0_height_m=float(f0_pos[2]), mj_model=mj_model)
+
+
+@dataclasses.dataclass
+class HandleEstimate:
+    """The located handle, in frame 0 at the moment the images were taken."""
+
+    grasp_point_m: np.ndarray  # [3] the lever's 3/4 point on its axis
+    lever_length_m: float
+    standoff_m: float  # the lever's axis in front of the door plane
+    height_m: float  # above the floor
+    box_px: np.ndarray  # the detector's box in the wrist image (u0, v0, u1, v1)
+    score: float
+    points: int  # handle points in the box
+
+
+@dataclasses.dataclass
+class MissionResult:
+    """How the sequence went. `phases` holds each phase's numbers in the order run."""
+
+    outcome: str
+    phases: dict
+    estimate: HandleEstimate | None = None
+    episode: object = None  # deploy.runner.EpisodeResult of the opening
+
+    @property
+    def opened(self) -> bool:
+        return self.outcome == "opened"
+
+
+def _smooth(u: float) -> float:
+    u = min(max(u, 0.0), 1.0)
+    return u * u * (3.0 - 2.0 * u)
+
+
+def _plane_in_frame0(plane: DoorPlane, geom: RobotGeometry) -> tuple[np.ndarray, float]:
+    """(n, c) of the plane n·p = c in frame 0, n the unit normal pointing at the robot."""
+    n = geom.base_camera_mat @ plane.normal_cam
+    c = plane.offset_m + float(n @ geom.base_camera_pos)
+    return n, c
+
+
+def _move_arm(robot, q_from, q_to, seconds: float, period_s: float, opening: float = 1.0) -> None:
+    """A smooth joint-space move with the base still (one command per control period)."""
+    steps = max(1, int(round(seconds / period_s)))
+    q_from, q_to = np.asarray(q_from, float), np.asarray(q_to, float)
+    for k in range(1, steps + 1):
+        q = q_from + _smooth(k / steps) * (q_to - q_from)
+        robot.send(RobotCommand(joint_target_rad=q, gripper_opening=opening, base_velocity=np.zeros(3)))
+
+
+def _hold(robot, q, seconds: float, period_s: float) -> None:
+    for _ in range(int(round(seconds / period_s))):
+        robot.send(RobotCommand(joint_target_rad=np.asarray(q, float), gripper_opening=1.0, base_velocity=np.zeros(3)))
+
+
+def align(robot, geom: RobotGeometry, config: MissionConfig, period_s: float, q_hold) -> dict:
+    """Turns the base until the base camera looks along the door's normal. Returns the phase's
+    record: ok, reason, final yaw error, the door plane (n, c) in frame 0, time taken."""
+    intr = CameraIntrinsics.from_model(geom.mj_model, BASE_CAMERA, config.depth_width, config.depth_height)
+    fit = PlaneFitConfig()
+    t0, yaw, plane = robot.clock(), math.nan, None
+    errors = []
+    while True:
+        depth = robot.render(config.depth_width, config.depth_height, camera=BASE_CAMERA, depth=True)
+        try:
+            plane = fit_door_plane(intr, depth, fit)
+        except NoDoorPlane as err:
+            return {"ok": False, "reason": "no_door_in_view", "detail": str(err), "time_s": robot.clock() - t0,
+                    "yaw_errors_rad": errors}
+        yaw = plane.yaw_error_rad
+        errors.append(yaw)
+        if abs(yaw) <= config.align_tolerance_rad:
+            break
+        if robot.clock() - t0 > config.align_timeout_s:
+            return {"ok": False, "reason": "not_aligned", "yaw_error_rad": yaw, "time_s": robot.clock() - t0,
+                    "yaw_errors_rad": errors}
+        rate = float(np.clip(config.align_gain_per_s * yaw, -config.max_yaw_rate_rad_s, config.max_yaw_rate_rad_s))
+        robot.send(RobotCommand(joint_target_rad=np.asarray(q_hold, float), gripper_opening=1.0,
+                                base_velocity=np.array([0.0, 0.0, rate])))
+    # Stopped: one still period, then the plane again (the base may have coasted).
+    _hold(robot, q_hold, period_s, period_s)
+    depth = robot.render(config.depth_width, config.depth_height, camera=BASE_CAMERA, depth=True)
+    plane = fit_door_plane(intr, depth, fit)
+    n, c = _plane_in_frame0(plane, geom)
+    return {"ok": True, "reason": None, "yaw_error_rad": plane.yaw_error_rad, "distance_m": plane.distance_m,
+            "normal_frame0": n, "offset_frame0_m": c, "time_s": robot.clock() - t0, "yaw_errors_rad": errors}
+
+
+def look_pose(geom: RobotGeometry, config: MissionConfig, n, c, q_start, aim_m=None, standoff_m: float | None = None):
+    """Joint angles that put the wrist camera `standoff_m` (default `look_standoff_m`) in front of
+    the plane (n, c), looking along -n at `aim_m` (a frame-0 point, projected onto the plane;
+    default: straight ahead of frame 0 at `look_height_m` above the floor); None if the arm
+    cannot reach it."""
+    import jax.numpy as jnp
+
+    from door_rl.expert.plan import grasp_orientation, multi_start_ik
+    from door_rl.perception.robot_cameras import wrist_camera_mount
+
+    n = np.asarray(n, float)
+    if aim_m is None:
+        z = config.look_height_m - geom.frame0_height_m
+        aim = np.array([(c - n[2] * z) / n[0], 0.0, z])  # the plane's point straight ahead at that height
+    else:
+        aim = np.asarray(aim_m, float)
+        aim = aim - (aim @ n - c) * n
+    cam_pos = aim + (config.look_standoff_m if standoff_m is None else standoff_m) * n
+    rot = np.asarray(grasp_orientation(jnp.asarray(n, jnp.float32)), float)
+    mount_pos, _ = wrist_camera_mount(geom.mj_model)
+    p6 = cam_pos - rot @ mount_pos
+    res = multi_start_ik(jnp.asarray(p6, jnp.float32), jnp.asarray(rot, jnp.float32),
+                         jnp.asarray(q_start, jnp.float32))
+    return np.asarray(res.q, float) if bool(res.success) else None
+
+
+def _box_to_unrotated(box, width: int) -> np.ndarray:
+    """A box in the image turned a quarter turn counter-clockwise (np.rot90) back to the camera's image."""
+    u0, v0, u1, v1 = (float(b) for b in box)
+    return np.array([width - v1, u0, width - v0, u1])
+
+
+def locate(detector, images_u8, depth_m, q_measured, geom: RobotGeometry, config: MissionConfig, n, c,
+           right_hinged: bool) -> tuple[str | None, HandleEstimate | None, dict]:
+    """The handle from one wrist image and its depth image: (rejection reason or None, estimate, record).
+
+    The wrist camera's x axis is the gripper's finger axis, vertical in the look pose, so the
+    image is turned a quarter turn before detection (the detector was trained on upright views:
+    a horizontal lever is horizontal in its images). The detector's boxes are tried best first;
+    the first with handle points behind it (depth pixels standing out of the door plane by a
+    handle's standoff, not the gripper's own parts nearer the camera) is the handle."""
+    from door_rl.perception import train_detector
+    from door_rl.perception.robot_cameras import wrist_camera_pose
+
+    model_config, params = detector
+    upright = np.ascontiguousarray(np.rot90(images_u8, 1))
+    boxes, scores, _ = train_detector.detect(model_config, params, upright[None], score_threshold=0.05)[0]
+    keep = np.nonzero(scores >= config.score_threshold)[0]
+    record = {"candidates": int(len(keep)), "best_score": float(scores.max()) if len(scores) else 0.0}
+    if not len(keep):
+        return "handle_not_found", None, record
+
+    intr = CameraIntrinsics.from_model(geom.mj_model, WRIST_CAMERA, config.image_width, config.image_height)
+    cam_pos, cam_mat = (np.asarray(a, float) for a in wrist_camera_pose(np.asarray(q_measured, float), geom.mj_model))
+    h, w = depth_m.shape
+    far_out = config.handle_standoff_m[1] + 2.0 * LEVER_RADIUS_M
+    handle, box, score = np.zeros((0, 3)), None, 0.0
+    for k in keep[np.argsort(-scores[keep])]:
+        box = _box_to_unrotated(boxes[k], config.image_width)
+        # The box grown by a fifth of its size each way: a box cut short of the lever's ends would
+        # measure the lever short and put its 3/4 point off; depth picks the handle's pixels anyway.
+        du, dv = 0.2 * (box[2] - box[0]), 0.2 * (box[3] - box[1])
+        u0, v0, u1, v1 = box[0] - du, box[1] - dv, box[2] + du, box[3] + dv
+        cols = np.arange(max(0, int(math.floor(u0))), min(w, int(math.ceil(u1))))
+        rows = np.arange(max(0, int(math.floor(v0))), min(h, int(math.ceil(v1))))
+        uu, vv = np.meshgrid(cols + 0.5, rows + 0.5)
+        dd = depth_m[np.ix_(rows, cols)].astype(np.float64)
+        valid = np.isfinite(dd) & (dd > 0.0)
+        pts = camera_to_world(unproject(intr, uu[valid], vv[valid], dd[valid]), cam_pos, cam_mat)
+        standout = pts @ n - c  # > 0: in front of the door
+        handle, score = pts[(standout >= config.handle_step_m) & (standout <= far_out)], float(scores[k])
+        if len(handle) >= config.min_handle_points:
+            break
+    record.update(box_px=box.tolist(), score=score, handle_points=int(len(handle)))
+    if len(handle) < config.min_handle_points:
+        return "implausible_detection", None, record
+    # The lever lies along the door, horizontal: its axis e = z x n runs along the door's +y.
+    e = np.cross([0.0, 0.0, 1.0], n)
+    e /= np.linalg.norm(e)
+    tip_dir = e if right_hinged else -e  # the lever points from its pivot toward the hinge
+    s = handle @ tip_dir
+    s_lo, s_hi = np.percentile(s, [1.0, 99.0])
+    length = float(s_hi - s_lo) - 2.0 * LEVER_RADIUS_M
+    off = handle @ n - c
+    axis_standoff = float(np.percentile(off, 95.0)) - LEVER_RADIUS_M
+    z = float(np.median(handle[:, 2]))
+    # From the middle of the two ends (a bias shared by both ends cancels), a quarter of the
+    # catalogue's lever length toward the tip.
+    s_grasp = 0.5 * (s_lo + s_hi) + (GRASP_FRACTION - 0.5) * LEVER_LENGTH_M
+    centre = handle.mean(axis=0)
+    grasp = centre + (s_grasp - float(centre @ tip_dir)) * tip_dir + (axis_standoff - float(centre @ n - c)) * n
+    grasp[2] = z
+    estimate = HandleEstimate(grasp_point_m=grasp, lever_length_m=length, standoff_m=axis_standoff,
+                              height_m=z + geom.frame0_height_m, box_px=box, score=score, points=int(len(handle)))
+    record.update(lever_length_m=length, standoff_m=axis_standoff, height_m=estimate.height_m)
+    if not (config.handle_height_m[0] <= estimate.height_m <= config.handle_height_m[1]
+            and config.handle_standoff_m[0] <= axis_standoff <= config.handle_standoff_m[1]
+            and config.lever_length_m[0] <= length <= config.lever_length_m[1]):
+        return "implausible_detection", estimate, record
+    return None, estimate, record
+
+
+# --------------------------------------------------------------------------- the estimated target
+def _frame0_to_door(p, base_pose, frame0_height_m: float) -> np.ndarray:
+    """A frame-0 point into the door frame (origin on the floor), frame 0's origin at (x, y) with
+    heading h in it and `frame0_height_m` above the floor."""
+    x, y, h = base_pose
+    ch, sh = math.cos(h), math.sin(h)
+    return np.array([x + ch * p[0] - sh * p[1], y + sh * p[0] + ch * p[1], p[2] + frame0_height_m])
+
+
+def _door_to_frame0(p, base_pose, frame0_height_m: float) -> np.ndarray:
+    x, y, h = base_pose
+    ch, sh = math.cos(h), math.sin(h)
+    dx, dy = p[0] - x, p[1] - y
+    return np.array([ch * dx + sh * dy, -sh * dx + ch * dy, p[2] - frame0_height_m])
+
+
+def _rotate(p, axis_point, axis, angle):
+    """p rotated by `angle` about the line through `axis_point` along the unit `axis` (Rodrigues)."""
+    v = np.asarray(p, float) - axis_point
+    k = np.asarray(axis, float)
+    ca, sa = math.cos(angle), math.sin(angle)
+    return axis_point + v * ca + np.cross(k, v) * sa + k * (k @ v) * (1.0 - ca)
+
+
+class EstimatedTargetDriver:
+    """A driver whose reported target is the located handle's grasp point, not the robot's.
+
+    The estimate is held in the door frame (frame 0's pose in it from `base_pose_in_door` when
+    the image was taken) and moved, each reading, by the sensed handle angle about the handle's
+    axis (normal to the panel through its pivot) and the sensed door angle about the hinge (the
+    door frame's vertical axis through its origin), as xml/door.xml's joints turn them (mirrored
+    for a right-hinged door); then it is put back into frame 0 at the present base pose.
+    Everything else passes through to `driver`."""
+
+    def __init__(self, driver, grasp_in_door_m, right_hinged: bool, frame0_height_m: float):
+        self.driver = driver
+        self.frame0_height_m = float(frame0_height_m)
+        self.grasp_in_door = np.asarray(grasp_in_door_m, float)
+        self.right_hinged = bool(right_hinged)
+        mirror = np.array([1.0, -1.0, 1.0]) if self.right_hinged else np.ones(3)
+        self.pivot = self.grasp_in_door + mirror * PIVOT_FROM_GRASP_DOOR_M
+        self.handle_axis = np.array([-1.0, 0.0, 0.0]) if self.right_hinged else np.array([1.0, 0.0, 0.0])
+        self.hinge_axis = np.array([0.0, 0.0, 1.0]) if self.right_hinged else np.array([0.0, 0.0, -1.0])
+
+    def target_in_door(self, handle_angle_rad: float, door_angle_rad: float) -> np.ndarray:
+        p = _rotate(self.grasp_in_door, self.pivot, self.handle_axis, handle_angle_rad)
+        return _rotate(p, np.zeros(3), self.hinge_axis, door_angle_rad)
+
+    def read(self) -> RobotState | None:
+        s = self.driver.read()
+        if s is None:
+            return None
+        p = self.target_in_door(s.handle_angle_rad, s.door_angle_rad)
+        return dataclasses.replace(s, target_in_frame0_m=_door_to_frame0(p, s.base_pose_in_door, self.frame0_height_m))
+
+    def send(self, command) -> None:
+        self.driver.send(command)
+
+    def hold(self) -> None:
+        self.driver.hold()
+
+    def stop(self) -> None:
+        self.driver.stop()
+
+
+# --------------------------------------------------------------------------- the sequence
+def load_detector(run_dir="trained/handle_detector"):
+    """(model config, parameters) of a kept detector (perception.train_detector.load)."""
+    from door_rl.perception import train_detector
+
+    return train_detector.load(run_dir)
+
+
+def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig(), geom: RobotGeometry | None = None,
+                runner_kwargs: dict | None = None) -> MissionResult:
+    """Aligns, looks, locates and opens (see the module's docstring) on `robot`, which must have
+    the driver methods, `clock`, `sleep` and `render`; `policy` is the exported DoorOpen policy
+    (deploy.load_policy), `detector` (model config, parameters) from `load_detector`."""
+    from door_rl.deploy.runner import Runner
+
+    if not isinstance(config, MissionConfig):
+        raise ValueError(f"run_mission config must be a MissionConfig, got {type(config).__name__}")
+    if policy.spec["env"]["name"] != "DoorOpen":
+        raise ValueError(f"run_mission needs a DoorOpen policy, got one for {policy.spec['env']['name']!r}")
+    geom = geom if geom is not None else RobotGeometry.from_model(robot.model)
+    period = float(policy.control_period_s)
+    phases: dict = {}
+    first = robot.read()
+    q_park = np.asarray(first.joint_pos_rad, float)
+
+    wall = time.perf_counter()
+    rec = align(robot, geom, config, period, q_park)
+    rec["wall_s"] = time.perf_counter() - wall
+    phases["align"] = rec
+    if not rec["ok"]:
+        return MissionResult(rec["reason"], phases)
+    n, c = rec["normal_frame0"], rec["offset_frame0_m"]
+
+    # Two looks: the first straight ahead finds the handle, the second, centred on it and
+    # nearer, measures it (a lever at the first image's edge is cut off and measured short).
+    q_from, estimate, state = q_park, None, None
+    for look, (aim, standoff) in enumerate(((None, None), ("estimate", config.second_look_standoff_m))):
+        if aim == "estimate" and estimate is None:
+            break
+        wall = time.perf_counter()
+        q_look = look_pose(geom, config, n, c, q_from, None if aim is None else estimate.grasp_point_m, standoff)
+        name = f"look{look + 1}"
+        if q_look is None:
+            phases[name] = {"ok": False, "wall_s": time.perf_counter() - wall}
+            if estimate is None:
+                _move_arm(robot, q_from, q_park, config.park_move_s, period)
+                return MissionResult("look_pose_unreachable", phases)
+            break  # keep the first look's estimate
+        _move_arm(robot, q_from, q_look, config.look_move_s if look == 0 else config.relook_move_s, period)
+        _hold(robot, q_look, config.settle_s, period)
+        q_from = q_look
+        state_now = robot.read()
+        image = robot.render(config.image_width, config.image_height, camera=WRIST_CAMERA)
+        depth = robot.render(config.image_width, config.image_height, camera=WRIST_CAMERA, depth=True)
+        reason, found, rec = locate(detector, image, depth, state_now.joint_pos_rad, geom, config, n, c,
+                                    state_now.right_hinged)
+        rec.update(ok=reason is None, reason=reason, q_look=q_look.tolist(), wall_s=time.perf_counter() - wall)
+        phases[name] = rec
+        if reason is not None:
+            if estimate is None:  # nothing found at the first look: park, grasp nothing
+                _move_arm(robot, q_from, q_park, config.park_move_s, period)
+                _hold(robot, q_park, config.settle_s, period)
+                return MissionResult(reason, phases, found)
+            break  # the second look lost it: keep the first's
+        estimate, state = found, state_now
+    phases["locate"] = {"from": "look2" if phases.get("look2", {}).get("ok") else "look1"}
+    _move_arm(robot, q_from, q_park, config.park_move_s, period)
+    _hold(robot, q_park, config.settle_s, period)
+
+    wall = time.perf_counter()
+    grasp_in_door = _frame0_to_door(estimate.grasp_point_m, state.base_pose_in_door, geom.frame0_height_m)
+    phases["locate"]["grasp_in_door_m"] = grasp_in_door.tolist()
+    driver = EstimatedTargetDriver(robot, grasp_in_door, state.right_hinged, geom.frame0_height_m)
+    runner = Runner(policy, driver, clock=robot.clock, sleep=robot.sleep, **(runner_kwargs or {}))
+    steps = config.open_timeout_steps or int(policy.spec["env"]["episode_length"])
+    episode = runner.run_episode(max_steps=steps, until=lambda s: s.door_angle_rad >= config.door_open_rad)
+    phases["open"] = {"steps": episode.steps, "end_reason": episode.end_reason, "wall_s": time.perf_counter() - wall}
+    opened = episode.end_reason == "done"
+    return MissionResult("opened" if opened else "open_failed", phases, estimate, episode)
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        return float(x) if math.isfinite(float(x)) else None
+    if isinstance(x, (np.integer, np.bool_)):
+        return x.item()
+    return x
+
+
+def mission_record(result: MissionResult, truth: dict | None = None) -> dict:
+    """A JSON-ready record of one mission (the ground truth `truth`, for scoring, added as given)."""
+    out = {"outcome": result.outcome, "phases": _jsonable(result.phases)}
+    if result.estimate is not None:
+        out["estimate"] = _jsonable(dataclasses.asdict(result.estimate))
+    if truth is not None:
+        out["truth"] = _jsonable(truth)
+    return out
+
+
+def save_records(records: list[dict], path) -> Path:
+    import json
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(records, indent=1))
+    return path
