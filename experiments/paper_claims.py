@@ -141,6 +141,14 @@ def main(argv=None) -> int:
         long_trpo = need(a.trpo_long, "trpo", f"{label}: TRPO, 4x long", sparse_reward=sparse)
         if long_trpo:
             rows += guarded(claim3, 3, label, long_trpo, label)
+        else:
+            # Not the criterion as written (its reference is the 4x longer run's last 10 %): the
+            # same reading against the last 10 % of the 600 k-step run itself, marked provisional.
+            trpo = find_point(Path(a.regime1), "trpo", sparse_reward=sparse) if a.regime1 else None
+            if trpo:
+                for r in guarded(claim3, 3, label, trpo, f"{label}, provisional: reference the same run's last 10 %"):
+                    r["verdict"] = f"provisional: {r['verdict']}"
+                    rows.append(r)
     ppo2 = need(a.regime2, "ppo", "regime 2: PPO")
     imp2 = need(a.regime2, "improved_ppo", "regime 2: improved PPO")
     if ppo2 and imp2:
