@@ -11,9 +11,10 @@ A robot stands in front of a closed door, turned against it. `run_mission` then
    wrist camera's depth inside the box gives the handle's points standing out of the door plane;
    the lever's axis and its 3/4 point (the grasp point the policies were trained to reach) come
    from those points, the camera's pose from the measured joint angles (forward kinematics).
-   No box is "handle_not_found"; a box with no handle-like points behind it, or a handle at a
-   height or standoff no door here has, is "implausible_detection" — in both cases the arm goes
-   back to its parked pose and nothing is grasped. From here on nothing reads the handle's true
+   No box with handle-like points behind it is "handle_not_found" (the detector's box on the
+   door's bare face, or on the gripper's own parts at the image's edge, is not a handle); a handle
+   at a height, standoff or length no door here has is "implausible_detection". In both cases the
+   arm goes back to its parked pose and nothing is grasped. From here on nothing reads the handle's true
    pose;
 4. **opens** the door: the arm parks, and the exported DoorOpen policy runs through the robot
    runner (`deploy.Runner`, the code path a real robot takes) on a driver whose target is the
@@ -79,7 +80,7 @@ class MissionConfig:
       handle_standoff_m: (lo, hi) distances of the lever's axis in front of the door plane.
       lever_length_m: (lo, hi) lengths the lever's points may span.
       handle_step_m: a depth pixel nearer than the door plane by this is a handle point.
-      min_handle_points: fewer handle points in the box: rejected.
+      min_handle_points: a box with fewer handle points behind it is not a handle.
       door_open_rad: the door angle (sensed) that ends the opening.
       open_timeout_steps: the opening's control periods (None: the policy's episode length).
     """
@@ -248,7 +249,7 @@ def look_pose(geom: RobotGeometry, config: MissionConfig, n, c, q_start, aim_m=N
     cannot reach it."""
     import jax.numpy as jnp
 
-    from door_rl.expert.plan import grasp_orientation, multi_start_ik
+    from door_rl.expert.plan import grasp_orientation
     from door_rl.perception.robot_cameras import wrist_camera_mount
 
     n = np.asarray(n, float)
@@ -262,9 +263,22 @@ def look_pose(geom: RobotGeometry, config: MissionConfig, n, c, q_start, aim_m=N
     rot = np.asarray(grasp_orientation(jnp.asarray(n, jnp.float32)), float)
     mount_pos, _ = wrist_camera_mount(geom.mj_model)
     p6 = cam_pos - rot @ mount_pos
-    res = multi_start_ik(jnp.asarray(p6, jnp.float32), jnp.asarray(rot, jnp.float32),
-                         jnp.asarray(q_start, jnp.float32))
+    res = _look_ik()(jnp.asarray(p6, jnp.float32), jnp.asarray(rot, jnp.float32), jnp.asarray(q_start, jnp.float32))
     return np.asarray(res.q, float) if bool(res.success) else None
+
+
+_LOOK_IK = []
+
+
+def _look_ik():
+    """The expert's IK (wrist solution kept mid-range), compiled once per process."""
+    if not _LOOK_IK:
+        import jax
+
+        from door_rl.expert.plan import multi_start_ik
+
+        _LOOK_IK.append(jax.jit(multi_start_ik))
+    return _LOOK_IK[0]
 
 
 def _box_to_unrotated(box, width: int) -> np.ndarray:
@@ -315,8 +329,8 @@ def locate(detector, images_u8, depth_m, q_measured, geom: RobotGeometry, config
         if len(handle) >= config.min_handle_points:
             break
     record.update(box_px=box.tolist(), score=score, handle_points=int(len(handle)))
-    if len(handle) < config.min_handle_points:
-        return "implausible_detection", None, record
+    if len(handle) < config.min_handle_points:  # boxes on the door's face or the gripper's own parts
+        return "handle_not_found", None, record
     # The lever lies along the door, horizontal: its axis e = z x n runs along the door's +y.
     e = np.cross([0.0, 0.0, 1.0], n)
     e /= np.linalg.norm(e)
@@ -503,20 +517,108 @@ def _jsonable(x):
     return x
 
 
-def mission_record(result: MissionResult, truth: dict | None = None) -> dict:
-    """A JSON-ready record of one mission (the ground truth `truth`, for scoring, added as given)."""
+def mission_record(result: MissionResult) -> dict:
+    """A JSON-ready record of one mission: outcome, phases, the handle estimate."""
     out = {"outcome": result.outcome, "phases": _jsonable(result.phases)}
     if result.estimate is not None:
         out["estimate"] = _jsonable(dataclasses.asdict(result.estimate))
-    if truth is not None:
-        out["truth"] = _jsonable(truth)
     return out
 
 
-def save_records(records: list[dict], path) -> Path:
-    import json
+# --------------------------------------------------------------------------- on the stand-in robot
+FAILURES = ("handle_not_found", "implausible_detection", "not_aligned", "no_door_in_view", "look_pose_unreachable",
+            "position_error", "collision", "latch_not_released", "time_out")
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(records, indent=1))
-    return path
+
+def true_grasp_in_door(driver) -> np.ndarray:
+    """The stand-in's handle grasp point in the door frame (ground truth, for scoring only)."""
+    d, ids = driver.data, driver.ids
+    root = d.mocap_pos[ids.door_mocap]
+    q = d.mocap_quat[ids.door_mocap]
+    yaw = 2.0 * math.atan2(q[3], q[0])
+    g = d.site_xpos[ids.handle_grasp_site] - root
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([c * g[0] + s * g[1], -s * g[0] + c * g[1], g[2]])
+
+
+def failure_kind(result: MissionResult, status: dict, estimate_error_m: float | None,
+                 position_tolerance_m: float = 0.02) -> str | None:
+    """None for a success (the door open to its target, no robot geom ever touching the panel),
+    else the first cause in FAILURES' order that applies, from the stand-in's ground truth."""
+    if result.outcome not in ("opened", "open_failed"):
+        return result.outcome
+    if status["panel_contact"]:
+        return "collision"
+    if result.outcome == "opened" and status["success"]:
+        return None
+    if estimate_error_m is not None and estimate_error_m > position_tolerance_m:
+        return "position_error"
+    if status["door_angle_rad"] < 0.05:
+        return "latch_not_released"
+    return "time_out"
+
+
+def standin_trials(policy_dir, doors: int = 100, seed: int = 0, perturbed: bool = True,
+                   config: MissionConfig = MissionConfig(), yaw_error_rad: tuple = (-0.4, 0.4),
+                   detector_dir="trained/handle_detector", log=lambda line: None) -> dict:
+    """`doors` missions on the stand-in robot (`sim.standin`, one randomized door each, the
+    platform turned by up to `yaw_error_rad` against it), scored by its ground truth: per door
+    the outcome, the failure's kind, the handle estimate's error in the door frame, the phases;
+    and the summary (success rate, per-phase rates, failure counts, estimate errors)."""
+    from door_rl.deploy import load_policy
+    from door_rl.sim.standin import StandInConfig, StandInDriver
+
+    policy = load_policy(policy_dir)
+    standin = StandInConfig(task="DoorOpen", control_dt_s=policy.control_period_s, yaw_error_rad=tuple(yaw_error_rad))
+    standin = standin if perturbed else standin.perturbations_off()
+    driver = StandInDriver(standin, seed=seed)
+    geom = RobotGeometry.from_model(driver.model)
+    detector = load_detector(detector_dir)
+    rows = []
+    for k in range(doors):
+        driver.reset(episode_seed=k)
+        truth = true_grasp_in_door(driver)
+        t0 = time.perf_counter()
+        result = run_mission(driver, policy, detector, config, geom)
+        status = driver.status()
+        est = result.phases.get("locate", {}).get("grasp_in_door_m")
+        err = None if est is None else np.asarray(est) - truth
+        err_norm = None if err is None else float(np.linalg.norm(err))
+        row = mission_record(result)
+        row.update(door=k, failure=failure_kind(result, status, err_norm), wall_s=time.perf_counter() - t0,
+                   right_hinged=status["right_hinged"], handle_height_m=driver.episode.door_params.handle_height_m,
+                   placement_yaw_rad=driver.episode.placement_yaw_rad, truth_grasp_in_door_m=truth.tolist(),
+                   estimate_error_m=None if err is None else err.tolist(), estimate_error_norm_m=err_norm,
+                   door_angle_rad=status["door_angle_rad"], panel_contact=status["panel_contact"],
+                   max_door_vel_rad_s=status["max_door_vel_rad_s"])
+        row["success"] = row["failure"] is None
+        rows.append(_jsonable(row))
+        log(f"door {k}: {result.outcome}, failure {row['failure']}, estimate error "
+            f"{'-' if err_norm is None else f'{err_norm * 1000:.1f} mm'}, {row['wall_s']:.1f} s")
+    return {"policy": str(policy_dir), "detector": str(detector_dir), "perturbed": perturbed, "seed": seed,
+            "doors": doors, "yaw_error_rad": list(yaw_error_rad), "config": _jsonable(dataclasses.asdict(config)),
+            "summary": summarize_trials(rows), "rows": rows}
+
+
+def summarize_trials(rows: list[dict]) -> dict:
+    """Success and per-phase rates, failure counts and the estimate's errors of `standin_trials` rows."""
+    n = len(rows)
+    reached = {"aligned": sum("look1" in r["phases"] for r in rows),
+               "located": sum("locate" in r["phases"] for r in rows),
+               "opened": sum(r["outcome"] == "opened" for r in rows)}
+    errs = np.array([r["estimate_error_norm_m"] for r in rows if r["estimate_error_norm_m"] is not None])
+    axes = np.array([r["estimate_error_m"] for r in rows if r["estimate_error_m"] is not None])
+    failures = {k: sum(r["failure"] == k for r in rows) for k in FAILURES}
+    yaw = np.array([abs(r["phases"]["align"]["yaw_error_rad"]) for r in rows
+                    if r["phases"]["align"].get("yaw_error_rad") is not None])
+    return {
+        "doors": n, "success_rate": float(np.mean([r["success"] for r in rows])) if n else math.nan,
+        "phase_counts": reached, "failures": {k: v for k, v in failures.items() if v},
+        "estimate_error_median_mm": float(np.median(errs) * 1000) if len(errs) else None,
+        "estimate_error_p90_mm": float(np.percentile(errs, 90) * 1000) if len(errs) else None,
+        "estimate_error_max_mm": float(errs.max() * 1000) if len(errs) else None,
+        "estimate_bias_mm": (axes.mean(axis=0) * 1000).tolist() if len(axes) else None,
+        "align_residual_yaw_deg_max": float(np.degrees(yaw.max())) if len(yaw) else None,
+        "panel_contact": int(sum(r["panel_contact"] for r in rows)),
+        "wall_s_median": float(np.median([r["wall_s"] for r in rows])) if n else math.nan,
+    }

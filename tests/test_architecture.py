@@ -28,9 +28,9 @@ ALLOWED = {
     "door_rl.perception": {"door_rl.robot", "door_rl.training.checkpoint", "door_rl.validation"},
     # The robot runner: the exported files and numpy, never the training stack.
     "door_rl.deploy": {"door_rl.validation"},
-    # The whole door opening: perception, the runner and the kept policies together (the stand-in
-    # robot is passed in, so the module itself needs no simulator).
-    "door_rl.mission": {"door_rl.deploy", "door_rl.expert", "door_rl.perception", "door_rl.robot",
+    # The whole door opening: perception, the runner and the kept policies together, and its
+    # trials on the stand-in robot (door_rl.sim).
+    "door_rl.mission": {"door_rl.deploy", "door_rl.expert", "door_rl.perception", "door_rl.robot", "door_rl.sim",
                         "door_rl.validation"},
     "door_rl.cli": {"door_rl"},  # the command line wires every layer together, importing lazily
     "door_rl": {"door_rl"},  # the package's __init__ (the moved-module aliases)

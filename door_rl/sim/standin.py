@@ -28,6 +28,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
+import weakref
 
 import mujoco
 import numpy as np
@@ -228,6 +229,11 @@ class EpisodeDraws:
     damping_scale: np.ndarray  # [6]
     calibration_offset_rad: np.ndarray  # [6]
     target_error_m: np.ndarray  # [3], in frame 0
+
+
+def _close_renderers(renderers: dict) -> None:
+    while renderers:
+        renderers.popitem()[1].close()
 
 
 def _uniform(u: float, r) -> float:
@@ -494,13 +500,25 @@ class StandInDriver:
         """
         check_int("StandInDriver.render width", width, 1, 640)
         check_int("StandInDriver.render height", height, 1, 480)
-        try:
-            renderer = mujoco.Renderer(self.model, height=height, width=width)
-        except Exception as err:  # noqa: BLE001 (which error depends on the GL backend)
-            raise StandInRenderError(f"cannot render the stand-in's scene: {type(err).__name__}: {err}") from err
+        # One renderer per image size, kept: making one (a GL context) costs more than a frame,
+        # and the full door opening renders every control period while it aligns.
+        renderers = self.__dict__.get("_renderers")
+        if renderers is None:
+            renderers = self._renderers = {}
+            # Closed when the driver goes or at exit, before the interpreter's teardown (a renderer
+            # left to its own __del__ then fails noisily).
+            weakref.finalize(self, _close_renderers, renderers)
+        renderer = renderers.get((width, height))
+        if renderer is None:
+            try:
+                renderer = renderers[(width, height)] = mujoco.Renderer(self.model, height=height, width=width)
+            except Exception as err:  # noqa: BLE001 (which error depends on the GL backend)
+                raise StandInRenderError(f"cannot render the stand-in's scene: {type(err).__name__}: {err}") from err
         try:
             if depth:
                 renderer.enable_depth_rendering()
+            else:
+                renderer.disable_depth_rendering()
             renderer.update_scene(self.data, camera=camera)
             image = renderer.render().copy()
             if depth:  # MuJoCo writes the far plane's distance where no geom was hit
@@ -508,9 +526,12 @@ class StandInDriver:
                 image = image.astype(np.float32)
             return image
         except Exception as err:  # noqa: BLE001
+            renderers.pop((width, height), None).close()
             raise StandInRenderError(f"cannot render the stand-in's scene: {type(err).__name__}: {err}") from err
-        finally:
-            renderer.close()
+
+    def close(self) -> None:
+        """Frees the renderers `render` kept (their GL contexts); the driver stays usable."""
+        _close_renderers(self.__dict__.get("_renderers", {}))
 
     # ------------------------------------------------------------------ internals
     def _apply(self, target, opening, base) -> None:

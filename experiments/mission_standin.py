@@ -1,0 +1,68 @@
+"""The door opening with perception in the loop on the stand-in robot (CPU): N randomized doors,
+perturbations off and on, scored by the stand-in's ground truth (door_rl.mission.standin_trials).
+
+    python experiments/mission_standin.py --doors 100 --out docs/data/mission
+
+Writes `standin_perturbations_{off,on}.json` (every door's record and the summary) and
+`standin.md` (the two summaries side by side) into --out. About 3 s a door on two cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def main(argv=None) -> int:
+    if "MUJOCO_GL" not in os.environ and sys.platform.startswith("linux"):
+        os.environ["MUJOCO_GL"] = "egl"  # the cameras render offscreen; before MuJoCo is imported
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--doors", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--policy", default=str(ROOT / "trained" / "door_open_ppo"), help="a kept DoorOpen policy")
+    p.add_argument("--out", required=True)
+    p.add_argument("--only", choices=("off", "on"), help="run one of the two settings")
+    a = p.parse_args(argv)
+
+    from door_rl import mission
+    from door_rl.training import export
+
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    exported = export.export_policy(a.policy, Path(tempfile.mkdtemp(prefix="door_rl_mission_")) / "policy", onnx=False)
+    results = {}
+    for setting in ([a.only] if a.only else ["off", "on"]):
+        t0 = time.perf_counter()
+        r = mission.standin_trials(exported, doors=a.doors, seed=a.seed, perturbed=setting == "on",
+                                   detector_dir=ROOT / "trained" / "handle_detector", log=print)
+        r.update(policy=os.path.relpath(a.policy, ROOT), wall_s=time.perf_counter() - t0,
+                 machine=f"{platform.machine()}, {os.cpu_count()} CPUs", date=time.strftime("%Y-%m-%d"),
+                 command=" ".join(["python", "experiments/mission_standin.py"] + (argv or sys.argv[1:])))
+        (out / f"standin_perturbations_{setting}.json").write_text(json.dumps(r, indent=1))
+        results[setting] = r
+        print(setting, json.dumps(r["summary"], indent=1))
+    lines = ["| perturbations | doors | success | aligned | located | opened (sensed) | failures | estimate error median / p90 / max [mm] | panel contact | s per door |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for setting, r in results.items():
+        s = r["summary"]
+        f = ", ".join(f"{k} {v}" for k, v in s["failures"].items()) or "none"
+        e = "/".join("-" if s[k] is None else f"{s[k]:.1f}" for k in ("estimate_error_median_mm", "estimate_error_p90_mm",
+                                                                      "estimate_error_max_mm"))
+        pc = s["phase_counts"]
+        lines.append(f"| {setting} | {s['doors']} | {s['success_rate']:.3f} | {pc['aligned']} | {pc['located']} | "
+                     f"{pc['opened']} | {f} | {e} | {s['panel_contact']} | {s['wall_s_median']:.1f} |")
+    (out / "standin.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,174 @@
+"""The door opening with perception in the loop (door_rl.mission).
+
+Without rendering: the config's checks, the estimated target moved with the door exactly as the
+door model's joints move the true one (both hinge sides), a box turned back from the quarter-
+turned image, the failure taxonomy. With OpenGL, in one fresh subprocess (as tests/test_video.py
+does, and skipped with the renderer's reason where there is none): each phase on fixed doors —
+alignment within tolerance against the true yaw, the handle located within 1 cm, the door opened
+past its target without touching the panel, for a left- and a right-hinged door — and the two
+refusals: a handle out of the camera's view ends "handle_not_found", a handle at a height no door
+here has ends "implausible_detection", neither with a grasp attempted.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from door_rl import mission
+from door_rl.sim.standin import StandInConfig, StandInDriver
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.parametrize("field, value", [("align_tolerance_rad", 0.0), ("look_standoff_m", 2.0),
+                                          ("image_width", 0), ("handle_height_m", (1.2, 0.8)),
+                                          ("open_timeout_steps", 0)])
+def test_bad_mission_settings_are_refused_by_name(field, value):
+    with pytest.raises(ValueError, match=field):
+        mission.MissionConfig(**{field: value})
+
+
+@pytest.mark.parametrize("episode", [0, 4])  # a left- and a right-hinged door
+def test_the_estimated_target_moves_with_the_door_as_the_true_one_does(episode):
+    driver = StandInDriver(StandInConfig.unperturbed(task="DoorOpen"), seed=0)
+    driver.reset(episode_seed=episode)
+    geom = mission.RobotGeometry.from_model(driver.model)
+    start = driver.read()
+    grasp = mission._frame0_to_door(start.target_in_frame0_m, start.base_pose_in_door, geom.frame0_height_m)
+    np.testing.assert_allclose(grasp, mission.true_grasp_in_door(driver), atol=1e-9)
+    est = mission.EstimatedTargetDriver(driver, grasp, start.right_hinged, geom.frame0_height_m)
+    m, d, ids = driver.model, driver.data, driver.ids
+    assert start.right_hinged == (episode == 4)
+    for door, handle, base in ((0.0, 0.6, (0.0, 0.0, 0.0)), (0.5, 0.6, (0.1, -0.2, 0.3)), (1.2, 0.3, (-0.3, 0.4, -0.5))):
+        d.qpos[ids.door_qpos], d.qpos[ids.handle_qpos] = door, handle
+        d.qpos[ids.base_qpos] = base
+        mujoco.mj_forward(m, d)
+        truth = driver._measure()
+        p = est.target_in_door(handle, door)
+        np.testing.assert_allclose(mission._door_to_frame0(p, truth.base_pose_in_door, geom.frame0_height_m),
+                                   truth.target_in_frame0_m, atol=1e-9)
+
+
+def test_a_box_found_in_the_quarter_turned_image_is_turned_back():
+    image = np.zeros((240, 320), bool)
+    image[100:130, 40:200] = True  # rows v 100-130, columns u 40-200
+    upright = np.rot90(image, 1)
+    rows, cols = np.nonzero(upright)
+    box = mission._box_to_unrotated((cols.min(), rows.min(), cols.max() + 1, rows.max() + 1), 320)
+    np.testing.assert_allclose(box, (40, 100, 200, 130))
+
+
+def test_failures_are_named_by_the_first_cause_that_applies():
+    status = {"panel_contact": False, "success": True, "door_angle_rad": 1.1}
+    opened = mission.MissionResult("opened", {})
+    assert mission.failure_kind(opened, status, 0.003) is None
+    assert mission.failure_kind(opened, dict(status, panel_contact=True), 0.003) == "collision"
+    failed = mission.MissionResult("open_failed", {})
+    assert mission.failure_kind(failed, dict(status, success=False), 0.05) == "position_error"
+    assert mission.failure_kind(failed, dict(status, success=False, door_angle_rad=0.0), 0.003) == "latch_not_released"
+    assert mission.failure_kind(failed, dict(status, success=False, door_angle_rad=0.5), 0.003) == "time_out"
+    assert mission.failure_kind(mission.MissionResult("handle_not_found", {}), status, None) == "handle_not_found"
+
+
+# --------------------------------------------------------------------------- with OpenGL, in a subprocess
+_MISSIONS = textwrap.dedent("""
+    import json, math, os, sys, tempfile
+    if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY") and sys.platform.startswith("linux"):
+        os.environ["MUJOCO_GL"] = "egl"
+    from pathlib import Path
+    import numpy as np
+    from door_rl.sim import video
+    reason = video.gl_unavailable_reason()
+    if reason is not None:
+        print("RENDER_UNAVAILABLE: " + reason)
+        sys.exit(0)
+    from door_rl import mission
+    from door_rl.deploy import load_policy
+    from door_rl.sim.standin import StandInConfig, StandInDriver
+    from door_rl.training import export
+    root = Path(sys.argv[1])
+    policy = load_policy(export.export_policy(root / "trained" / "door_open_ppo", Path(tempfile.mkdtemp()) / "p", onnx=False))
+    detector = mission.load_detector(root / "trained" / "handle_detector")
+    aligned = {}
+    align = mission.align
+    def align_and_look(robot, *args, **kwargs):  # the base camera's true yaw against the door right after
+        rec = align(robot, *args, **kwargs)
+        cid, root_id = robot.model.camera("base_camera").id, robot.model.body("door_root").id
+        n_cam = robot.data.xmat[root_id].reshape(3, 3)[:, 0] @ robot.data.cam_xmat[cid].reshape(3, 3)
+        aligned["true_yaw_rad"] = float(np.arctan2(n_cam[0], n_cam[2]))  # the door root's +x is its normal
+        return rec
+    mission.align = align_and_look
+    out = {}
+    for name, episode, yaw, config in (
+            ("left", 0, 0.3, mission.MissionConfig()), ("right", 4, -0.3, mission.MissionConfig()),
+            ("out_of_view", 0, 0.3, mission.MissionConfig(look_height_m=0.5)),
+            ("implausible", 0, 0.3, mission.MissionConfig(handle_height_m=(1.3, 1.6)))):
+        driver = StandInDriver(StandInConfig.unperturbed(task="DoorOpen", control_dt_s=policy.control_period_s,
+                                                         yaw_error_rad=(yaw, yaw)), seed=0)
+        driver.reset(episode_seed=episode)
+        truth = mission.true_grasp_in_door(driver)
+        closed = []
+        send = driver.send
+        driver.send = lambda c: (closed.append(c.gripper_opening < 0.5), send(c))[1]
+        r = mission.run_mission(driver, policy, detector, config)
+        est = r.phases.get("locate", {}).get("grasp_in_door_m")
+        st = driver.status()
+        out[name] = {"outcome": r.outcome, "phases": sorted(r.phases), "right_hinged": st["right_hinged"],
+                     "align_yaw_rad": r.phases["align"].get("yaw_error_rad"),
+                     "true_yaw_rad": aligned["true_yaw_rad"],
+                     "estimate_error_m": None if est is None else float(np.linalg.norm(np.asarray(est) - truth)),
+                     "success": st["success"], "panel_contact": st["panel_contact"],
+                     "door_angle_rad": st["door_angle_rad"], "handle_angle_rad": st["handle_angle_rad"],
+                     "gripper_closed_ever": any(closed)}
+    print("RESULT: " + json.dumps(out))
+""")
+
+
+@pytest.fixture(scope="module")
+def missions():
+    proc = subprocess.run([sys.executable, "-c", _MISSIONS, str(ROOT)], cwd=ROOT, env=dict(os.environ),
+                          capture_output=True, text=True, timeout=600)
+    lines = proc.stdout.splitlines()
+    for line in lines:
+        if line.startswith("RENDER_UNAVAILABLE: "):
+            pytest.skip(f"no OpenGL context here, the mission's cameras not tested: {line.split(': ', 1)[1]}")
+    assert proc.returncode == 0, f"mission subprocess failed (rc {proc.returncode}):\n{proc.stderr[-4000:]}"
+    return json.loads(next(line for line in lines if line.startswith("RESULT: ")).split(": ", 1)[1])
+
+
+@pytest.mark.parametrize("door", ["left", "right"])
+def test_alignment_ends_within_tolerance_of_the_true_yaw(missions, door):
+    r = missions[door]
+    assert abs(r["align_yaw_rad"]) <= mission.MissionConfig().align_tolerance_rad + 1e-9
+    assert abs(r["true_yaw_rad"]) < math.radians(1.0)
+
+
+@pytest.mark.parametrize("door", ["left", "right"])
+def test_the_handle_is_located_within_a_centimetre(missions, door):
+    assert missions[door]["estimate_error_m"] < 0.01
+
+
+@pytest.mark.parametrize("door", ["left", "right"])
+def test_the_whole_sequence_opens_the_door_without_touching_the_panel(missions, door):
+    r = missions[door]
+    assert r["right_hinged"] == (door == "right")
+    assert r["outcome"] == "opened" and r["success"]
+    assert r["door_angle_rad"] >= math.radians(60.0) and not r["panel_contact"]
+
+
+@pytest.mark.parametrize("case, outcome", [("out_of_view", "handle_not_found"), ("implausible", "implausible_detection")])
+def test_a_handle_not_seen_or_not_plausible_is_not_grasped(missions, case, outcome):
+    r = missions[case]
+    assert r["outcome"] == outcome
+    assert "open" not in r["phases"] and not r["gripper_closed_ever"]
+    assert abs(r["handle_angle_rad"]) < 0.02 and abs(r["door_angle_rad"]) < 0.02 and not r["panel_contact"]
