@@ -6,7 +6,9 @@ A robot stands in front of a closed door, turned against it. `run_mission` then
    within `MissionConfig.align_tolerance_rad`;
 2. **looks**: the arm brings the wrist camera in front of the door, `look_standoff_m` from its
    plane at `look_height_m` (the middle of the handle heights the robot expects), the camera's
-   axis along the normal; the base and the arm hold still while the images are taken;
+   axis along the normal, straight ahead and then, until a handle is seen, `search_shift_m` to
+   the left and to the right; then once more, nearer (`second_look_standoff_m`) and centred on
+   what it saw, to measure it; the base and the arm hold still while each image is taken;
 3. **locates** the handle: the kept detector finds its box in the wrist camera's image, and the
    wrist camera's depth inside the box gives the handle's points standing out of the door plane;
    the lever's axis and its 3/4 point (the grasp point the policies were trained to reach) come
@@ -70,7 +72,8 @@ class MissionConfig:
       depth_width, depth_height: the base camera's depth image for the plane fit [px].
       look_standoff_m: the wrist camera's distance from the door plane when it looks [m].
       look_height_m: the wrist camera's height above the floor when it looks [m].
-      second_look_standoff_m: the second look's standoff, centred on the handle the first found [m].
+      second_look_standoff_m: the measuring look's standoff, centred on the handle the search found [m].
+      search_shift_m: the search looks straight ahead, then this far to the left and to the right [m].
       look_move_s, relook_move_s, park_move_s: joint-space moves to the first look pose, from it
         to the second, and back to the parked pose [s].
       settle_s: still time before the images are taken [s].
@@ -94,6 +97,7 @@ class MissionConfig:
     look_standoff_m: float = 0.40
     look_height_m: float = 1.0
     second_look_standoff_m: float = 0.30
+    search_shift_m: float = 0.25
     look_move_s: float = 2.0
     relook_move_s: float = 1.0
     park_move_s: float = 1.5
@@ -113,7 +117,8 @@ class MissionConfig:
         for name, lo, hi in (("align_tolerance_rad", 1e-4, 0.5), ("align_timeout_s", 0.1, 120.0),
                              ("align_gain_per_s", 0.01, 20.0), ("max_yaw_rate_rad_s", 0.01, 3.0),
                              ("look_standoff_m", 0.15, 1.0), ("look_height_m", 0.3, 1.6),
-                             ("second_look_standoff_m", 0.15, 1.0), ("relook_move_s", 0.1, 20.0),
+                             ("second_look_standoff_m", 0.15, 1.0), ("search_shift_m", 0.0, 0.6),
+                             ("relook_move_s", 0.1, 20.0),
                              ("look_move_s", 0.1, 20.0), ("park_move_s", 0.1, 20.0), ("settle_s", 0.0, 10.0),
                              ("score_threshold", 0.0, 1.0), ("handle_step_m", 0.002, 0.2),
                              ("door_open_rad", 0.05, math.radians(95.0))):
@@ -434,7 +439,11 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
                 runner_kwargs: dict | None = None) -> MissionResult:
     """Aligns, looks, locates and opens (see the module's docstring) on `robot`, which must have
     the driver methods, `clock`, `sleep` and `render`; `policy` is the exported DoorOpen policy
-    (deploy.load_policy), `detector` (model config, parameters) from `load_detector`."""
+    (deploy.load_policy), `detector` (model config, parameters) from `load_detector`.
+
+    `phases` of the result: "align", "search1".."search3" (the looks until a handle was seen),
+    "measure1", "measure2" (the centred looks), "locate" (which look's estimate is used, and the grasp point in
+    the door frame), "open" (the runner's episode)."""
     from door_rl.deploy.runner import Runner
 
     if not isinstance(config, MissionConfig):
@@ -455,24 +464,14 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
         return MissionResult(rec["reason"], phases)
     n, c = rec["normal_frame0"], rec["offset_frame0_m"]
 
-    # Two looks: the first straight ahead finds the handle, the second, centred on it and
-    # nearer, measures it (a lever at the first image's edge is cut off and measured short).
-    q_from, estimate, state = q_park, None, None
-    for look, (aim, standoff) in enumerate(((None, None), ("estimate", config.second_look_standoff_m))):
-        if aim == "estimate" and estimate is None:
-            break
+    def look_and_locate(name, aim, standoff, q_from, move_s):
         wall = time.perf_counter()
-        q_look = look_pose(geom, config, n, c, q_from, None if aim is None else estimate.grasp_point_m, standoff)
-        name = f"look{look + 1}"
+        q_look = look_pose(geom, config, n, c, q_from, aim, standoff)
         if q_look is None:
-            phases[name] = {"ok": False, "wall_s": time.perf_counter() - wall}
-            if estimate is None:
-                _move_arm(robot, q_from, q_park, config.park_move_s, period)
-                return MissionResult("look_pose_unreachable", phases)
-            break  # keep the first look's estimate
-        _move_arm(robot, q_from, q_look, config.look_move_s if look == 0 else config.relook_move_s, period)
+            phases[name] = {"ok": False, "reason": "look_pose_unreachable", "wall_s": time.perf_counter() - wall}
+            return q_from, "look_pose_unreachable", None, None
+        _move_arm(robot, q_from, q_look, move_s, period)
         _hold(robot, q_look, config.settle_s, period)
-        q_from = q_look
         state_now = robot.read()
         image = robot.render(config.image_width, config.image_height, camera=WRIST_CAMERA)
         depth = robot.render(config.image_width, config.image_height, camera=WRIST_CAMERA, depth=True)
@@ -480,16 +479,45 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
                                     state_now.right_hinged)
         rec.update(ok=reason is None, reason=reason, q_look=q_look.tolist(), wall_s=time.perf_counter() - wall)
         phases[name] = rec
-        if reason is not None:
-            if estimate is None:  # nothing found at the first look: park, grasp nothing
-                _move_arm(robot, q_from, q_park, config.park_move_s, period)
-                _hold(robot, q_park, config.settle_s, period)
-                return MissionResult(reason, phases, found)
-            break  # the second look lost it: keep the first's
-        estimate, state = found, state_now
-    phases["locate"] = {"from": "look2" if phases.get("look2", {}).get("ok") else "look1"}
-    _move_arm(robot, q_from, q_park, config.park_move_s, period)
-    _hold(robot, q_park, config.settle_s, period)
+        return q_look, reason, found, state_now
+
+    def park(q_from):
+        _move_arm(robot, q_from, q_park, config.park_move_s, period)
+        _hold(robot, q_park, config.settle_s, period)
+
+    # Search: straight ahead, then to the left and to the right along the door, until a box with a
+    # handle's points behind it is seen (its measure may still be off: a lever cut by the image's
+    # edge looks short). Then a second look, centred on it and nearer, measures it.
+    e = np.cross([0.0, 0.0, 1.0], n)
+    e /= np.linalg.norm(e)
+    ahead_z = config.look_height_m - geom.frame0_height_m
+    ahead = np.array([(c - n[2] * ahead_z) / n[0], 0.0, ahead_z])
+    q_from, found, looked = q_park, None, False
+    for i, shift in enumerate((0.0, config.search_shift_m, -config.search_shift_m)):
+        q_from, reason, found, state = look_and_locate(
+            f"search{i + 1}", ahead + shift * e, None, q_from, config.look_move_s if not looked else config.relook_move_s)
+        looked |= reason != "look_pose_unreachable"
+        if found is not None:
+            break
+    if found is None:
+        park(q_from)
+        return MissionResult("handle_not_found" if looked else "look_pose_unreachable", phases)
+    estimate, used = found, f"search{i + 1}"
+    # Centred on what was seen, and once more if that moved the estimate by over a centimetre (a
+    # lever first seen at the image's edge is measured short, so its first centre is off).
+    for j in range(2):
+        q_from, reason2, found2, state2 = look_and_locate(f"measure{j + 1}", estimate.grasp_point_m,
+                                                          config.second_look_standoff_m, q_from, config.relook_move_s)
+        if found2 is None:  # lost at the centred look: keep the last estimate and its verdict
+            break
+        moved = float(np.linalg.norm(found2.grasp_point_m - estimate.grasp_point_m))
+        reason, estimate, state, used = reason2, found2, state2, f"measure{j + 1}"
+        if moved < 0.01:
+            break
+    phases["locate"] = {"from": used}
+    park(q_from)
+    if reason is not None:
+        return MissionResult(reason, phases, estimate)
 
     wall = time.perf_counter()
     grasp_in_door = _frame0_to_door(estimate.grasp_point_m, state.base_pose_in_door, geom.frame0_height_m)
@@ -603,7 +631,7 @@ def standin_trials(policy_dir, doors: int = 100, seed: int = 0, perturbed: bool 
 def summarize_trials(rows: list[dict]) -> dict:
     """Success and per-phase rates, failure counts and the estimate's errors of `standin_trials` rows."""
     n = len(rows)
-    reached = {"aligned": sum("look1" in r["phases"] for r in rows),
+    reached = {"aligned": sum(bool(r["phases"]["align"].get("ok")) for r in rows),
                "located": sum("locate" in r["phases"] for r in rows),
                "opened": sum(r["outcome"] == "opened" for r in rows)}
     errs = np.array([r["estimate_error_norm_m"] for r in rows if r["estimate_error_norm_m"] is not None])
