@@ -51,6 +51,7 @@ from door_rl.validation import check_range
 OUTCOMES = ("opened", "open_failed", "handle_not_found", "implausible_detection", "not_aligned",
             "no_door_in_view", "look_pose_unreachable")
 BASE_CAMERA, WRIST_CAMERA = "base_camera", "wrist_camera"
+OPENERS = ("policy", "scripted")
 # The handle catalogue the robot knows (xml/door.xml's lever): radius and where on its length
 # the grasp point sits (3/4 from the pivot, the paper's grasp).
 LEVER_RADIUS_M = 0.011
@@ -145,6 +146,7 @@ class RobotGeometry:
     base_camera_pos: np.ndarray  # [3] in frame 0
     base_camera_mat: np.ndarray  # [3, 3], columns the camera's axes in frame 0
     frame0_height_m: float
+    frame0_in_base_xy: np.ndarray  # [2] frame 0's origin in the mobile base's frame (frame 0 turns with it)
     mj_model: object  # for the wrist camera's mount (perception.robot_cameras)
 
     @classmethod
@@ -156,9 +158,13 @@ class RobotGeometry:
         site = mj_model.site("arm_frame0").id
         cam = mj_model.camera(BASE_CAMERA).id
         f0_pos, f0_rot = d.site_xpos[site].copy(), d.site_xmat[site].reshape(3, 3).copy()
+        base = int(mj_model.body_rootid[mj_model.body("link1").id])
+        if not np.allclose(f0_rot[:2, :2], d.xmat[base].reshape(3, 3)[:2, :2]):
+            raise ValueError("frame 0 must be turned as the base is (xml/arm.xml's arm_frame0 site)")
         return cls(base_camera_pos=f0_rot.T @ (d.cam_xpos[cam] - f0_pos),
                    base_camera_mat=f0_rot.T @ d.cam_xmat[cam].reshape(3, 3),
-                   frame0_height_m=float(f0_pos[2]), mj_model=mj_model)
+                   frame0_height_m=float(f0_pos[2]), frame0_in_base_xy=(f0_pos - d.xpos[base])[:2].copy(),
+                   mj_model=mj_model)
 
 
 @dataclasses.dataclass
@@ -427,6 +433,73 @@ class EstimatedTargetDriver:
         self.driver.stop()
 
 
+# --------------------------------------------------------------------------- the §2.4 opening
+def estimated_scene_state(grasp_in_door_m, right_hinged: bool, base_pose_in_door, geom: RobotGeometry) -> dict:
+    """`expert.make_plan`'s scene, in the door frame, from the located grasp point and the door
+    model: the handle's pivot and axis M from the grasp point, the hinge axis N (the door frame's
+    vertical through its origin), the base's and frame 0's poses from the localisation."""
+    g = np.asarray(grasp_in_door_m, float)
+    mirror = np.array([1.0, -1.0, 1.0]) if right_hinged else np.ones(3)
+    x, y, h = base_pose_in_door
+    ch, sh = math.cos(h), math.sin(h)
+    ox, oy = geom.frame0_in_base_xy
+    return {"handle_grasp": g, "handle_pivot": g + mirror * PIVOT_FROM_GRASP_DOOR_M,
+            "handle_axis": np.array([-1.0 if right_hinged else 1.0, 0.0, 0.0]), "hinge_point": np.zeros(3),
+            "hinge_axis": np.array([0.0, 0.0, 1.0 if right_hinged else -1.0]), "door_normal": np.array([1.0, 0.0, 0.0]),
+            "base_pose": np.array([x - (ch * ox - sh * oy), y - (sh * ox + ch * oy), h]),
+            "frame0_pos": np.array([x, y, geom.frame0_height_m]),
+            "frame0_rot": np.array([[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]])}
+
+
+_EXPERT = []
+
+
+def _expert_fns():
+    if not _EXPERT:
+        import jax
+
+        from door_rl.expert.plan import expert_command, make_plan
+
+        _EXPERT.append((jax.jit(make_plan), jax.jit(expert_command)))
+    return _EXPERT[0]
+
+
+def scripted_open(robot, grasp_in_door_m, right_hinged: bool, geom: RobotGeometry, period_s: float,
+                  until=lambda state: False) -> dict:
+    """The paper's §2.4 opening (door_rl.expert: reach, approach, close, turn about M, swing about
+    N with the base following the panel) planned on the located grasp point and tracked with the
+    robot's own readings: IK from the measured joint angles each period, the base's pose from
+    the localisation. Ends when `until(state)` or the plan's time is up."""
+    import jax.numpy as jnp
+
+    from door_rl.expert.plan import ExpertConfig
+
+    make_plan, command = _expert_fns()
+    expert_config = ExpertConfig(control_dt=period_s)
+    start = robot.read()
+    scene = estimated_scene_state(grasp_in_door_m, right_hinged, start.base_pose_in_door, geom)
+    plan = make_plan({k: jnp.asarray(v, jnp.float32) for k, v in scene.items()},
+                     jnp.asarray(start.joint_pos_rad, jnp.float32))
+    if not bool(plan.pregrasp_ok):
+        return {"steps": 0, "end_reason": "pregrasp_unreachable"}
+    steps = int(math.ceil(expert_config.duration_s / period_s))
+    for k in range(steps):
+        state = robot.read()
+        if until(state):
+            return {"steps": k, "end_reason": "done"}
+        sc = estimated_scene_state(grasp_in_door_m, right_hinged, state.base_pose_in_door, geom)
+        cmd = command(plan, jnp.float32(k * period_s), jnp.asarray(state.joint_pos_rad, jnp.float32),
+                      jnp.asarray(sc["base_pose"], jnp.float32), jnp.asarray(sc["frame0_pos"], jnp.float32),
+                      jnp.asarray(sc["frame0_rot"], jnp.float32))
+        h = state.base_pose_in_door[2]
+        v = np.asarray(cmd.base_velocity, float)  # door frame -> the base's own frame
+        v_base = np.array([math.cos(h) * v[0] + math.sin(h) * v[1], -math.sin(h) * v[0] + math.cos(h) * v[1], v[2]])
+        robot.send(RobotCommand(joint_target_rad=np.asarray(cmd.q_arm, float), gripper_opening=float(cmd.gripper_open),
+                                base_velocity=v_base))
+    state = robot.read()
+    return {"steps": steps, "end_reason": "done" if until(state) else "max_steps"}
+
+
 # --------------------------------------------------------------------------- the sequence
 def load_detector(run_dir="trained/handle_detector"):
     """(model config, parameters) of a kept detector (perception.train_detector.load)."""
@@ -436,10 +509,12 @@ def load_detector(run_dir="trained/handle_detector"):
 
 
 def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig(), geom: RobotGeometry | None = None,
-                runner_kwargs: dict | None = None) -> MissionResult:
+                runner_kwargs: dict | None = None, open_with: str = "policy") -> MissionResult:
     """Aligns, looks, locates and opens (see the module's docstring) on `robot`, which must have
     the driver methods, `clock`, `sleep` and `render`; `policy` is the exported DoorOpen policy
-    (deploy.load_policy), `detector` (model config, parameters) from `load_detector`.
+    (deploy.load_policy), `detector` (model config, parameters) from `load_detector`;
+    `open_with` "policy" (the policy through the runner) or "scripted" (`scripted_open`, the
+    §2.4 trajectory; `policy` then only sets the control period).
 
     `phases` of the result: "align", "search1".."search3" (the looks until a handle was seen),
     "measure1", "measure2" (the centred looks), "locate" (which look's estimate is used, and the grasp point in
@@ -448,6 +523,8 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
 
     if not isinstance(config, MissionConfig):
         raise ValueError(f"run_mission config must be a MissionConfig, got {type(config).__name__}")
+    if open_with not in OPENERS:
+        raise ValueError(f"run_mission open_with must be one of {OPENERS}, got {open_with!r}")
     if policy.spec["env"]["name"] != "DoorOpen":
         raise ValueError(f"run_mission needs a DoorOpen policy, got one for {policy.spec['env']['name']!r}")
     geom = geom if geom is not None else RobotGeometry.from_model(robot.model)
@@ -522,10 +599,15 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
     wall = time.perf_counter()
     grasp_in_door = _frame0_to_door(estimate.grasp_point_m, state.base_pose_in_door, geom.frame0_height_m)
     phases["locate"]["grasp_in_door_m"] = grasp_in_door.tolist()
+    done = lambda s: s.door_angle_rad >= config.door_open_rad  # noqa: E731 (sensed, as a robot would)
+    if open_with == "scripted":
+        rec = scripted_open(robot, grasp_in_door, state.right_hinged, geom, period, until=done)
+        phases["open"] = dict(rec, wall_s=time.perf_counter() - wall)
+        return MissionResult("opened" if rec["end_reason"] == "done" else "open_failed", phases, estimate)
     driver = EstimatedTargetDriver(robot, grasp_in_door, state.right_hinged, geom.frame0_height_m)
     runner = Runner(policy, driver, clock=robot.clock, sleep=robot.sleep, **(runner_kwargs or {}))
     steps = config.open_timeout_steps or int(policy.spec["env"]["episode_length"])
-    episode = runner.run_episode(max_steps=steps, until=lambda s: s.door_angle_rad >= config.door_open_rad)
+    episode = runner.run_episode(max_steps=steps, until=done)
     phases["open"] = {"steps": episode.steps, "end_reason": episode.end_reason, "wall_s": time.perf_counter() - wall}
     opened = episode.end_reason == "done"
     return MissionResult("opened" if opened else "open_failed", phases, estimate, episode)
@@ -588,7 +670,7 @@ def failure_kind(result: MissionResult, status: dict, estimate_error_m: float | 
 
 def standin_trials(policy_dir, doors: int = 100, seed: int = 0, perturbed: bool = True,
                    config: MissionConfig = MissionConfig(), yaw_error_rad: tuple = (-0.4, 0.4),
-                   detector_dir="trained/handle_detector", log=lambda line: None) -> dict:
+                   detector_dir="trained/handle_detector", open_with: str = "policy", log=lambda line: None) -> dict:
     """`doors` missions on the stand-in robot (`sim.standin`, one randomized door each, the
     platform turned by up to `yaw_error_rad` against it), scored by its ground truth: per door
     the outcome, the failure's kind, the handle estimate's error in the door frame, the phases;
@@ -607,7 +689,7 @@ def standin_trials(policy_dir, doors: int = 100, seed: int = 0, perturbed: bool 
         driver.reset(episode_seed=k)
         truth = true_grasp_in_door(driver)
         t0 = time.perf_counter()
-        result = run_mission(driver, policy, detector, config, geom)
+        result = run_mission(driver, policy, detector, config, geom, open_with=open_with)
         status = driver.status()
         est = result.phases.get("locate", {}).get("grasp_in_door_m")
         err = None if est is None else np.asarray(est) - truth
@@ -623,7 +705,8 @@ def standin_trials(policy_dir, doors: int = 100, seed: int = 0, perturbed: bool 
         rows.append(_jsonable(row))
         log(f"door {k}: {result.outcome}, failure {row['failure']}, estimate error "
             f"{'-' if err_norm is None else f'{err_norm * 1000:.1f} mm'}, {row['wall_s']:.1f} s")
-    return {"policy": str(policy_dir), "detector": str(detector_dir), "perturbed": perturbed, "seed": seed,
+    return {"policy": str(policy_dir), "detector": str(detector_dir), "open_with": open_with, "perturbed": perturbed,
+            "seed": seed,
             "doors": doors, "yaw_error_rad": list(yaw_error_rad), "config": _jsonable(dataclasses.asdict(config)),
             "summary": summarize_trials(rows), "rows": rows}
 

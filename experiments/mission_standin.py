@@ -1,10 +1,11 @@
 """The door opening with perception in the loop on the stand-in robot (CPU): N randomized doors,
-perturbations off and on, scored by the stand-in's ground truth (door_rl.mission.standin_trials).
+perturbations off and on, opened by the kept DoorOpen policy through the runner and by the
+§2.4 trajectory, scored by the stand-in's ground truth (door_rl.mission.standin_trials).
 
     python experiments/mission_standin.py --doors 100 --out docs/data/mission
 
-Writes `standin_perturbations_{off,on}.json` (every door's record and the summary) and
-`standin.md` (the two summaries side by side) into --out. About 3 s a door on two cores.
+Writes `standin_{policy,scripted}_perturbations_{off,on}.json` (every door's record and the
+summary) and `standin.md` (the summaries side by side) into --out. About 2-3 s a door on two cores.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ def main(argv=None) -> int:
     p.add_argument("--policy", default=str(ROOT / "trained" / "door_open_ppo"), help="a kept DoorOpen policy")
     p.add_argument("--out", required=True)
     p.add_argument("--only", choices=("off", "on"), help="run one of the two settings")
+    p.add_argument("--open-with", nargs="+", default=["policy", "scripted"], choices=("policy", "scripted"))
     a = p.parse_args(argv)
 
     from door_rl import mission
@@ -39,25 +41,25 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     exported = export.export_policy(a.policy, Path(tempfile.mkdtemp(prefix="door_rl_mission_")) / "policy", onnx=False)
     results = {}
-    for setting in ([a.only] if a.only else ["off", "on"]):
+    for opener, setting in [(o, s) for o in a.open_with for s in ([a.only] if a.only else ["off", "on"])]:
         t0 = time.perf_counter()
-        r = mission.standin_trials(exported, doors=a.doors, seed=a.seed, perturbed=setting == "on",
+        r = mission.standin_trials(exported, doors=a.doors, seed=a.seed, perturbed=setting == "on", open_with=opener,
                                    detector_dir=ROOT / "trained" / "handle_detector", log=print)
         r.update(policy=os.path.relpath(a.policy, ROOT), wall_s=time.perf_counter() - t0,
                  machine=f"{platform.machine()}, {os.cpu_count()} CPUs", date=time.strftime("%Y-%m-%d"),
                  command=" ".join(["python", "experiments/mission_standin.py"] + (argv or sys.argv[1:])))
-        (out / f"standin_perturbations_{setting}.json").write_text(json.dumps(r, indent=1))
-        results[setting] = r
-        print(setting, json.dumps(r["summary"], indent=1))
-    lines = ["| perturbations | doors | success | aligned | located | opened (sensed) | failures | estimate error median / p90 / max [mm] | panel contact | s per door |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
-    for setting, r in results.items():
+        (out / f"standin_{opener}_perturbations_{setting}.json").write_text(json.dumps(r, indent=1))
+        results[(opener, setting)] = r
+        print(opener, setting, json.dumps(r["summary"], indent=1))
+    lines = ["| opened by | perturbations | doors | success | aligned | located | opened (sensed) | failures | estimate error median / p90 / max [mm] | panel contact | s per door |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for (opener, setting), r in results.items():
         s = r["summary"]
         f = ", ".join(f"{k} {v}" for k, v in s["failures"].items()) or "none"
         e = "/".join("-" if s[k] is None else f"{s[k]:.1f}" for k in ("estimate_error_median_mm", "estimate_error_p90_mm",
                                                                       "estimate_error_max_mm"))
         pc = s["phase_counts"]
-        lines.append(f"| {setting} | {s['doors']} | {s['success_rate']:.3f} | {pc['aligned']} | {pc['located']} | "
+        lines.append(f"| {opener} | {setting} | {s['doors']} | {s['success_rate']:.3f} | {pc['aligned']} | {pc['located']} | "
                      f"{pc['opened']} | {f} | {e} | {s['panel_contact']} | {s['wall_s_median']:.1f} |")
     (out / "standin.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -6,7 +6,8 @@ turned image, the failure taxonomy. With OpenGL, in one fresh subprocess (as tes
 does, and skipped with the renderer's reason where there is none): each phase on fixed doors —
 alignment within tolerance against the true yaw, the handle located within 1 cm, the door opened
 past its target without touching the panel, for a left- and a right-hinged door — and the two
-refusals: a handle out of the camera's view ends "handle_not_found", a handle at a height no door
+refusals (and the door opened by the §2.4 trajectory planned on the estimate): a handle out of
+the camera's view ends "handle_not_found", a handle at a height no door
 here has ends "implausible_detection", neither with a grasp attempted.
 """
 
@@ -109,10 +110,11 @@ _MISSIONS = textwrap.dedent("""
         return rec
     mission.align = align_and_look
     out = {}
-    for name, episode, yaw, config in (
-            ("left", 0, 0.3, mission.MissionConfig()), ("right", 4, -0.3, mission.MissionConfig()),
-            ("out_of_view", 0, 0.3, mission.MissionConfig(look_height_m=0.5)),
-            ("implausible", 0, 0.3, mission.MissionConfig(handle_height_m=(1.3, 1.6)))):
+    for name, episode, yaw, config, opener in (
+            ("left", 0, 0.3, mission.MissionConfig(), "policy"), ("right", 4, -0.3, mission.MissionConfig(), "policy"),
+            ("scripted", 4, 0.2, mission.MissionConfig(), "scripted"),
+            ("out_of_view", 0, 0.3, mission.MissionConfig(look_height_m=0.5), "policy"),
+            ("implausible", 0, 0.3, mission.MissionConfig(handle_height_m=(1.3, 1.6)), "policy")):
         driver = StandInDriver(StandInConfig.unperturbed(task="DoorOpen", control_dt_s=policy.control_period_s,
                                                          yaw_error_rad=(yaw, yaw)), seed=0)
         driver.reset(episode_seed=episode)
@@ -120,7 +122,7 @@ _MISSIONS = textwrap.dedent("""
         closed = []
         send = driver.send
         driver.send = lambda c: (closed.append(c.gripper_opening < 0.5), send(c))[1]
-        r = mission.run_mission(driver, policy, detector, config)
+        r = mission.run_mission(driver, policy, detector, config, open_with=opener)
         est = r.phases.get("locate", {}).get("grasp_in_door_m")
         st = driver.status()
         out[name] = {"outcome": r.outcome, "phases": sorted(r.phases), "right_hinged": st["right_hinged"],
@@ -158,10 +160,10 @@ def test_the_handle_is_located_within_a_centimetre(missions, door):
     assert missions[door]["estimate_error_m"] < 0.01
 
 
-@pytest.mark.parametrize("door", ["left", "right"])
+@pytest.mark.parametrize("door", ["left", "right", "scripted"])
 def test_the_whole_sequence_opens_the_door_without_touching_the_panel(missions, door):
-    r = missions[door]
-    assert r["right_hinged"] == (door == "right")
+    r = missions[door]  # "scripted": the §2.4 trajectory on the estimate, a right-hinged door
+    assert r["right_hinged"] == (door != "left")
     assert r["outcome"] == "opened" and r["success"]
     assert r["door_angle_rad"] >= math.radians(60.0) and not r["panel_contact"]
 
