@@ -7,6 +7,8 @@ Subcommands:
              CSV / TensorBoard logs and checkpoints; `--resume` continues a run.
   eval       evaluate a run's deterministic policy on fresh randomized episodes.
   detect     the handle detector: render a synthetic dataset, train, evaluate.
+  demo       the whole door opening with perception in the loop, once, on the stand-in robot
+             (CPU): align, look, locate, open; a video and a summary.
 
 jax and the simulator (mujoco, MJX, brax) are imported inside the subcommands, so
 `door-rl --help` and `door-rl CMD --help` load neither (tests/test_cli.py holds it), and the
@@ -521,6 +523,25 @@ def _algo_in(argv) -> str:
     return "ppo"
 
 
+def cmd_demo(args: argparse.Namespace) -> int:
+    _choose_gl_backend()  # before MuJoCo is first imported
+    import tempfile
+
+    from door_rl import mission
+    from door_rl.sim import video
+    from door_rl.training import export
+
+    reason = video.gl_unavailable_reason()
+    if reason is not None:
+        raise ValueError(f"door-rl demo films the robot's cameras and needs OpenGL, unavailable here: {reason}")
+    policy = Path(args.policy)
+    if not (policy / "policy.json").is_file():  # a kept policy or run: exported first
+        policy = export.export_policy(policy, Path(tempfile.mkdtemp(prefix="door_rl_demo_")) / "policy", onnx=False)
+    mission.demo(args.out, policy, detector_dir=args.detector, door=args.door, seed=args.seed,
+                 perturbed=args.perturbations == "on", open_with=args.open_with, every=args.every)
+    return 0
+
+
 def build_parser(algo: str = "ppo") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="door-rl", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -626,6 +647,21 @@ def build_parser(algo: str = "ppo") -> argparse.ArgumentParser:
     p.add_argument("--trials", type=_positive_int, default=50, help="trials per target of --protocol paper")
     p.add_argument("--out", default="runs/deploy", help="folder for logs, summary and figures (default runs/deploy)")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("demo", help="the whole door opening with perception in the loop on the stand-in robot "
+                                    "(CPU): a video and a summary")
+    p.add_argument("--policy", default="trained/door_open_ppo",
+                   help="a kept DoorOpen policy or run, or an exported one (default trained/door_open_ppo)")
+    p.add_argument("--detector", default="trained/handle_detector", help="the handle detector (default the kept one)")
+    p.add_argument("--door", type=int, default=0, help="which randomized door (episode) to open (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the stand-in's doors and perturbations")
+    p.add_argument("--perturbations", choices=("on", "off"), default="on",
+                   help="the stand-in's noise, delay and model errors (default on)")
+    p.add_argument("--open-with", choices=("policy", "scripted"), default="policy",
+                   help="the exported policy through the runner, or the §2.4 trajectory (default policy)")
+    p.add_argument("--every", type=_positive_int, default=2, help="film every n-th control period (default 2)")
+    p.add_argument("--out", default="runs/demo", help="folder for the video and summary.json (default runs/demo)")
+    p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("detect", help="the handle detector: dataset | train | eval | predict | protocol")
     dsub = p.add_subparsers(dest="detect_command", required=True)

@@ -509,7 +509,7 @@ def load_detector(run_dir="trained/handle_detector"):
 
 
 def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig(), geom: RobotGeometry | None = None,
-                runner_kwargs: dict | None = None, open_with: str = "policy") -> MissionResult:
+                runner_kwargs: dict | None = None, open_with: str = "policy", on_event=None) -> MissionResult:
     """Aligns, looks, locates and opens (see the module's docstring) on `robot`, which must have
     the driver methods, `clock`, `sleep` and `render`; `policy` is the exported DoorOpen policy
     (deploy.load_policy), `detector` (model config, parameters) from `load_detector`;
@@ -518,7 +518,12 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
 
     `phases` of the result: "align", "search1".."search3" (the looks until a handle was seen),
     "measure1", "measure2" (the centred looks), "locate" (which look's estimate is used, and the grasp point in
-    the door frame), "open" (the runner's episode)."""
+    the door frame), "open" (the runner's episode).
+
+    `on_event(kind, info)`, if given, is told each phase as it starts ("phase", {"name"}) and each
+    wrist image as it is taken ("image", {"look", "rgb", "box_px" or None}): for a video.
+    """
+    event = on_event if on_event is not None else (lambda kind, info: None)
     from door_rl.deploy.runner import Runner
 
     if not isinstance(config, MissionConfig):
@@ -534,6 +539,7 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
     q_park = np.asarray(first.joint_pos_rad, float)
 
     wall = time.perf_counter()
+    event("phase", {"name": "align"})
     rec = align(robot, geom, config, period, q_park)
     rec["wall_s"] = time.perf_counter() - wall
     phases["align"] = rec
@@ -543,6 +549,7 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
 
     def look_and_locate(name, aim, standoff, q_from, move_s):
         wall = time.perf_counter()
+        event("phase", {"name": name.rstrip("0123456789")})
         q_look = look_pose(geom, config, n, c, q_from, aim, standoff)
         if q_look is None:
             phases[name] = {"ok": False, "reason": "look_pose_unreachable", "wall_s": time.perf_counter() - wall}
@@ -556,9 +563,11 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
                                     state_now.right_hinged)
         rec.update(ok=reason is None, reason=reason, q_look=q_look.tolist(), wall_s=time.perf_counter() - wall)
         phases[name] = rec
+        event("image", {"look": name, "rgb": image, "box_px": rec.get("box_px") if found is not None else None})
         return q_look, reason, found, state_now
 
     def park(q_from):
+        event("phase", {"name": "park"})
         _move_arm(robot, q_from, q_park, config.park_move_s, period)
         _hold(robot, q_park, config.settle_s, period)
 
@@ -600,6 +609,7 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
     grasp_in_door = _frame0_to_door(estimate.grasp_point_m, state.base_pose_in_door, geom.frame0_height_m)
     phases["locate"]["grasp_in_door_m"] = grasp_in_door.tolist()
     done = lambda s: s.door_angle_rad >= config.door_open_rad  # noqa: E731 (sensed, as a robot would)
+    event("phase", {"name": f"open ({open_with})"})
     if open_with == "scripted":
         rec = scripted_open(robot, grasp_in_door, state.right_hinged, geom, period, until=done)
         phases["open"] = dict(rec, wall_s=time.perf_counter() - wall)
@@ -733,3 +743,98 @@ def summarize_trials(rows: list[dict]) -> dict:
         "panel_contact": int(sum(r["panel_contact"] for r in rows)),
         "wall_s_median": float(np.median([r["wall_s"] for r in rows])) if n else math.nan,
     }
+
+
+# --------------------------------------------------------------------------- the demo
+def _inset(frame: np.ndarray, rgb: np.ndarray, box_px, height_px: int, label: str) -> np.ndarray:
+    """`frame` with the wrist camera's image (turned upright, the detector's box drawn) in its top right corner."""
+    from PIL import Image, ImageDraw
+
+    upright = Image.fromarray(np.ascontiguousarray(np.rot90(rgb, 1)))
+    draw = ImageDraw.Draw(upright)
+    if box_px is not None:  # the box in the upright image: the inverse of _box_to_unrotated
+        u0, v0, u1, v1 = box_px
+        w = rgb.shape[1]
+        draw.rectangle([v0, w - u1, v1, w - u0], outline=(255, 30, 30), width=6)
+    draw.text((4, 4), label, fill=(255, 255, 255))
+    scale = height_px / upright.height
+    small = np.asarray(upright.resize((int(round(upright.width * scale)), height_px)))
+    out = frame.copy()
+    h, w = small.shape[:2]
+    out[6:6 + h, -w - 6:-6] = small
+    return out
+
+
+def demo(out_dir, policy_dir, detector_dir="trained/handle_detector", door: int = 0, seed: int = 0,
+         perturbed: bool = True, open_with: str = "policy", every: int = 2, log=print) -> dict:
+    """One door opened on the stand-in robot, filmed: `demo.gif` (or .mp4 with the `[video]`
+    extra) with the phase on every frame and the wrist camera's last image in the corner, and
+    `summary.json` (outcome, phases, the estimate's error against the stand-in's truth)."""
+    import json
+
+    from door_rl.deploy import load_policy
+    from door_rl.sim import video
+    from door_rl.sim.standin import StandInConfig, StandInDriver
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    policy = load_policy(policy_dir)
+    standin = StandInConfig(task="DoorOpen", control_dt_s=policy.control_period_s, yaw_error_rad=(-0.4, 0.4))
+    driver = StandInDriver(standin if perturbed else standin.perturbations_off(), seed=seed)
+    driver.reset(episode_seed=door)
+    truth = true_grasp_in_door(driver)
+    recorder = video.StandInRecorder(driver, every=every)
+    marks, images = [], []  # (snapshot index, phase), (snapshot index, look, rgb, box)
+
+    def on_event(kind, info):
+        n = len(recorder.episodes[-1]) if recorder.episodes else 0
+        if kind == "phase":
+            marks.append((n, info["name"]))
+        else:
+            images.append((n, info["look"], info["rgb"], info["box_px"]))
+
+    t0 = time.perf_counter()
+    result = run_mission(recorder, policy, load_detector(detector_dir), open_with=open_with, on_event=on_event)
+    status = driver.status()
+    est = result.phases.get("locate", {}).get("grasp_in_door_m")
+    err = None if est is None else float(np.linalg.norm(np.asarray(est) - truth))
+    failure = failure_kind(result, status, err)
+    log(f"door {door}: {result.outcome} ({'success' if failure is None else failure}), handle estimate error "
+        f"{'-' if err is None else f'{err * 1000:.1f} mm'}, {time.perf_counter() - t0:.1f} s")
+
+    snaps = recorder.episodes[-1]
+    phase_of, image_of = [None] * len(snaps), [None] * len(snaps)
+    for (start, name), nxt in zip(marks, marks[1:] + [(len(snaps), None)]):
+        for i in range(start, min(nxt[0], len(snaps))):
+            phase_of[i] = name
+    for i in range(len(snaps)):
+        shown = [im for im in images if im[0] <= i]
+        image_of[i] = shown[-1] if shown else None
+    snaps = [dataclasses.replace(sn, phase=phase_of[i] or "start") for i, sn in enumerate(snaps)]
+    title = (f"door {door} on the stand-in robot, perturbations {'on' if perturbed else 'off'}",
+             f"opened by the {open_with}" + (" (exported, through the runner)" if open_with == "policy" else " (§2.4)"))
+    rollout = video.Rollout(snaps, mobile_base=True, frame_dt_s=driver.config.control_dt_s * every, title=title)
+    path = out / "demo.gif"
+    with video.VideoRenderer() as renderer:
+        def frames():
+            renderer.scene_for(rollout.frames, True)  # one door: one scene, the camera framed for all of it
+            for i, sn in enumerate(rollout.frames):
+                f = renderer.render_snapshot(sn, True, rollout=rollout)
+                if image_of[i] is not None:
+                    _, look, rgb, box = image_of[i]
+                    f = _inset(f, rgb, box, renderer.height // 3, f"wrist camera, {look}")
+                yield f
+        if video.mp4_available():
+            path = path.with_suffix(".mp4")
+            n = video._write_mp4(frames(), path, rollout.fps, int(rollout.fps))
+        else:
+            n = video._write_gif(frames(), path, rollout.fps, int(rollout.fps))
+    summary = {"door": door, "seed": seed, "perturbed": perturbed, "open_with": open_with, "policy": str(policy_dir),
+               "outcome": result.outcome, "failure": failure, "success": failure is None,
+               "estimate_error_m": err, "door_angle_rad": status["door_angle_rad"],
+               "panel_contact": status["panel_contact"], "video": str(path), "frames": n,
+               "phases": _jsonable({k: {kk: vv for kk, vv in v.items() if kk != "q_look"} for k, v in result.phases.items()}),
+               "wall_s": time.perf_counter() - t0}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    log(f"wrote {path} ({n} frames) and {out / 'summary.json'}")
+    return summary
