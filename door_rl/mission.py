@@ -509,7 +509,8 @@ def load_detector(run_dir="trained/handle_detector"):
 
 
 def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig(), geom: RobotGeometry | None = None,
-                runner_kwargs: dict | None = None, open_with: str = "policy", on_event=None) -> MissionResult:
+                runner_kwargs: dict | None = None, open_with: str = "policy", on_event=None,
+                grasp_in_door_override=None) -> MissionResult:
     """Aligns, looks, locates and opens (see the module's docstring) on `robot`, which must have
     the driver methods, `clock`, `sleep` and `render`; `policy` is the exported DoorOpen policy
     (deploy.load_policy), `detector` (model config, parameters) from `load_detector`;
@@ -519,6 +520,10 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
     `phases` of the result: "align", "search1".."search3" (the looks until a handle was seen),
     "measure1", "measure2" (the centred looks), "locate" (which look's estimate is used, and the grasp point in
     the door frame), "open" (the runner's episode).
+
+    `grasp_in_door_override`: a diagnostic for simulation only — this grasp point (the true one)
+    replaces the estimate for the opening, which separates the estimate's error from the
+    opener's own; the estimate is still made and recorded.
 
     `on_event(kind, info)`, if given, is told each phase as it starts ("phase", {"name"}) and each
     wrist image as it is taken ("image", {"look", "rgb", "box_px" or None}): for a video.
@@ -608,6 +613,9 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
     wall = time.perf_counter()
     grasp_in_door = _frame0_to_door(estimate.grasp_point_m, state.base_pose_in_door, geom.frame0_height_m)
     phases["locate"]["grasp_in_door_m"] = grasp_in_door.tolist()
+    if grasp_in_door_override is not None:
+        grasp_in_door = np.asarray(grasp_in_door_override, float)
+        phases["locate"]["opened_on"] = "override"
     done = lambda s: s.door_angle_rad >= config.door_open_rad  # noqa: E731 (sensed, as a robot would)
     event("phase", {"name": f"open ({open_with})"})
     if open_with == "scripted":
@@ -680,11 +688,16 @@ def failure_kind(result: MissionResult, status: dict, estimate_error_m: float | 
 
 def standin_trials(policy_dir, doors: int = 100, seed: int = 0, perturbed: bool = True,
                    config: MissionConfig = MissionConfig(), yaw_error_rad: tuple = (-0.4, 0.4),
-                   detector_dir="trained/handle_detector", open_with: str = "policy", log=lambda line: None) -> dict:
+                   detector_dir="trained/handle_detector", open_with: str = "policy", target: str = "estimated",
+                   log=lambda line: None) -> dict:
     """`doors` missions on the stand-in robot (`sim.standin`, one randomized door each, the
     platform turned by up to `yaw_error_rad` against it), scored by its ground truth: per door
     the outcome, the failure's kind, the handle estimate's error in the door frame, the phases;
-    and the summary (success rate, per-phase rates, failure counts, estimate errors)."""
+    and the summary (success rate, per-phase rates, failure counts, estimate errors).
+    `target` "true" opens on the true grasp point instead of the estimate (a diagnostic: what the
+    opener does with exact targets, the perception and the rest of the sequence unchanged)."""
+    if target not in ("estimated", "true"):
+        raise ValueError(f"standin_trials target must be 'estimated' or 'true', got {target!r}")
     from door_rl.deploy import load_policy
     from door_rl.sim.standin import StandInConfig, StandInDriver
 
@@ -699,7 +712,8 @@ def standin_trials(policy_dir, doors: int = 100, seed: int = 0, perturbed: bool 
         driver.reset(episode_seed=k)
         truth = true_grasp_in_door(driver)
         t0 = time.perf_counter()
-        result = run_mission(driver, policy, detector, config, geom, open_with=open_with)
+        result = run_mission(driver, policy, detector, config, geom, open_with=open_with,
+                             grasp_in_door_override=truth if target == "true" else None)
         status = driver.status()
         est = result.phases.get("locate", {}).get("grasp_in_door_m")
         err = None if est is None else np.asarray(est) - truth
@@ -715,7 +729,8 @@ def standin_trials(policy_dir, doors: int = 100, seed: int = 0, perturbed: bool 
         rows.append(_jsonable(row))
         log(f"door {k}: {result.outcome}, failure {row['failure']}, estimate error "
             f"{'-' if err_norm is None else f'{err_norm * 1000:.1f} mm'}, {row['wall_s']:.1f} s")
-    return {"policy": str(policy_dir), "detector": str(detector_dir), "open_with": open_with, "perturbed": perturbed,
+    return {"policy": str(policy_dir), "detector": str(detector_dir), "open_with": open_with, "target": target,
+            "perturbed": perturbed,
             "seed": seed,
             "doors": doors, "yaw_error_rad": list(yaw_error_rad), "config": _jsonable(dataclasses.asdict(config)),
             "summary": summarize_trials(rows), "rows": rows}

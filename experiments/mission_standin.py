@@ -32,6 +32,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True)
     p.add_argument("--only", choices=("off", "on"), help="run one of the two settings")
     p.add_argument("--open-with", nargs="+", default=["policy", "scripted"], choices=("policy", "scripted"))
+    p.add_argument("--target", choices=("estimated", "true"), default="estimated",
+                   help="true: open on the true grasp point (a diagnostic; files named ..._true_target)")
     a = p.parse_args(argv)
 
     from door_rl import mission
@@ -44,11 +46,12 @@ def main(argv=None) -> int:
     for opener, setting in [(o, s) for o in a.open_with for s in ([a.only] if a.only else ["off", "on"])]:
         t0 = time.perf_counter()
         r = mission.standin_trials(exported, doors=a.doors, seed=a.seed, perturbed=setting == "on", open_with=opener,
-                                   detector_dir=ROOT / "trained" / "handle_detector", log=print)
+                                   target=a.target, detector_dir=ROOT / "trained" / "handle_detector", log=print)
         r.update(policy=os.path.relpath(a.policy, ROOT), wall_s=time.perf_counter() - t0,
                  machine=f"{platform.machine()}, {os.cpu_count()} CPUs", date=time.strftime("%Y-%m-%d"),
                  command=" ".join(["python", "experiments/mission_standin.py"] + (argv or sys.argv[1:])))
-        (out / f"standin_{opener}_perturbations_{setting}.json").write_text(json.dumps(r, indent=1))
+        suffix = "_true_target" if a.target == "true" else ""
+        (out / f"standin_{opener}_perturbations_{setting}{suffix}.json").write_text(json.dumps(r, indent=1))
         results[(opener, setting)] = r
         print(opener, setting, json.dumps(r["summary"], indent=1))
     lines = ["| opened by | perturbations | doors | success | aligned | located | opened (sensed) | failures | estimate error median / p90 / max [mm] | panel contact | s per door |",
@@ -61,7 +64,7 @@ def main(argv=None) -> int:
         pc = s["phase_counts"]
         lines.append(f"| {opener} | {setting} | {s['doors']} | {s['success_rate']:.3f} | {pc['aligned']} | {pc['located']} | "
                      f"{pc['opened']} | {f} | {e} | {s['panel_contact']} | {s['wall_s_median']:.1f} |")
-    (out / "standin.md").write_text("\n".join(lines) + "\n")
+    (out / f"standin{'_true_target' if a.target == 'true' else ''}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 
