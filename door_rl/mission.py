@@ -518,8 +518,8 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
     §2.4 trajectory; `policy` then only sets the control period).
 
     `phases` of the result: "align", "search1".."search3" (the looks until a handle was seen),
-    "measure1", "measure2" (the centred looks), "locate" (which look's estimate is used, and the grasp point in
-    the door frame), "open" (the runner's episode).
+    "measure1", "measure2" (the centred looks), "locate" (which look's estimate is used, and the
+    grasp point in the door frame), "open" (the runner's episode or the trajectory's steps).
 
     `grasp_in_door_override`: a diagnostic for simulation only — this grasp point (the true one)
     replaces the estimate for the opening, which separates the estimate's error from the
@@ -528,9 +528,9 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
     `on_event(kind, info)`, if given, is told each phase as it starts ("phase", {"name"}) and each
     wrist image as it is taken ("image", {"look", "rgb", "box_px" or None}): for a video.
     """
-    event = on_event if on_event is not None else (lambda kind, info: None)
     from door_rl.deploy.runner import Runner
 
+    event = on_event if on_event is not None else (lambda kind, info: None)
     if not isinstance(config, MissionConfig):
         raise ValueError(f"run_mission config must be a MissionConfig, got {type(config).__name__}")
     if open_with not in OPENERS:
