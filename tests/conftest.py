@@ -29,13 +29,13 @@ def scene() -> DoorScene:
 # are handed out in). Handing out the longest files first keeps the two workers busy to the end
 # instead of leaving one to run a long file alone (longest-first scheduling). Seconds per file
 # (the sum of its tests' times in `--junitxml`), measured on this workplace's 2-core machine,
-# 2026-12-21; files not listed follow in collection order.
+# 2026-12-21 (test_mission.py 2026-12-22, from --durations); files not listed follow in collection order.
 FILE_SECONDS = {
     "test_notebooks.py": 219, "test_parallel.py": 129, "test_envs.py": 78, "test_checkpoint.py": 73,
     "test_strict_success.py": 66, "test_adapters.py": 62, "test_ppo.py": 50, "test_door_open_curriculum.py": 43,
     "test_kinematics.py": 42, "test_export.py": 41, "test_independent_checks.py": 40,
     "test_obs_perturbation.py": 40, "test_reset_refresh.py": 39, "test_learners_cli.py": 38, "test_video.py": 36,
-    "test_trpo.py": 33, "test_detector_training.py": 25, "test_chunks.py": 24, "test_warm_start.py": 23,
+    "test_trpo.py": 33, "test_mission.py": 32, "test_detector_training.py": 25, "test_chunks.py": 24, "test_warm_start.py": 23,
 }
 
 
