@@ -14,22 +14,25 @@ A robot stands in front of a closed door, turned against it. `run_mission` then
    the lever's axis and its 3/4 point (the grasp point the policies were trained to reach) come
    from those points, the camera's pose from the measured joint angles (forward kinematics).
    No box with handle-like points behind it is "handle_not_found" (the detector's box on the
-   door's bare face, or on the gripper's own parts at the image's edge, is not a handle); a handle
-   at a height, standoff or length no door here has is "implausible_detection". In both cases the
-   arm goes back to its parked pose and nothing is grasped. From here on nothing reads the handle's true
-   pose;
-4. **opens** the door: the arm parks, and the exported DoorOpen policy runs through the robot
-   runner (`deploy.Runner`, the code path a real robot takes) on a driver whose target is the
-   estimate (`EstimatedTargetDriver`): the grasp point is kept in the door frame and moved with
-   the handle and door angles the robot senses, about the hinge and handle axes of the door
-   model.
+   door's bare face, or on the gripper's own parts at the image's edge, is not a handle); a
+   handle at a height, standoff or length no door here has is "implausible_detection". In both
+   cases the arm goes back to its parked pose and nothing is grasped. From here on nothing reads
+   the handle's true pose;
+4. **opens** the door, the arm parked first, in one of two ways (`OPENERS`): the exported
+   DoorOpen policy through the robot runner (`deploy.Runner`, the code path a real robot takes)
+   on a driver whose target is the estimate (`EstimatedTargetDriver`: the grasp point kept in
+   the door frame and moved with the handle and door angles the robot senses, about the hinge
+   and handle axes of the door model); or the paper's §2.4 trajectory planned on the estimate
+   (`scripted_open`).
 
 What the robot is still told rather than seeing (`docs/mission.md`): its pose in the door frame
 (localisation, as the runner's contract has it), the hinge side, and the handle and door angles.
 The approach from 1.5–3 m is not part of this module yet.
 
-The robot is anything with the runner's driver methods plus `render(width, height, camera=...,
-depth=...)` for its two cameras (`sim.standin.StandInDriver` has them).
+The robot is anything with the runner's driver methods plus `clock`, `sleep` and `render(width,
+height, camera=..., depth=...)` for its two cameras, and its MJCF as `model` unless a
+`RobotGeometry` is passed (`sim.standin.StandInDriver` has all of it). `standin_trials` and
+`demo` run the sequence on the stand-in robot and score it by the stand-in's ground truth.
 
 Layer: mission (the top: may import every layer but the command line).
 """
