@@ -5,10 +5,10 @@ door model's joints move the true one (both hinge sides), a box turned back from
 turned image, the failure taxonomy. With OpenGL, in one fresh subprocess (as tests/test_video.py
 does, and skipped with the renderer's reason where there is none): each phase on fixed doors —
 alignment within tolerance against the true yaw, the handle located within 1 cm, the door opened
-past its target without touching the panel, for a left- and a right-hinged door — and the two
-refusals (and the door opened by the §2.4 trajectory planned on the estimate): a handle out of
-the camera's view ends "handle_not_found", a handle at a height no door
-here has ends "implausible_detection", neither with a grasp attempted.
+past its target without touching the panel (a left- and a right-hinged door with the policy, a
+right-hinged one with the §2.4 trajectory planned on the estimate) — and the two refusals: a
+handle out of the camera's view ends "handle_not_found", a handle at a height no door here has
+ends "implausible_detection", neither with the gripper ever closed.
 """
 
 from __future__ import annotations
