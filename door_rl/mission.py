@@ -47,8 +47,10 @@ from pathlib import Path
 import numpy as np
 
 from door_rl.deploy.robot import RobotCommand, RobotState
+from door_rl.deploy.runner import Runner, _jsonable  # _jsonable: NaN / Inf as null, numpy as lists
 from door_rl.perception.camera import CameraIntrinsics, camera_to_world, unproject
 from door_rl.perception.door_plane import DoorPlane, NoDoorPlane, PlaneFitConfig, fit_door_plane
+from door_rl.robot.scene_model import planar_from_world, planar_to_world
 from door_rl.validation import check_range
 
 OUTCOMES = ("opened", "open_failed", "handle_not_found", "implausible_detection", "not_aligned",
@@ -256,23 +258,24 @@ def align(robot, geom: RobotGeometry, config: MissionConfig, period_s: float, q_
             "normal_frame0": n, "offset_frame0_m": c, "time_s": robot.clock() - t0, "yaw_errors_rad": errors}
 
 
-def look_pose(geom: RobotGeometry, config: MissionConfig, n, c, q_start, aim_m=None, standoff_m: float | None = None):
+def ahead_on_plane(geom: RobotGeometry, config: MissionConfig, n, c) -> np.ndarray:
+    """The point of the plane (n, c) straight ahead of frame 0 (y = 0) at `look_height_m` above the floor."""
+    z = config.look_height_m - geom.frame0_height_m
+    return np.array([(c - n[2] * z) / n[0], 0.0, z])
+
+
+def look_pose(geom: RobotGeometry, config: MissionConfig, n, c, q_start, aim_m, standoff_m: float | None = None):
     """Joint angles that put the wrist camera `standoff_m` (default `look_standoff_m`) in front of
-    the plane (n, c), looking along -n at `aim_m` (a frame-0 point, projected onto the plane;
-    default: straight ahead of frame 0 at `look_height_m` above the floor); None if the arm
-    cannot reach it."""
+    the plane (n, c), looking along -n at `aim_m` (a frame-0 point, projected onto the plane);
+    None if the arm cannot reach it."""
     import jax.numpy as jnp
 
     from door_rl.expert.plan import grasp_orientation
     from door_rl.perception.robot_cameras import wrist_camera_mount
 
     n = np.asarray(n, float)
-    if aim_m is None:
-        z = config.look_height_m - geom.frame0_height_m
-        aim = np.array([(c - n[2] * z) / n[0], 0.0, z])  # the plane's point straight ahead at that height
-    else:
-        aim = np.asarray(aim_m, float)
-        aim = aim - (aim @ n - c) * n
+    aim = np.asarray(aim_m, float)
+    aim = aim - (aim @ n - c) * n
     cam_pos = aim + (config.look_standoff_m if standoff_m is None else standoff_m) * n
     rot = np.asarray(grasp_orientation(jnp.asarray(n, jnp.float32)), float)
     mount_pos, _ = wrist_camera_mount(geom.mj_model)
@@ -376,15 +379,23 @@ def _frame0_to_door(p, base_pose, frame0_height_m: float) -> np.ndarray:
     """A frame-0 point into the door frame (origin on the floor), frame 0's origin at (x, y) with
     heading h in it and `frame0_height_m` above the floor."""
     x, y, h = base_pose
-    ch, sh = math.cos(h), math.sin(h)
-    return np.array([x + ch * p[0] - sh * p[1], y + sh * p[0] + ch * p[1], p[2] + frame0_height_m])
+    xy = planar_to_world(p[:2], h)
+    return np.array([x + xy[0], y + xy[1], p[2] + frame0_height_m])
 
 
 def _door_to_frame0(p, base_pose, frame0_height_m: float) -> np.ndarray:
     x, y, h = base_pose
-    ch, sh = math.cos(h), math.sin(h)
-    dx, dy = p[0] - x, p[1] - y
-    return np.array([ch * dx + sh * dy, -sh * dx + ch * dy, p[2] - frame0_height_m])
+    xy = planar_from_world((p[0] - x, p[1] - y), h)
+    return np.array([xy[0], xy[1], p[2] - frame0_height_m])
+
+
+def _door_axes(grasp_in_door, right_hinged: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(handle pivot, handle axis M, hinge axis N) in the door frame for a grasp point there, from
+    xml/door.xml's joints (mirrored in y for a right-hinged door); N runs through the origin."""
+    mirror = np.array([1.0, -1.0, 1.0]) if right_hinged else np.ones(3)
+    pivot = np.asarray(grasp_in_door, float) + mirror * PIVOT_FROM_GRASP_DOOR_M
+    return (pivot, np.array([-1.0 if right_hinged else 1.0, 0.0, 0.0]),
+            np.array([0.0, 0.0, 1.0 if right_hinged else -1.0]))
 
 
 def _rotate(p, axis_point, axis, angle):
@@ -410,10 +421,7 @@ class EstimatedTargetDriver:
         self.frame0_height_m = float(frame0_height_m)
         self.grasp_in_door = np.asarray(grasp_in_door_m, float)
         self.right_hinged = bool(right_hinged)
-        mirror = np.array([1.0, -1.0, 1.0]) if self.right_hinged else np.ones(3)
-        self.pivot = self.grasp_in_door + mirror * PIVOT_FROM_GRASP_DOOR_M
-        self.handle_axis = np.array([-1.0, 0.0, 0.0]) if self.right_hinged else np.array([1.0, 0.0, 0.0])
-        self.hinge_axis = np.array([0.0, 0.0, 1.0]) if self.right_hinged else np.array([0.0, 0.0, -1.0])
+        self.pivot, self.handle_axis, self.hinge_axis = _door_axes(self.grasp_in_door, self.right_hinged)
 
     def target_in_door(self, handle_angle_rad: float, door_angle_rad: float) -> np.ndarray:
         p = _rotate(self.grasp_in_door, self.pivot, self.handle_axis, handle_angle_rad)
@@ -437,21 +445,25 @@ class EstimatedTargetDriver:
 
 
 # --------------------------------------------------------------------------- the §2.4 opening
+def _robot_poses_in_door(base_pose_in_door, geom: RobotGeometry) -> dict:
+    """The mobile base's planar pose and frame 0's pose in the door frame, from frame 0's
+    (x, y, heading) there (the localisation)."""
+    x, y, h = base_pose_in_door
+    off = planar_to_world(geom.frame0_in_base_xy, h)
+    ch, sh = math.cos(h), math.sin(h)
+    return {"base_pose": np.array([x - off[0], y - off[1], h]), "frame0_pos": np.array([x, y, geom.frame0_height_m]),
+            "frame0_rot": np.array([[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]])}
+
+
 def estimated_scene_state(grasp_in_door_m, right_hinged: bool, base_pose_in_door, geom: RobotGeometry) -> dict:
     """`expert.make_plan`'s scene, in the door frame, from the located grasp point and the door
     model: the handle's pivot and axis M from the grasp point, the hinge axis N (the door frame's
     vertical through its origin), the base's and frame 0's poses from the localisation."""
     g = np.asarray(grasp_in_door_m, float)
-    mirror = np.array([1.0, -1.0, 1.0]) if right_hinged else np.ones(3)
-    x, y, h = base_pose_in_door
-    ch, sh = math.cos(h), math.sin(h)
-    ox, oy = geom.frame0_in_base_xy
-    return {"handle_grasp": g, "handle_pivot": g + mirror * PIVOT_FROM_GRASP_DOOR_M,
-            "handle_axis": np.array([-1.0 if right_hinged else 1.0, 0.0, 0.0]), "hinge_point": np.zeros(3),
-            "hinge_axis": np.array([0.0, 0.0, 1.0 if right_hinged else -1.0]), "door_normal": np.array([1.0, 0.0, 0.0]),
-            "base_pose": np.array([x - (ch * ox - sh * oy), y - (sh * ox + ch * oy), h]),
-            "frame0_pos": np.array([x, y, geom.frame0_height_m]),
-            "frame0_rot": np.array([[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]])}
+    pivot, handle_axis, hinge_axis = _door_axes(g, right_hinged)
+    return {"handle_grasp": g, "handle_pivot": pivot, "handle_axis": handle_axis, "hinge_point": np.zeros(3),
+            "hinge_axis": hinge_axis, "door_normal": np.array([1.0, 0.0, 0.0]),
+            **_robot_poses_in_door(base_pose_in_door, geom)}
 
 
 _EXPERT = []
@@ -490,13 +502,11 @@ def scripted_open(robot, grasp_in_door_m, right_hinged: bool, geom: RobotGeometr
         state = robot.read()
         if until(state):
             return {"steps": k, "end_reason": "done"}
-        sc = estimated_scene_state(grasp_in_door_m, right_hinged, state.base_pose_in_door, geom)
+        sc = _robot_poses_in_door(state.base_pose_in_door, geom)
         cmd = command(plan, jnp.float32(k * period_s), jnp.asarray(state.joint_pos_rad, jnp.float32),
                       jnp.asarray(sc["base_pose"], jnp.float32), jnp.asarray(sc["frame0_pos"], jnp.float32),
                       jnp.asarray(sc["frame0_rot"], jnp.float32))
-        h = state.base_pose_in_door[2]
-        v = np.asarray(cmd.base_velocity, float)  # door frame -> the base's own frame
-        v_base = np.array([math.cos(h) * v[0] + math.sin(h) * v[1], -math.sin(h) * v[0] + math.cos(h) * v[1], v[2]])
+        v_base = planar_from_world(np.asarray(cmd.base_velocity, float), state.base_pose_in_door[2])  # the base's frame
         robot.send(RobotCommand(joint_target_rad=np.asarray(cmd.q_arm, float), gripper_opening=float(cmd.gripper_open),
                                 base_velocity=v_base))
     state = robot.read()
@@ -531,8 +541,6 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
     `on_event(kind, info)`, if given, is told each phase as it starts ("phase", {"name"}) and each
     wrist image as it is taken ("image", {"look", "rgb", "box_px" or None}): for a video.
     """
-    from door_rl.deploy.runner import Runner
-
     event = on_event if on_event is not None else (lambda kind, info: None)
     if not isinstance(config, MissionConfig):
         raise ValueError(f"run_mission config must be a MissionConfig, got {type(config).__name__}")
@@ -584,8 +592,7 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
     # edge looks short). Then a second look, centred on it and nearer, measures it.
     e = np.cross([0.0, 0.0, 1.0], n)
     e /= np.linalg.norm(e)
-    ahead_z = config.look_height_m - geom.frame0_height_m
-    ahead = np.array([(c - n[2] * ahead_z) / n[0], 0.0, ahead_z])
+    ahead = ahead_on_plane(geom, config, n, c)
     q_from, found, looked = q_park, None, False
     for i, shift in enumerate((0.0, config.search_shift_m, -config.search_shift_m)):
         q_from, reason, found, state = look_and_locate(
@@ -634,20 +641,6 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
     return MissionResult("opened" if opened else "open_failed", phases, estimate, episode)
 
 
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.floating, float)):
-        return float(x) if math.isfinite(float(x)) else None
-    if isinstance(x, (np.integer, np.bool_)):
-        return x.item()
-    return x
-
-
 def mission_record(result: MissionResult) -> dict:
     """A JSON-ready record of one mission: outcome, phases, the handle estimate."""
     out = {"outcome": result.outcome, "phases": _jsonable(result.phases)}
@@ -668,8 +661,7 @@ def true_grasp_in_door(driver) -> np.ndarray:
     q = d.mocap_quat[ids.door_mocap]
     yaw = 2.0 * math.atan2(q[3], q[0])
     g = d.site_xpos[ids.handle_grasp_site] - root
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([c * g[0] + s * g[1], -s * g[0] + c * g[1], g[2]])
+    return np.array([*planar_from_world(g[:2], yaw), g[2]])
 
 
 def failure_kind(result: MissionResult, status: dict, estimate_error_m: float | None,
@@ -825,9 +817,11 @@ def demo(out_dir, policy_dir, detector_dir="trained/handle_detector", door: int 
     for (start, name), nxt in zip(marks, marks[1:] + [(len(snaps), None)]):
         for i in range(start, min(nxt[0], len(snaps))):
             phase_of[i] = name
-    for i in range(len(snaps)):
-        shown = [im for im in images if im[0] <= i]
-        image_of[i] = shown[-1] if shown else None
+    k = -1
+    for i in range(len(snaps)):  # the newest image taken at or before snapshot i
+        while k + 1 < len(images) and images[k + 1][0] <= i:
+            k += 1
+        image_of[i] = images[k] if k >= 0 else None
     snaps = [dataclasses.replace(sn, phase=phase_of[i] or "start") for i, sn in enumerate(snaps)]
     title = (f"door {door} on the stand-in robot, perturbations {'on' if perturbed else 'off'}",
              f"opened by the {open_with}" + (" (exported, through the runner)" if open_with == "policy" else " (§2.4)"))
