@@ -6,6 +6,10 @@ call (compile + run) and the mean of `--repeats` further calls, and read the dev
 memory. Prints a table and writes JSON.
 
     python benchmarks/env_throughput.py --batch-sizes 256 1024 4096 --out env_throughput.json
+
+`--graph-modes auto jax warp_staged none` repeats every impl="warp" row for each of MuJoCo Warp's
+CUDA graph capture modes (`EnvConfig.warp_graph_mode`): at small batches a step's cost is its
+kernel launches, which is what the capture mode changes.
 """
 
 from __future__ import annotations
@@ -18,14 +22,15 @@ import time
 import jax
 
 from door_rl import envs
+from door_rl.envs.config import WARP_GRAPH_MODES
 from door_rl.envs.wrappers import make_batched
 
 
 UNROLL = 32  # steps between two refreshes of the auto-reset's next starts (a training unroll)
 
 
-def measure(task: str, impl: str, num_envs: int, steps: int, repeats: int) -> dict:
-    env = envs.make(task, impl=impl, max_worlds=num_envs)
+def measure(task: str, impl: str, num_envs: int, steps: int, repeats: int, graph_mode: str = "auto") -> dict:
+    env = envs.make(task, impl=impl, max_worlds=num_envs, warp_graph_mode=graph_mode)
     batched = make_batched(env, num_envs)
     reset, step, refresh = batched.reset, batched.step, batched.refresh
     unroll = UNROLL if steps % UNROLL == 0 else steps
@@ -67,7 +72,9 @@ def measure(task: str, impl: str, num_envs: int, steps: int, repeats: int) -> di
     return {
         "task": task,
         "impl": impl,
+        "graph_mode": graph_mode,
         "num_envs": num_envs,
+        "ms_per_env_step": 1e3 * run_s / steps,
         "control_steps": steps,
         "substeps": env.config.n_substeps,
         "compile_plus_first_s": first_s,
@@ -86,6 +93,8 @@ def main() -> None:
     p.add_argument("--batch-sizes", nargs="+", type=int, default=[256, 1024, 4096, 16384, 32768])
     p.add_argument("--steps", type=int, default=20, help="control steps per timed rollout")
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--graph-modes", nargs="+", default=["auto"], choices=WARP_GRAPH_MODES,
+                   help="MuJoCo Warp's CUDA graph modes to measure impl='warp' rows with (default: auto)")
     p.add_argument("--out", default="env_throughput.json")
     args = p.parse_args()
     device = jax.devices()[0]
@@ -93,23 +102,27 @@ def main() -> None:
             "python": platform.python_version(), "date": time.strftime("%Y-%m-%d")}
     rows = []
     print(f"device: {meta['device']} ({meta['platform']}), jax {meta['jax']}")
-    print(f"{'task':>9} {'impl':>4} {'worlds':>7} {'compile_s':>9} {'env_steps/s':>12} {'phys_steps/s':>13} {'peak_MiB':>9}")
+    print(f"{'task':>9} {'impl':>4} {'graph':>11} {'worlds':>7} {'compile_s':>9} {'ms/step':>8} {'env_steps/s':>12} "
+          f"{'phys_steps/s':>13} {'peak_MiB':>9}")
     for task in args.tasks:
         for impl in args.impls:
-            for n in args.batch_sizes:
-                try:
-                    row = measure(task, impl, n, args.steps, args.repeats)
-                except Exception as err:  # report and continue (e.g. out of memory at the largest batch)
-                    row = {"task": task, "impl": impl, "num_envs": n, "error": f"{type(err).__name__}: {err}"[:300]}
-                    print(f"{task:>9} {impl:>4} {n:>7} failed: {row['error']}")
+            for mode in (args.graph_modes if impl == "warp" else ["auto"]):
+                for n in args.batch_sizes:
+                    head = f"{task:>9} {impl:>4} {mode:>11} {n:>7}"
+                    try:
+                        row = measure(task, impl, n, args.steps, args.repeats, mode)
+                    except Exception as err:  # report and continue (e.g. out of memory at the largest batch)
+                        row = {"task": task, "impl": impl, "graph_mode": mode, "num_envs": n,
+                               "error": f"{type(err).__name__}: {err}"[:300]}
+                        print(f"{head} failed: {row['error']}")
+                        rows.append(row)
+                        continue
                     rows.append(row)
-                    continue
-                rows.append(row)
-                with open(args.out, "w") as f:  # after every row: a killed run keeps what it measured
-                    json.dump({"meta": meta, "rows": rows}, f, indent=2)
-                mem = f"{row['peak_device_bytes'] / 2**20:9.0f}" if row["peak_device_bytes"] else f"{'-':>9}"
-                print(f"{task:>9} {impl:>4} {n:>7} {row['compile_s_estimate']:>9.1f} {row['env_steps_per_s']:>12.0f} "
-                      f"{row['physics_steps_per_s']:>13.0f} {mem}", flush=True)
+                    with open(args.out, "w") as f:  # after every row: a killed run keeps what it measured
+                        json.dump({"meta": meta, "rows": rows}, f, indent=2)
+                    mem = f"{row['peak_device_bytes'] / 2**20:9.0f}" if row["peak_device_bytes"] else f"{'-':>9}"
+                    print(f"{head} {row['compile_s_estimate']:>9.1f} {row['ms_per_env_step']:>8.2f} "
+                          f"{row['env_steps_per_s']:>12.0f} {row['physics_steps_per_s']:>13.0f} {mem}", flush=True)
     with open(args.out, "w") as f:
         json.dump({"meta": meta, "rows": rows}, f, indent=2)
     print(f"wrote {args.out}")

@@ -66,10 +66,14 @@ def main(argv=None) -> int:
     p.add_argument("--chunk-iterations", type=int, default=4)
     p.add_argument("--chunks", type=int, default=3)
     p.add_argument("--workers", type=int, default=None, help="prebuild threads (default: door_rl's)")
+    p.add_argument("--skip-no-prebuild", action="store_true",
+                   help="skip the row without the parallel prebuild (its ~2 minutes on a GPU machine)")
     a = p.parse_args(argv)
     rows = []
     args = (a.env, a.num_envs, a.unroll_length, a.chunk_iterations, a.chunks)
-    for prebuild in (False, True):
+    # The prebuild (what `door-rl train` does) first: on a fresh machine the first row is the
+    # machine's very first run, whatever caches outside WARP_CACHE_PATH / CUDA_CACHE_PATH hold.
+    for prebuild in ((True,) if a.skip_no_prebuild else (True, False)):
         cache = tempfile.mkdtemp(prefix="door_rl_warpcache_")
         rows.append(one(*args, prebuild=prebuild, cache=cache, workers=a.workers))
         print(json.dumps(rows[-1]), flush=True)

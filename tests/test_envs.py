@@ -192,6 +192,8 @@ def test_unknown_task_and_bad_config_values():
         EnvConfig(impl="cuda")
     with pytest.raises(ValueError, match="episode_length"):
         EnvConfig(episode_length=0)
+    with pytest.raises(ValueError, match=r"EnvConfig.warp_graph_mode must be one of \('auto', 'none', 'jax', 'warp', "):
+        EnvConfig(warp_graph_mode="cuda")
     with pytest.raises(ValueError, match="unknown EnvConfig field"):
         envs.make("DoorReach", episode_lenght=10)
     with pytest.raises(ValueError, match=r"Randomization.platform_distance_m must lie within"):

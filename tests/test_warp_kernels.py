@@ -3,6 +3,8 @@ run, while it defines the kernels; everything restored after; the door model's s
 
 import threading
 
+import jax
+
 import numpy as np
 import pytest
 import warp as wp
@@ -61,3 +63,13 @@ def test_a_failed_prebuild_warns_and_leaves_the_kernels_to_first_launch(monkeypa
     monkeypatch.setattr(warp_kernels, "_prebuild", broken)
     with pytest.warns(RuntimeWarning, match="first launch"):
         assert warp_kernels.prebuild(build_model(False), workers=1) is None
+
+
+def test_graph_mode_names_map_to_mjx_values_and_the_cpu_keeps_mjx_default(monkeypatch):
+    from mujoco.mjx.warp import types as mjxw_types
+    assert warp_kernels.graph_mode("auto") is None
+    assert warp_kernels.graph_mode("jax") is None  # on this CPU: MJX's own choice, no CUDA graphs
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert warp_kernels.graph_mode("auto") is None
+    assert warp_kernels.graph_mode("warp_staged") == mjxw_types.GraphMode.WARP_STAGED
+    assert warp_kernels.graph_mode("none") == mjxw_types.GraphMode.NONE

@@ -26,6 +26,8 @@ from door_rl.validation import check_range
 IMPLS = ("jax", "warp")
 SUCCESS_RULES = ("strict", "door_angle")
 RESET_REFRESHES = ("iteration", "step")
+# MuJoCo Warp's CUDA graph capture of its calls (mujoco.mjx.warp.types.GraphMode), by name.
+WARP_GRAPH_MODES = ("auto", "none", "jax", "warp", "warp_staged")
 # EnvConfig fields added after runs were saved, per environment, with the value that gives a
 # saved run (whose config.json lacks the field) its old meaning: `training.loop.load_configs`
 # fills them in. (DoorReach and PointReach ignore the success rule, so their runs need none.)
@@ -94,6 +96,13 @@ class EnvConfig:
         Warp's contact buffer is shared by the whole batch and sized contacts_per_world x
         max_worlds (contacts beyond it are dropped with a printed warning).
       njmax: constraint rows per world for impl="warp".
+      warp_graph_mode: how MuJoCo Warp's calls are captured as CUDA graphs on a GPU (impl="warp";
+        the CPU has none and ignores it). "auto": MJX's default ("warp" on a GPU: Warp captures
+        each call and replays the graph when the buffers' addresses match, recapturing when
+        they do not). "jax": XLA captures the Warp kernels inside its own command buffers with
+        the rest of the step. "warp_staged": Warp's graph on fixed staging buffers (always a
+        replay, plus copies in and out). "none": every kernel launched one by one. The physics
+        is the same in every mode; only the launch cost differs (docs/benchmarks.md).
       expert_start_probability: DoorOpen only: the share of *training* episodes (those the
         auto-reset wrapper starts) that begin part-way along the scripted expert's plan, with the
         gripper at the handle, the handle turned or the door partly open (a start-state
@@ -166,6 +175,7 @@ class EnvConfig:
     contacts_per_world: int = 24
     max_worlds: int = 1024
     njmax: int = 96
+    warp_graph_mode: str = "auto"
     expert_start_probability: float = 0.0
     expert_start_time_s: tuple[float, float] = (3.0, 7.6)
     stages_done_when_door_open: bool = False
@@ -194,6 +204,8 @@ class EnvConfig:
         check_range("EnvConfig.door_target_rad", self.door_target_rad, 0.05, math.radians(95.0))
         if self.success_rule not in SUCCESS_RULES:
             raise ValueError(f"EnvConfig.success_rule must be one of {SUCCESS_RULES}, got {self.success_rule!r}")
+        if self.warp_graph_mode not in WARP_GRAPH_MODES:
+            raise ValueError(f"EnvConfig.warp_graph_mode must be one of {WARP_GRAPH_MODES}, got {self.warp_graph_mode!r}")
         if self.reset_refresh not in RESET_REFRESHES:
             raise ValueError(f"EnvConfig.reset_refresh must be one of {RESET_REFRESHES}, got {self.reset_refresh!r}")
         check_range("EnvConfig.success_max_door_vel_rad_s", self.success_max_door_vel_rad_s, 1e-3, 100.0)

@@ -73,7 +73,7 @@ class DoorEnv(Env):
         self.latch = door.LatchParams()
         m = self.mj_model
         if config.impl == "warp":
-            model = mjx.put_model(m, impl="warp")
+            model = mjx.put_model(m, impl="warp", graph_mode=warp_kernels.graph_mode(config.warp_graph_mode))
             # MuJoCo Warp prints a line from inside its kernels, per world and step, whenever a
             # solver or line search stops at its iteration limit. In a 4096-world training run
             # that was gigabytes of log per hour; the physics is the same without the print.

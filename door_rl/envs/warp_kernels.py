@@ -158,3 +158,15 @@ def _prebuild(mj_model, impl_options, naconmax, njmax, workers: int) -> Prebuild
 def last_report() -> PrebuildReport | None:
     """The report of this process's first prebuild that ran (None if none did)."""
     return next((r for r in _DONE.values() if r is not None), None)
+
+
+def graph_mode(name: str):
+    """`EnvConfig.warp_graph_mode` as the value `mjx.put_model(..., graph_mode=)` takes.
+
+    None for "auto" and on a CPU (MJX picks its own default there; a CPU has no CUDA graphs).
+    """
+    import jax
+    if name == "auto" or jax.default_backend() == "cpu":
+        return None
+    from mujoco.mjx.warp import types as mjxw_types
+    return getattr(mjxw_types.GraphMode, name.upper())
