@@ -1,0 +1,180 @@
+"""One training iteration profiled: where the GPU's time goes, and how much of the wall it is busy.
+
+Builds the learner a config describes (any registered algorithm; seeds vmapped as `door-rl train`
+runs them), compiles `--iterations` iterations as one call, runs it once to warm up, then traces
+one more call with the JAX profiler and reads the trace back (`jax.profiler.ProfileData`):
+
+- wall time per iteration and per env step (of every world together);
+- the device's busy time: the union of its kernel and copy intervals, as a share of the wall. A
+  share far below 1 means the GPU waits on launches (latency-bound), near 1 that arithmetic or
+  memory bound it;
+- kernels per env step, and the kernels by share of busy time, grouped: MuJoCo Warp's physics
+  kernels, XLA's fusions (policy, observation, reward, learner), matrix multiplies, copies.
+
+    python benchmarks/profile_iteration.py --algo ppo --num-envs 4096 --out profile_ppo_4096.json
+    python benchmarks/profile_iteration.py --algo trpo --num-envs 16 --seeds 8 --out profile_trpo_16x8.json
+
+On a CPU the trace has no device plane; the script still reports the wall time (small mode for a
+test: --num-envs 4 --unroll-length 4 --iterations 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import glob
+import json
+import platform
+import re
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+
+from door_rl.algos import registry
+from door_rl.envs.config import WARP_GRAPH_MODES
+from door_rl.training import env_spec
+
+# Derived lines of a device plane that repeat the kernels' time under other names.
+_DERIVED_LINES = ("XLA Modules", "XLA Ops", "Steps", "Source code", "XLA TraceMe", "Framework")
+
+
+def kernel_group(name: str) -> str:
+    """A kernel's family by its name (MuJoCo Warp's kernels are Python functions made by factories)."""
+    low = name.lower()
+    if "memcpy" in low or "memset" in low:
+        return "copy"
+    if re.search(r"gemm|cutlass|cublas|sm\d\d_xmma|wgmma|dot", low):
+        return "matmul"
+    if "__locals__" in name or "_kernel_" in low or low.startswith("wp_") or "warp" in low:
+        return "warp_physics"
+    if re.search(r"fusion|loop_|input_|reduce|transpose|convert|copy|broadcast|select|slice|concatenate|scatter|gather",
+                 low):
+        return "xla"
+    return "other"
+
+
+def _union_ns(intervals) -> int:
+    total, end = 0, None
+    for s, e in sorted(intervals):
+        if end is None or s > end:
+            total += e - s
+            end = e
+        elif e > end:
+            total += e - end
+            end = e
+    return total
+
+
+def read_trace(trace_dir: str) -> dict:
+    files = glob.glob(f"{trace_dir}/**/*.xplane.pb", recursive=True)
+    if not files:
+        return {"device_planes": 0}
+    data = jax.profiler.ProfileData.from_file(files[0])
+    kernels = collections.defaultdict(lambda: [0, 0])  # name -> [count, total ns]
+    intervals, lines_seen = [], []
+    planes = [p for p in data.planes if p.name.startswith("/device:GPU")]
+    for plane in planes:
+        for line in plane.lines:
+            lines_seen.append(f"{plane.name}: {line.name}")
+            if any(line.name.startswith(d) for d in _DERIVED_LINES):
+                continue
+            for ev in line.events:
+                k = kernels[ev.name]
+                k[0] += 1
+                k[1] += int(ev.duration_ns)
+                intervals.append((int(ev.start_ns), int(ev.end_ns)))
+    if not planes:
+        return {"device_planes": 0}
+    span = (max(e for _, e in intervals) - min(s for s, _ in intervals)) if intervals else 0
+    groups = collections.defaultdict(lambda: [0, 0])
+    for name, (count, ns) in kernels.items():
+        g = groups[kernel_group(name)]
+        g[0] += count
+        g[1] += ns
+    top = sorted(kernels.items(), key=lambda kv: -kv[1][1])[:40]
+    return {"device_planes": len(planes), "lines": lines_seen, "kernel_launches": sum(c for c, _ in kernels.values()),
+            "distinct_kernels": len(kernels), "kernel_ns_sum": sum(ns for _, ns in kernels.values()),
+            "busy_ns": _union_ns(intervals), "first_to_last_ns": span,
+            "groups": {g: {"launches": c, "ns": ns} for g, (c, ns) in sorted(groups.items(), key=lambda kv: -kv[1][1])},
+            "top_kernels": [{"name": n[:160], "group": kernel_group(n), "launches": c, "ns": ns} for n, (c, ns) in top]}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--out", required=True)
+    p.add_argument("--algo", default="ppo", choices=registry.names())
+    p.add_argument("--env", default="DoorReach")
+    p.add_argument("--num-envs", type=int, default=4096, help="worlds per seed")
+    p.add_argument("--seeds", type=int, default=1)
+    p.add_argument("--unroll-length", type=int, default=32)
+    p.add_argument("--iterations", type=int, default=2, help="iterations per traced call")
+    p.add_argument("--graph-mode", default="auto", choices=WARP_GRAPH_MODES)
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="learner config fields (JSON values), e.g. --set num_minibatches=4")
+    a = p.parse_args(argv)
+    fields = {"env_name": a.env, "num_envs": a.num_envs, "unroll_length": a.unroll_length,
+              "env_overrides": (("warp_graph_mode", a.graph_mode),)}
+    for item in a.set:
+        name, _, value = item.partition("=")
+        fields[name] = json.loads(value)
+    config = registry.config_class(a.algo)(**fields)
+    env = env_spec.make_env(config, num_seeds=a.seeds)
+    learner = env_spec.make_learner(config, env)
+    keys = jax.random.split(jax.random.PRNGKey(0), a.seeds)
+    ts = jax.jit(jax.vmap(learner.init))(keys)
+    t0 = time.perf_counter()
+    run = jax.jit(jax.vmap(lambda s: learner.iterate(s, a.iterations))).lower(ts).compile()
+    compile_s = time.perf_counter() - t0
+    ts, _ = run(ts)
+    jax.block_until_ready(ts)
+    t0 = time.perf_counter()
+    ts, _ = run(ts)
+    jax.block_until_ready(ts)
+    untraced_s = time.perf_counter() - t0
+    trace_dir = tempfile.mkdtemp(prefix="door_rl_trace_")
+    jax.profiler.start_trace(trace_dir)
+    t0 = time.perf_counter()
+    ts, _ = run(ts)
+    jax.block_until_ready(ts)
+    traced_s = time.perf_counter() - t0
+    jax.profiler.stop_trace()
+    trace = read_trace(trace_dir)
+    env_steps = a.iterations * a.unroll_length  # sequential steps of every world
+    record = {"command": "python benchmarks/profile_iteration.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+              "date": time.strftime("%Y-%m-%d"), "host": platform.node(), "device": jax.devices()[0].device_kind,
+              "algo": a.algo, "env": a.env, "num_envs": a.num_envs, "seeds": a.seeds, "unroll_length": a.unroll_length,
+              "iterations": a.iterations, "graph_mode": a.graph_mode, "compile_s": compile_s,
+              "wall_s": untraced_s, "traced_wall_s": traced_s,
+              "ms_per_iteration": 1e3 * untraced_s / a.iterations, "ms_per_env_step": 1e3 * untraced_s / env_steps,
+              "env_steps_per_s": a.num_envs * a.seeds * env_steps / untraced_s, "trace": trace}
+    Path(a.out).write_text(json.dumps(record, indent=2))
+    lines = [f"{record['device']}, {record['date']}: `{record['command']}`", "",
+             f"{a.algo}, {a.env}, {a.seeds} seed(s) x {a.num_envs} worlds, {a.unroll_length}-step unroll, "
+             f"graph mode {a.graph_mode}: {record['ms_per_iteration']:.1f} ms per iteration, "
+             f"{record['ms_per_env_step']:.2f} ms per env step, {record['env_steps_per_s']:,.0f} env steps/s "
+             f"(compile {compile_s:.1f} s; traced call {traced_s:.3f} s against {untraced_s:.3f} s untraced)"]
+    if trace.get("device_planes"):
+        busy = trace["busy_ns"] / 1e9
+        lines += ["", f"device busy {busy:.3f} s of the traced call's {traced_s:.3f} s ({busy / traced_s:.0%}); "
+                      f"{trace['kernel_launches'] / env_steps:.0f} kernel launches per env step "
+                      f"({trace['distinct_kernels']} distinct)", "",
+                  "| group | launches per env step | share of kernel time |", "|---|---|---|"]
+        total = max(trace["kernel_ns_sum"], 1)
+        for g, v in trace["groups"].items():
+            lines.append(f"| {g} | {v['launches'] / env_steps:.1f} | {v['ns'] / total:.1%} |")
+        lines += ["", "| kernel | group | launches | ms | share |", "|---|---|---|---|---|"]
+        for k in trace["top_kernels"][:20]:
+            lines.append(f"| `{k['name'][:70]}` | {k['group']} | {k['launches']} | {k['ns'] / 1e6:.2f} | "
+                         f"{k['ns'] / total:.1%} |")
+    else:
+        lines += ["", "(no device plane in the trace: a CPU run)"]
+    Path(a.out).with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
