@@ -48,7 +48,8 @@ import numpy as np
 
 from door_rl.deploy.robot import RobotCommand, RobotState
 from door_rl.deploy.runner import Runner, _jsonable  # _jsonable: NaN / Inf as null, numpy as lists
-from door_rl.perception.camera import CameraIntrinsics, camera_to_world, unproject
+from door_rl.perception import handle_depth
+from door_rl.perception.camera import CameraIntrinsics
 from door_rl.perception.door_plane import DoorPlane, NoDoorPlane, PlaneFitConfig, fit_door_plane
 from door_rl.robot.scene_model import planar_from_world, planar_to_world
 from door_rl.validation import check_range
@@ -326,44 +327,22 @@ def locate(detector, images_u8, depth_m, q_measured, geom: RobotGeometry, config
 
     intr = CameraIntrinsics.from_model(geom.mj_model, WRIST_CAMERA, config.image_width, config.image_height)
     cam_pos, cam_mat = (np.asarray(a, float) for a in wrist_camera_pose(np.asarray(q_measured, float), geom.mj_model))
-    h, w = depth_m.shape
     far_out = config.handle_standoff_m[1] + 2.0 * LEVER_RADIUS_M
     handle, box, score = np.zeros((0, 3)), None, 0.0
     for k in keep[np.argsort(-scores[keep])]:
         box = _box_to_unrotated(boxes[k], config.image_width)
-        # The box grown by a fifth of its size each way: a box cut short of the lever's ends would
-        # measure the lever short and put its 3/4 point off; depth picks the handle's pixels anyway.
-        du, dv = 0.2 * (box[2] - box[0]), 0.2 * (box[3] - box[1])
-        u0, v0, u1, v1 = box[0] - du, box[1] - dv, box[2] + du, box[3] + dv
-        cols = np.arange(max(0, int(math.floor(u0))), min(w, int(math.ceil(u1))))
-        rows = np.arange(max(0, int(math.floor(v0))), min(h, int(math.ceil(v1))))
-        uu, vv = np.meshgrid(cols + 0.5, rows + 0.5)
-        dd = depth_m[np.ix_(rows, cols)].astype(np.float64)
-        valid = np.isfinite(dd) & (dd > 0.0)
-        pts = camera_to_world(unproject(intr, uu[valid], vv[valid], dd[valid]), cam_pos, cam_mat)
-        standout = pts @ n - c  # > 0: in front of the door
-        handle, score = pts[(standout >= config.handle_step_m) & (standout <= far_out)], float(scores[k])
+        handle = handle_depth.handle_points(intr, depth_m, box, cam_pos, cam_mat, n, c, config.handle_step_m, far_out)
+        score = float(scores[k])
         if len(handle) >= config.min_handle_points:
             break
     record.update(box_px=box.tolist(), score=score, handle_points=int(len(handle)))
     if len(handle) < config.min_handle_points:  # boxes on the door's face or the gripper's own parts
         return "handle_not_found", None, record
-    # The lever lies along the door, horizontal: its axis e = z x n runs along the door's +y.
-    e = np.cross([0.0, 0.0, 1.0], n)
-    e /= np.linalg.norm(e)
-    tip_dir = e if right_hinged else -e  # the lever points from its pivot toward the hinge
-    s = handle @ tip_dir
-    s_lo, s_hi = np.percentile(s, [1.0, 99.0])
-    length = float(s_hi - s_lo) - 2.0 * LEVER_RADIUS_M
-    off = handle @ n - c
-    axis_standoff = float(np.percentile(off, 95.0)) - LEVER_RADIUS_M
-    z = float(np.median(handle[:, 2]))
-    # From the middle of the two ends (a bias shared by both ends cancels), a quarter of the
-    # catalogue's lever length toward the tip.
-    s_grasp = 0.5 * (s_lo + s_hi) + (GRASP_FRACTION - 0.5) * LEVER_LENGTH_M
-    centre = handle.mean(axis=0)
-    grasp = centre + (s_grasp - float(centre @ tip_dir)) * tip_dir + (axis_standoff - float(centre @ n - c)) * n
-    grasp[2] = z
+    # The lever lies along the door, horizontal, and points from its pivot toward the hinge.
+    tip_dir = handle_depth.lever_axis(n, 1.0 if right_hinged else -1.0)
+    lever = handle_depth.lever_from_points(handle, n, c, tip_dir, LEVER_RADIUS_M)
+    length, axis_standoff, z = lever.length_m, lever.axis_standoff_m, lever.height_m
+    grasp = lever.point_at(GRASP_FRACTION, LEVER_LENGTH_M)
     estimate = HandleEstimate(grasp_point_m=grasp, lever_length_m=length, standoff_m=axis_standoff,
                               height_m=z + geom.frame0_height_m, box_px=box, score=score, points=int(len(handle)))
     record.update(lever_length_m=length, standoff_m=axis_standoff, height_m=estimate.height_m)
