@@ -485,7 +485,7 @@ def cmd_detect(args: argparse.Namespace) -> int:
         texts = args.resolution or []
         for resolution in map(protocol.parse_resolution, texts) if texts else [protocol.DEFAULT_RESOLUTION]:
             protocol.run_protocol(resolution, args.handle, args.per_distance, args.seed, detect_fn=detect_fn,
-                                  out_dir=args.out, log=print)
+                                  out_dir=args.out, log=print, depth_noise_std_m_per_m2=args.depth_noise)
         return 0
     if args.detect_command == "predict":
         results = train_detector.predict(args.run, args.images, score_threshold=args.score_threshold, draw_dir=args.draw)
@@ -690,6 +690,8 @@ def build_parser(algo: str = "ppo") -> argparse.ArgumentParser:
     q.add_argument("--per-distance", type=_positive_int, default=10, help="measurements per distance (default 10)")
     q.add_argument("--seed", type=int, default=0, help="seed of the fit set (check sets use the next two)")
     q.add_argument("--out", help="folder for the figure (and data/ for the JSON summary)")
+    q.add_argument("--depth-noise", type=float, default=0.0, metavar="K",
+                   help="the depth method's depth noise: std K·z² per pixel, K in [0, 0.02] 1/m (default 0: exact)")
     q = dsub.add_parser("predict", help="detect handles in image files or dataset folders")
     q.add_argument("run", help="detector run directory (or a kept one, e.g. trained/handle_detector)")
     q.add_argument("images", nargs="+", help="image files (PNG, JPEG; the detector's training size) or dataset folders")

@@ -171,6 +171,26 @@ def test_detector_boxes_run_through_the_same_analysis(renderer, sets, tmp_path):
     assert written["detector"]["fit"] == det["fit"] and written["skipped_distances_cm"] == []
     png = (tmp_path / "positioning_fit_160x120_detector.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    # The depth method on the same images with both box sources, every measurement counted. The
+    # renderer's depth is exact, so D (door plane fitted to the depth, less the lever front's
+    # standout) is good to well under a millimetre to 1 m (past the 1 m the parent's depth read
+    # would clamp at), and the grip's centre to a few (30 handle points at 1 m at 160 px).
+    depth = written["depth_method"]
+    assert depth["depth_noise_std_m_per_m2"] == 0.0 and depth["honest_sets"] == ["check_set", "between_set"]
+    for source, missing in (("exact_boxes", 0), ("detector", 1)):
+        honest = depth[source]["honest"]
+        assert honest["measurements"] == {"total": 18, "ok": 18 - missing, "no_box": missing, "clipped": 0,
+                                          "no_door_plane": 0, "too_few_points": 0}
+        assert honest["distance_error_mm"]["max_mm"] < 1.0
+        assert honest["position_error_mm"]["overall"]["max_mm"] < 5.0
+        assert depth[source]["targets"]["distance_median_le_4mm"]
+        # The box-size method's errors on the same sets, beside it.
+        same = depth[source]["box_size_method_same_sets"]
+        assert same["used"] == 18 - missing and same["distance_error_mm"]["median_mm"] > 1.0
+    # The padded boxes, grown by a fifth, hold the exact ones (the 17 found in the check and midway sets).
+    assert depth["detector_box_cover"] == {"sets": ["check_set", "between_set"], "detector_boxes": 17,
+                                           "grown_box_holds_exact_box": 17}
+    assert (tmp_path / "positioning_depth_160x120.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_bad_arguments_are_named():

@@ -55,6 +55,18 @@ the camera frame). The box centre is the centre of what is
 seen (for the lever: rose edge to bar tip), not the grip's centre; the gap (up to ~1 cm for the
 lever, along the bar) is part of the reported error, as it is in the paper's method.
 
+Depth. The full door opening does not range the handle by its box's size: it takes the depth
+pixels inside the box standing out of the door plane (`handle_depth`, `door_rl.mission.locate`).
+For the lever, every run measures the same images that way too (`depth_estimates`): the door plane
+is fitted to each image's own depth (`door_plane.fit_door_plane`, nothing of the scene's truth),
+the handle's points are the pixels in the box (exact or the detector's, grown by a fifth each way)
+standing 2-14.2 cm out of it, and D is the camera's distance to the plane less the lever front's
+standout (the points' 95th percentile: the same front as `HandleShape.standoff_m`), the grip's
+centre the middle of the lever's ends on its axis (front less the bar's radius, as
+`grip_behind_front_m`) at the points' median height, compared with `handle_pos`. The rendered
+depth is exact; `ProtocolConfig.depth_noise_std_m_per_m2` adds a range-squared noise. Errors go
+to `summary["depth_method"][box source]`, with the box-size method's on the same sets beside them.
+
 `run_protocol(...)` renders a fit set, an independent check set at the same distances (another
 seed) and a third set midway between them, fits on the first and reports errors on all (the other two are
 the honest figures; whole-pixel box lengths repeat at a distance whatever the small pose errors,
@@ -78,7 +90,7 @@ from pathlib import Path
 
 import numpy as np
 
-from door_rl.perception import positioning
+from door_rl.perception import door_plane, handle_depth, positioning
 from door_rl.perception import scene as handle_scene
 from door_rl.perception.camera import CameraIntrinsics, camera_to_world, quat_to_mat
 from door_rl.validation import check_int, check_range
@@ -87,7 +99,9 @@ PAPER_DISTANCES_CM = tuple(float(d) for d in range(10, 101, 5))
 BAND_EDGES_CM = (10.0, 25.0, 50.0, 75.0, 100.0001)
 DISTANCE_TARGET_MM = 4.0  # the paper's distance error, as a median over 10-100 cm
 POSITION_TARGET_MM = 10.0  # 3-D error at 50 cm
+DEPTH_POSITION_TARGET_MM = 5.0  # the depth method's 3-D error at 50 cm (the grasp needs a few millimetres)
 DEFAULT_RESOLUTION = (320, 240)  # image size [px] of a protocol run unless told otherwise
+DEPTH_RANGE_M = 8.0  # the rendered depth's range [m]: farther reads 8 m, beyond the door plane fit's 4 m
 # The camera frame of a camera looking straight at the door (along world +y): columns are the
 # image's right (world x), the image's up (world z) and backwards (world -y), as MuJoCo's cam_xmat.
 STRAIGHT_CAMERA_MAT = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -110,6 +124,10 @@ class ProtocolConfig:
       noise_std, gain_range: the sensor model, as in DatasetConfig.
       distractors: show the dataset's distractor objects (off: the paper's plain door).
       batch: images per render call (the renderer is compiled for this batch).
+      depth_noise_std_m_per_m2: the depth method's sensor: per-pixel Gaussian noise of std k·z²
+        on the rendered depth z [m] (a stereo camera's error grows with the square of range;
+        0.002 is 2 mm at 1 m, 0.5 mm at 0.5 m); 0 keeps the renderer's exact depth. The images
+        and the box-size method do not depend on it.
     """
 
     handle: str = "lever"
@@ -125,6 +143,7 @@ class ProtocolConfig:
     gain_range: tuple = (0.8, 1.2)
     distractors: bool = False
     batch: int = 38
+    depth_noise_std_m_per_m2: float = 0.0
 
     def __post_init__(self):
         if self.handle not in handle_scene.HANDLE_TYPES:
@@ -140,6 +159,7 @@ class ProtocolConfig:
         check_range("ProtocolConfig.angle_error_deg", self.angle_error_deg, 0.0, 5.0)
         check_range("ProtocolConfig.handle_height_m", self.handle_height_m, 0.3, 1.8)
         check_int("ProtocolConfig.batch", self.batch, 1, 65536)
+        check_range("ProtocolConfig.depth_noise_std_m_per_m2", self.depth_noise_std_m_per_m2, 0.0, 0.02)
 
     @property
     def shape(self) -> handle_scene.HandleShape:
@@ -291,6 +311,20 @@ def _renderer_class():
             super().__init__(config.dataset_config())
             self._grip = grip_local_m(self.mj_model, config.handle)
 
+        def _render_batch(self, keys):
+            # The parent reads depth as render_util.get_depth(..., depth_scale=1.0), which clamps it
+            # to [0, 1] m: beyond D = 93 cm the door lies past 1 m and its depth would saturate. While
+            # the parent is traced, depth is read on a DEPTH_RANGE_M scale and scaled back (a power
+            # of two: exact in float32). Images, boxes and poses do not change.
+            from mujoco.mjx._src import render_util
+
+            get_depth, far = render_util.get_depth, DEPTH_RANGE_M
+            render_util.get_depth = lambda rc, cam, data, scale: get_depth(rc, cam, data, scale * far) * far
+            try:
+                return super()._render_batch(keys)
+            finally:
+                render_util.get_depth = get_depth
+
         def sample(self, key):
             c = self.protocol
             front_m = key[0].astype(jnp.float32) * 1e-4
@@ -331,7 +365,8 @@ def protocol_keys(seed: int, distance_cm) -> np.ndarray:
     return np.stack([np.round(d * 100.0).astype(np.uint32), words.astype(np.uint32)], axis=1)
 
 
-def render_protocol(renderer, seed: int, distances_cm=None, keep_images: bool = True, log=None) -> dict:
+def render_protocol(renderer, seed: int, distances_cm=None, keep_images: bool = True, log=None,
+                    keep_depth: bool = False) -> dict:
     """The protocol's measurements: `per_distance` images at each of `distances_cm` (default: the
     config's distances where the handle fits the view; distances given are rendered as given, and
     a cut box shows in `clipped`). Host arrays, [N] first:
@@ -342,6 +377,7 @@ def render_protocol(renderer, seed: int, distances_cm=None, keep_images: bool = 
       clipped            the box touches the image border
       camera_pos, camera_mat, handle_pos   camera pose and grip centre, world frame [m]
       images             uint8 [N, H, W, 3] (if keep_images)
+      depth_m            float32 [N, H, W], distance along the optical axis [m] (if keep_depth)
     """
     c = renderer.protocol
     if distances_cm is None:
@@ -356,7 +392,9 @@ def render_protocol(renderer, seed: int, distances_cm=None, keep_images: bool = 
         chunk = keys[s:s + b]
         padded = np.concatenate([chunk, np.repeat(chunk[-1:], b - len(chunk), axis=0)])
         out = renderer.render(padded)
-        out.pop("depth_m")
+        depth = out.pop("depth_m")
+        if keep_depth:
+            out["depth_m"] = np.asarray(depth, dtype=np.float32)
         if not keep_images:
             out.pop("images")
         parts.append({k: np.asarray(v)[:len(chunk)] for k, v in out.items()})
@@ -415,16 +453,17 @@ def positions_world(boxes, arrays: dict, fit: positioning.PowerLawFit, handle: s
 
 
 def _error_summary(errors_mm, distance_cm) -> dict:
-    """Mean, median and max error [mm], overall and per distance band [lo, hi) cm (the last band
-    closed): positioning.error_summary's figures with each band's median as well."""
+    """Mean, median, 90th percentile and max error [mm], overall and per distance band [lo, hi) cm
+    (the last band closed): positioning.error_summary's figures with each band's median and p90 as well."""
     e, d = np.asarray(errors_mm, dtype=np.float64), np.asarray(distance_cm, dtype=np.float64)
-    out = {"mean_mm": float(e.mean()), "median_mm": float(np.median(e)), "max_mm": float(e.max()), "bands": []}
+    out = {"mean_mm": float(e.mean()), "median_mm": float(np.median(e)), "p90_mm": float(np.percentile(e, 90.0)),
+           "max_mm": float(e.max()), "bands": []}
     for lo, hi in itertools.pairwise(BAND_EDGES_CM):
         sel = (d >= lo) & (d < hi)
         if sel.any():
             out["bands"].append({"from_cm": lo, "to_cm": min(hi, 100.0), "count": int(sel.sum()),
                                  "mean_mm": float(e[sel].mean()), "median_mm": float(np.median(e[sel])),
-                                 "max_mm": float(e[sel].max())})
+                                 "p90_mm": float(np.percentile(e[sel], 90.0)), "max_mm": float(e[sel].max())})
     return out
 
 
@@ -546,6 +585,192 @@ def analyse(sets: dict, boxes: dict, config: ProtocolConfig, intr: CameraIntrins
     return result
 
 
+# ---------------------------------------------------------------------------------- the depth method
+# Why a measurement of the depth method gave no estimate (the order they are tested in).
+DEPTH_STATUS = ("ok", "no_box", "clipped", "no_door_plane", "too_few_points")
+# The figures to quote, as for the box-size method (whose fit saw the fit set; the depth method fits nothing).
+HONEST_SETS = ("check_set", "between_set")
+
+
+def noisy_depth(depth_m, k: float, rng: np.random.Generator) -> np.ndarray:
+    """float64 depth [m] with per-pixel Gaussian noise of std k·z² added where something was hit
+    (0 and non-finite pixels stay as they are); k = 0 returns the depth unchanged."""
+    z = np.asarray(depth_m, dtype=np.float64)
+    if k == 0.0:
+        return z
+    hit = np.isfinite(z) & (z > 0.0)
+    return np.where(hit, z + k * np.square(z) * rng.standard_normal(z.shape), z)
+
+
+def door_plane_world(intr: CameraIntrinsics, depth_m, cam_pos, cam_mat,
+                     plane_config: door_plane.PlaneFitConfig = door_plane.PlaneFitConfig()):
+    """(n, c, distance): the door plane {x: x·n = c} fitted to a depth image (`door_plane.fit_door_plane`,
+    camera frame) in the world frame, n towards the camera, and the camera's distance to it [m]."""
+    plane = door_plane.fit_door_plane(intr, depth_m, plane_config)
+    n = np.asarray(cam_mat, dtype=np.float64).reshape(3, 3) @ plane.normal_cam
+    # n_cam·p_cam = d with p_cam = R^T (x - cam_pos): (R n_cam)·x = d + (R n_cam)·cam_pos.
+    return n, float(plane.offset_m + n @ np.asarray(cam_pos, dtype=np.float64)), plane.distance_m
+
+
+def depth_estimates(arrays: dict, box_sources: dict, config: ProtocolConfig, intr: CameraIntrinsics,
+                    seed: int) -> dict:
+    """The depth method on one set (`render_protocol(..., keep_depth=True)` arrays), for every box
+    source: name -> (boxes [N, 4], found [N]). Per measurement: the depth image (with the
+    config's noise, drawn from a generator seeded by (seed, index), the same for every box
+    source), the door plane fitted to it, the handle's points in the box (`handle_depth`), and
+    from them D (the camera's distance to the plane less the lever front's standout: the
+    protocol's D to the handle's front) and the grip's centre (the middle of the lever's ends on
+    its axis; `handle_pos`). Returns source -> {"status" [N] (DEPTH_STATUS), "points" [N],
+    "distance_cm" [N], "grip_pos" [N, 3], "plane_distance_m" [N], "front_standoff_m" [N]}, NaN
+    where the status is not "ok". Lever only."""
+    if config.handle != "lever":
+        raise ValueError(f"the depth method measures a lever, not a {config.handle}")
+    if "depth_m" not in arrays:
+        raise ValueError("the set has no depth images: render it with render_protocol(..., keep_depth=True)")
+    n_meas = len(arrays["distance_cm"])
+    out = {}
+    for source, (boxes, found) in box_sources.items():
+        if len(boxes) != n_meas or len(found) != n_meas:
+            raise ValueError(f"box source {source!r} has {len(boxes)} boxes for {n_meas} measurements")
+        out[source] = {"status": np.full(n_meas, "ok", dtype=object), "points": np.zeros(n_meas, int),
+                       "distance_cm": np.full(n_meas, np.nan), "grip_pos": np.full((n_meas, 3), np.nan),
+                       "plane_distance_m": np.full(n_meas, np.nan), "front_standoff_m": np.full(n_meas, np.nan)}
+    for i in range(n_meas):
+        cam_pos, cam_mat = arrays["camera_pos"][i].astype(np.float64), arrays["camera_mat"][i].astype(np.float64)
+        depth = noisy_depth(arrays["depth_m"][i], config.depth_noise_std_m_per_m2, np.random.default_rng([seed, i]))
+        try:
+            n, c, plane_distance = door_plane_world(intr, depth, cam_pos, cam_mat)
+        except door_plane.NoDoorPlane:
+            n = None
+        for source, (boxes, found) in box_sources.items():
+            r, box = out[source], np.asarray(boxes[i], dtype=np.float64)
+            if not found[i]:
+                r["status"][i] = "no_box"
+                continue
+            if arrays["clipped"][i]:  # the handle is cut by the image's border (as `analyse` leaves out)
+                r["status"][i] = "clipped"
+                continue
+            if n is None:
+                r["status"][i] = "no_door_plane"
+                continue
+            points = handle_depth.handle_points(intr, depth, box, cam_pos, cam_mat, n, c)
+            r["points"][i] = len(points)
+            if len(points) < handle_depth.MIN_POINTS:
+                r["status"][i] = "too_few_points"
+                continue
+            # The protocol's lever points from its pivot along +x of its body (-x when mirrored).
+            tip_dir = handle_depth.lever_axis(n, 1.0 - 2.0 * float(arrays["mirror"][i]))
+            lever = handle_depth.lever_from_points(points, n, c, tip_dir, handle_scene.LEVER_RADIUS_M)
+            r["distance_cm"][i] = 100.0 * (plane_distance - lever.front_standoff_m)
+            r["grip_pos"][i] = lever.middle
+            r["plane_distance_m"][i] = plane_distance
+            r["front_standoff_m"][i] = lever.front_standoff_m
+    return out
+
+
+def _grown_box_holds(boxes, inner, grow: float = 0.2) -> np.ndarray:
+    """[N] bool: box i grown by `grow` of its size each way (as `handle_depth.handle_points` grows
+    it) holds box `inner[i]`."""
+    b, inner = np.asarray(boxes, dtype=np.float64).reshape(-1, 4), np.asarray(inner, dtype=np.float64).reshape(-1, 4)
+    du, dv = grow * (b[:, 2] - b[:, 0]), grow * (b[:, 3] - b[:, 1])
+    return ((b[:, 0] - du <= inner[:, 0]) & (b[:, 1] - dv <= inner[:, 1])
+            & (b[:, 2] + du >= inner[:, 2]) & (b[:, 3] + dv >= inner[:, 3]))
+
+
+def _signed_spread(x_mm) -> dict:
+    x = np.asarray(x_mm, dtype=np.float64)
+    return {"median_signed_mm": float(np.median(x)), "median_abs_mm": float(np.median(np.abs(x))),
+            "max_abs_mm": float(np.abs(x).max())}
+
+
+def _depth_errors(d, distance_signed_mm, position_err_mm, components_mm, plane_err_mm, front_err_mm) -> dict:
+    """The depth method's error figures over measurements at D [cm]."""
+    components = lambda x: dict(zip(("lateral", "vertical", "depth"), x.tolist()))
+    position = {"overall": _error_summary(position_err_mm, d),
+                "components_median_signed_mm": components(np.median(components_mm, 0)),
+                "components_median_abs_mm": components(np.median(np.abs(components_mm), 0))}
+    at50 = np.isclose(d, 50.0)
+    if at50.any():
+        position["at_50cm"] = {"count": int(at50.sum()), "median_mm": float(np.median(position_err_mm[at50])),
+                               "p90_mm": float(np.percentile(position_err_mm[at50], 90.0)),
+                               "max_mm": float(position_err_mm[at50].max()),
+                               "components_median_signed_mm": components(np.median(components_mm[at50], 0))}
+    return {"distance_error_mm": {**_error_summary(np.abs(distance_signed_mm), d),
+                                  "median_signed_mm": float(np.median(distance_signed_mm))},
+            "position_error_mm": position,
+            # D = plane distance - front standoff: the two parts of the distance error.
+            "door_plane_distance_error_mm": _signed_spread(plane_err_mm),
+            "front_standoff_error_mm": _signed_spread(front_err_mm)}
+
+
+def analyse_depth(sets: dict, estimates: dict, config: ProtocolConfig, box_size: dict | None = None) -> dict:
+    """The depth method's errors for one box source: `estimates` name -> that source's
+    `depth_estimates` entry for set `name`. Per set and pooled over HONEST_SETS (the figures to
+    quote), counted by status (nothing is dropped silently); with `box_size` (`analyse`'s result for
+    the same boxes), the box-size method's errors pooled over the same sets beside them."""
+    standoff_m = config.shape.standoff_m
+    result = {"sets": {}, "raw": {}}
+    pooled = {k: [] for k in ("d", "signed", "pos", "comp", "plane", "front")}
+    for name, arrays in sets.items():
+        e = estimates[name]
+        status = np.asarray(e["status"])
+        counts = {"total": int(status.size), **{s: int((status == s).sum()) for s in DEPTH_STATUS}}
+        ok = status == "ok"
+        entry = {"measurements": counts}
+        result["raw"][name] = {"status": status.tolist(), "points": np.asarray(e["points"]).tolist()}
+        if ok.any():
+            d = arrays["distance_cm"][ok]
+            signed = 10.0 * (e["distance_cm"][ok] - d)
+            delta = e["grip_pos"][ok] - arrays["handle_pos"][ok].astype(np.float64)
+            pos = 1000.0 * np.linalg.norm(delta, axis=1)
+            # Components in the camera frame: lateral (image right), vertical (image up), depth (backwards).
+            comp = 1000.0 * np.einsum("ni,nij->nj", delta, arrays["camera_mat"][ok].astype(np.float64))
+            plane = 1000.0 * (e["plane_distance_m"][ok] - arrays["door_distance_cm"][ok] / 100.0)
+            front = 1000.0 * (e["front_standoff_m"][ok] - standoff_m)
+            entry.update(_depth_errors(d, signed, pos, comp, plane, front))
+            result["raw"][name].update(distance_cm=d.tolist(), distance_error_signed_mm=signed.tolist(),
+                                       position_error_mm=pos.tolist())
+            if name in HONEST_SETS:
+                for key, value in zip(pooled, (d, signed, pos, comp, plane, front)):
+                    pooled[key].append(value)
+        result["sets"][name] = entry
+    honest = [name for name in HONEST_SETS if name in sets]
+    counts = {k: sum(result["sets"][name]["measurements"][k] for name in honest)
+              for k in ("total", *DEPTH_STATUS)}
+    result["honest"] = {"sets": honest, "measurements": counts}
+    if pooled["d"]:
+        cat = {k: np.concatenate(v) for k, v in pooled.items()}
+        result["honest"].update(_depth_errors(cat["d"], cat["signed"], cat["pos"], cat["comp"], cat["plane"],
+                                              cat["front"]))
+        distance_median = result["honest"]["distance_error_mm"]["median_mm"]
+        result["targets"] = {"distance_median_le_4mm": bool(distance_median <= DISTANCE_TARGET_MM)}
+        at50 = result["honest"]["position_error_mm"].get("at_50cm")
+        if at50:
+            result["targets"].update(position_at_50cm_median_le_5mm=bool(at50["median_mm"] <= DEPTH_POSITION_TARGET_MM),
+                                     position_at_50cm_max_le_5mm=bool(at50["max_mm"] <= DEPTH_POSITION_TARGET_MM))
+    if box_size is not None:
+        result["box_size_method_same_sets"] = _box_size_pooled(box_size, honest)
+    return result
+
+
+def _box_size_pooled(box_size: dict, names) -> dict:
+    """The box-size method's per-image errors (`analyse`'s raw) pooled over sets `names`."""
+    raw = [box_size["raw"][name] for name in names if "position_error_mm" in box_size["raw"].get(name, {})]
+    if not raw:
+        return {}
+    d = np.concatenate([r["distance_cm"] for r in raw])
+    dist = np.concatenate([r["distance_error_mm"] for r in raw])
+    pos = np.concatenate([r["position_error_mm"] for r in raw])
+    out = {"sets": [n for n in names if n in box_size["raw"]], "used": int(d.size),
+           "distance_error_mm": _error_summary(dist, d), "position_error_mm": {"overall": _error_summary(pos, d)}}
+    at50 = np.isclose(d, 50.0)
+    if at50.any():
+        out["position_error_mm"]["at_50cm"] = {"count": int(at50.sum()), "median_mm": float(np.median(pos[at50])),
+                                               "p90_mm": float(np.percentile(pos[at50], 90.0)),
+                                               "max_mm": float(pos[at50].max())}
+    return out
+
+
 # ---------------------------------------------------------------------------------- figure
 def write_figure(result: dict, path, title: str = "") -> Path:
     """The Figure 15 analogue from one box source's result (`analyse`): K against D to the handle's
@@ -610,17 +835,72 @@ def write_figure(result: dict, path, title: str = "") -> Path:
     return path
 
 
+def write_depth_figure(summary: dict, path, title: str = "") -> Path:
+    """The distance error and the 3-D error against D, box-size method against depth method, for
+    every box source of a run (`run_protocol`'s summary), over the honest sets: each measurement
+    and each distance's median."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(12, 4.2))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, 2)
+    floor_mm = 0.01  # errors below are drawn at the floor of the log axis
+    # Line style last: the depth method's two box sources often give the same points (dashed over solid).
+    styles = {("exact_boxes", "box size"): ("tab:blue", "o", "-"), ("detector", "box size"): ("tab:orange", "o", "-"),
+              ("exact_boxes", "depth"): ("tab:green", "x", "-"), ("detector", "depth"): ("tab:red", "x", "--")}
+    for source in ("exact_boxes", "detector"):
+        if source not in summary or source not in summary.get("depth_method", {}):
+            continue
+        box_raw, depth_raw = summary[source]["raw"], summary["depth_method"][source]["raw"]
+        for method, raw, keys in (("box size", box_raw, ("distance_error_mm", "position_error_mm")),
+                                  ("depth", depth_raw, ("distance_error_signed_mm", "position_error_mm"))):
+            parts = [raw[name] for name in HONEST_SETS if "position_error_mm" in raw.get(name, {})]
+            if not parts:
+                continue
+            d = np.concatenate([p["distance_cm"] for p in parts])
+            colour, marker, line = styles[(source, method)]
+            label = f"{method}, {source.replace('_', ' ')}"
+            for ax, key in zip(axes, keys):
+                e = np.abs(np.concatenate([p[key] for p in parts]))
+                levels = np.unique(d)
+                ax.scatter(d, np.maximum(e, floor_mm), s=6, alpha=0.25, color=colour, marker=marker)
+                ax.plot(levels, [max(np.median(e[d == v]), floor_mm) for v in levels], line, color=colour, lw=1.2,
+                        label=label)
+    axes[0].axhline(DISTANCE_TARGET_MM, color="black", lw=1, ls="--", label="4 mm")
+    axes[1].axhline(DEPTH_POSITION_TARGET_MM, color="black", lw=1, ls="--", label="5 mm")
+    for ax, what in zip(axes, ("distance error [mm]", "3-D error of the grip centre [mm]")):
+        ax.set_xlabel("D to the handle's front [cm]")
+        ax.set_ylabel(what)
+        ax.set_yscale("log")
+        ax.set_ylim(bottom=0.8 * floor_mm)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper left")
+    fig.suptitle((title + ": " if title else "") + "check and midway sets, lines: median per distance", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    return path
+
+
 # ---------------------------------------------------------------------------------- run_protocol
 def run_protocol(resolution=DEFAULT_RESOLUTION, handle: str = "lever", per_distance: int = 10, seed: int = 0,
-                 detect_fn=None, out_dir=None, *, distances_cm=None, batch: int = 38, renderer=None, log=None) -> dict:
+                 detect_fn=None, out_dir=None, *, distances_cm=None, batch: int = 38, renderer=None, log=None,
+                 depth_noise_std_m_per_m2: float = 0.0) -> dict:
     """The protocol end to end: render a fit set (`seed`), a check set at the same distances
     (`seed + 1`) and a set midway between them (`seed + 2`: whole-pixel box lengths repeat at a
     distance, so a check on the fit's own grid flatters low resolutions), take boxes from
     segmentation (and from `detect_fn(images_u8) -> [(boxes, scores, classes)]` if given), fit on
-    the first and report on all. With `out_dir`, writes `out_dir/positioning_fit_{W}x{H}.png` and
-    `out_dir/data/positioning_{exact_boxes|detector}_{W}x{H}.json` (the summary returned).
+    the first and report on all. For the lever, the depth method (`depth_estimates`) measures the
+    same images from their depth, with each box source's boxes (`summary["depth_method"]`).
+    With `out_dir`, writes `out_dir/positioning_fit_{W}x{H}.png`,
+    `out_dir/data/positioning_{exact_boxes|detector}_{W}x{H}.json` (the summary returned) and, for
+    the lever, `out_dir/positioning_depth_{W}x{H}.png`; with depth noise every name ends in
+    `_depth_noise_{k}` (the box-size figures are the same as without it).
 
-    `renderer` reuses a compiled `make_renderer(config)` whose config must equal this call's.
+    `renderer` reuses a compiled `make_renderer(config)` whose config must equal this call's (up to
+    the depth noise, which rendering does not see).
     """
     if not (isinstance(resolution, (tuple, list)) and len(resolution) == 2):
         raise ValueError(f"resolution must be (width, height) in pixels, got {resolution!r}")
@@ -629,13 +909,14 @@ def run_protocol(resolution=DEFAULT_RESOLUTION, handle: str = "lever", per_dista
     W, H = resolution
     distances_cm = PAPER_DISTANCES_CM if distances_cm is None else tuple(float(d) for d in distances_cm)
     config = ProtocolConfig(handle=handle, width=W, height=H, per_distance=per_distance, batch=batch,
-                            distances_cm=distances_cm)
+                            distances_cm=distances_cm, depth_noise_std_m_per_m2=depth_noise_std_m_per_m2)
     check_int("seed", seed, 0, 2**31 - 2)
+    with_depth = handle == "lever"  # the depth method knows a lever's shape only
     say = log or (lambda _msg: None)
     t0 = time.perf_counter()
     if renderer is None:
         renderer = make_renderer(config)
-    elif renderer.protocol != config:
+    elif dataclasses.replace(renderer.protocol, depth_noise_std_m_per_m2=config.depth_noise_std_m_per_m2) != config:
         raise ValueError(f"renderer was built for {renderer.protocol}, not for this call's {config}")
     t_build = time.perf_counter() - t0
     intr = renderer.intrinsics
@@ -650,7 +931,8 @@ def run_protocol(resolution=DEFAULT_RESOLUTION, handle: str = "lever", per_dista
     for name, s, distances in plan:
         say(f"{name} (seed {s}): {len(distances)} distances x {per_distance} at {W}x{H}")
         t = time.perf_counter()
-        sets[name] = render_protocol(renderer, s, distances, keep_images=detect_fn is not None, log=log)
+        sets[name] = render_protocol(renderer, s, distances, keep_images=detect_fn is not None, log=log,
+                                     keep_depth=with_depth)
         render_s[name] = time.perf_counter() - t
     summary = {
         "protocol": "paper §5.1: camera parallel to the door, K = L / x against D, K = a·D^b",
@@ -688,22 +970,64 @@ def run_protocol(resolution=DEFAULT_RESOLUTION, handle: str = "lever", per_dista
                                      "min": float(ious.min()) if ious.size else None}
         det["detect_s"] = detect_s
         summary["detector"] = det
+    depth_s = None
+    if with_depth:
+        t = time.perf_counter()
+        sources = {"exact_boxes": {name: (a["boxes"], a["has_box"]) for name, a in sets.items()}}
+        if detect_fn is not None:
+            sources["detector"] = found_boxes
+        seeds = {name: s for name, s, _ in plan}  # the depth noise's too
+        per_set = {name: depth_estimates(arrays, {src: b[name] for src, b in sources.items()}, config, intr, seeds[name])
+                   for name, arrays in sets.items()}
+        if detect_fn is not None:
+            # The detector's box only has to hold the lever once grown: how often it holds the exact box.
+            held = [_grown_box_holds(found_boxes[name][0][found_boxes[name][1]],
+                                     sets[name]["boxes"][found_boxes[name][1]]) for name in HONEST_SETS if name in sets]
+            box_cover = {"sets": [name for name in HONEST_SETS if name in sets],
+                         "detector_boxes": int(sum(h.size for h in held)),
+                         "grown_box_holds_exact_box": int(sum(h.sum() for h in held))}
+        summary["depth_method"] = {
+            "what": "D and the grip's centre from the depth pixels in the box (grown by a fifth each way) standing "
+                    f"{100 * handle_depth.STEP_M:g}-{100 * handle_depth.FAR_M:g} cm out of the door plane fitted to "
+                    "the same depth image (door_plane.fit_door_plane); D = plane distance - the lever front's standout "
+                    "(95th percentile of the points' standout), grip centre = middle of the lever's ends "
+                    "(1st / 99th percentiles along it) on its axis (front - radius) at the points' median height",
+            "depth_noise_std_m_per_m2": config.depth_noise_std_m_per_m2,
+            "handle_points": {"step_m": handle_depth.STEP_M, "far_m": handle_depth.FAR_M, "box_grown_by": 0.2,
+                              "min_points": handle_depth.MIN_POINTS},
+            "honest_sets": list(HONEST_SETS),
+            **({"detector_box_cover": box_cover} if detect_fn is not None else {}),
+            **{src: analyse_depth(sets, {name: per_set[name][src] for name in sets}, config, summary[src])
+               for src in sources},
+        }
+        depth_s = time.perf_counter() - t
+    else:
+        summary["depth_method"] = {"skipped": f"the depth method is lever-only (it knows a lever's shape), "
+                                              f"not run for the {handle}"}
     summary["timing_s"] = {"renderer_build": t_build, **{f"render_{k}": v for k, v in render_s.items()},
                            "images": {name: int(a["distance_cm"].size) for name, a in sets.items()},
+                           **({"depth_method": depth_s} if depth_s is not None else {}),
                            "note": "render_fit_set includes compiling the renderer's jit"}
     summary["provenance"] = _provenance()
     if out_dir is not None:
         out = Path(out_dir)
         source = "detector" if detect_fn is not None else "exact_boxes"
-        json_path = out / "data" / f"positioning_{source}_{W}x{H}.json"
+        # A run with depth noise has the same box-size figures: its own names keep both runs.
+        noise = f"_depth_noise_{config.depth_noise_std_m_per_m2:g}" if config.depth_noise_std_m_per_m2 else ""
+        json_path = out / "data" / f"positioning_{source}_{W}x{H}{noise}.json"
         json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps(summary, indent=1))
         shown = summary.get("detector", summary["exact_boxes"])
         title = f"{handle}, {W}x{H}, {'detector' if detect_fn is not None else 'exact segmentation'} boxes"
         suffix = "_detector" if detect_fn is not None else ""
-        png = write_figure(shown, out / f"positioning_fit_{W}x{H}{suffix}.png", title)
+        png = write_figure(shown, out / f"positioning_fit_{W}x{H}{suffix}{noise}.png", title)
         summary["files"] = {"json": str(json_path), "png": str(png)}
-        say(f"wrote {json_path} and {png}")
+        if with_depth:
+            depth_png = write_depth_figure(summary, out / f"positioning_depth_{W}x{H}{noise}.png",
+                                           f"{handle}, {W}x{H}, box size against depth"
+                                           + (f", depth noise {config.depth_noise_std_m_per_m2:g}·z²" if noise else ""))
+            summary["files"]["depth_png"] = str(depth_png)
+        json_path.write_text(json.dumps({k: v for k, v in summary.items() if k != "files"}, indent=1))
+        say(f"wrote {json_path} and {', '.join(v for k, v in summary['files'].items() if k != 'json')}")
     say(format_summary(summary))
     return summary
 
@@ -752,6 +1076,23 @@ def format_summary(summary: dict) -> str:
                              f"max {p['overall']['max_mm']:.2f} mm{at50_text}")
         lines.append(f"  measurements {r['measurements']}")
         lines.append(f"  targets {r['targets']}")
+    depth = summary.get("depth_method", {})
+    if "skipped" in depth:
+        lines.append(f"depth method: {depth['skipped']}")
+    for source in ("exact_boxes", "detector"):
+        if source not in depth:
+            continue
+        h = depth[source]["honest"]
+        lines.append(f"depth method, {source} (depth noise {depth['depth_noise_std_m_per_m2']:g}·z², "
+                     f"{' + '.join(h['sets'])}): measurements {h['measurements']}")
+        if "distance_error_mm" in h:
+            d, p = h["distance_error_mm"], h["position_error_mm"]
+            at50 = p.get("at_50cm")
+            at50_text = f", at 50 cm median {at50['median_mm']:.2f} max {at50['max_mm']:.2f} mm" if at50 else ""
+            lines.append(f"  distance error median {d['median_mm']:.2f} p90 {d['p90_mm']:.2f} max {d['max_mm']:.2f} mm; "
+                         f"3-D error median {p['overall']['median_mm']:.2f} p90 {p['overall']['p90_mm']:.2f} "
+                         f"max {p['overall']['max_mm']:.2f} mm{at50_text}")
+            lines.append(f"  targets {depth[source]['targets']}")
     return "\n".join(lines)
 
 
@@ -774,10 +1115,12 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--batch", type=int, default=38)
     parser.add_argument("--out", default=None, help="folder for the PNG (and data/ for the JSON)")
+    parser.add_argument("--depth-noise", type=float, default=0.0, metavar="K",
+                        help="the depth method's depth noise: std K·z² per pixel, K in [0, 0.02] 1/m (default 0)")
     args = parser.parse_args(argv)
     for resolution in map(parse_resolution, args.resolution) if args.resolution else [DEFAULT_RESOLUTION]:
         run_protocol(resolution, args.handle, args.per_distance, args.seed, out_dir=args.out, batch=args.batch,
-                     log=print)
+                     log=print, depth_noise_std_m_per_m2=args.depth_noise)
     return 0
 
 
