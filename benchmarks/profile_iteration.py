@@ -69,10 +69,16 @@ def _union_ns(intervals) -> int:
 
 
 def read_trace(trace_dir: str) -> dict:
+    """`summarize_profile` of the trace the profiler wrote into `trace_dir`."""
     files = glob.glob(f"{trace_dir}/**/*.xplane.pb", recursive=True)
     if not files:
         return {"device_planes": 0}
-    data = jax.profiler.ProfileData.from_file(files[0])
+    return summarize_profile(jax.profiler.ProfileData.from_file(files[0]))
+
+
+def summarize_profile(data) -> dict:
+    """A `jax.profiler.ProfileData`'s GPU planes: launches, busy time (the union of the kernels'
+    and copies' intervals over every stream), and the kernels by total time and by family."""
     kernels = collections.defaultdict(lambda: [0, 0])  # name -> [count, total ns]
     intervals, lines_seen = [], []
     planes = [p for p in data.planes if p.name.startswith("/device:GPU")]

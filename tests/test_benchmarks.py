@@ -1,0 +1,62 @@
+"""The speed benchmarks in their small CPU mode (docs/benchmarks.md holds the GPU runs): the
+profile's reading of a device trace, one profiled training iteration, one env throughput row."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import jax
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+# A device plane as a GPU trace has it: kernels on a stream, and a derived line that repeats them.
+GPU_TRACE = """
+planes {
+  id: 1
+  name: "/device:GPU:0"
+  lines { id: 1 name: "Stream #13(compute)" timestamp_ns: 1000
+    events { metadata_id: 1 offset_ps: 0 duration_ps: 2000000 }
+    events { metadata_id: 2 offset_ps: 1000000 duration_ps: 2000000 }
+    events { metadata_id: 3 offset_ps: 10000000 duration_ps: 1000000 }
+  }
+  lines { id: 2 name: "XLA Ops" timestamp_ns: 1000
+    events { metadata_id: 1 offset_ps: 0 duration_ps: 5000000 }
+  }
+  event_metadata { key: 1 value { id: 1 name: "loop_add_fusion" } }
+  event_metadata { key: 2 value { id: 2 name: "_smooth__locals__kernel_ab12" } }
+  event_metadata { key: 3 value { id: 3 name: "Memcpy DtoD" } }
+}
+"""
+
+
+def test_the_profile_counts_stream_kernels_once_and_busy_time_as_their_union():
+    prof = _load("profile_iteration")
+    t = prof.summarize_profile(jax.profiler.ProfileData.from_text_proto(GPU_TRACE))
+    assert t["device_planes"] == 1 and t["kernel_launches"] == 3  # the "XLA Ops" line is not counted again
+    assert t["kernel_ns_sum"] == 5000 and t["busy_ns"] == 4000  # two overlapping kernels, then a copy
+    assert t["first_to_last_ns"] == 11000
+    assert {g: v["ns"] for g, v in t["groups"].items()} == {"xla": 2000, "warp_physics": 2000, "copy": 1000}
+    assert prof.kernel_group("sm90_xmma_gemm_f32f32") == "matmul"
+
+
+def test_profile_and_env_throughput_run_in_their_small_mode(tmp_path):
+    prof = _load("profile_iteration")
+    out = tmp_path / "profile.json"
+    assert prof.main(["--out", str(out), "--env", "PointReach", "--num-envs", "4", "--unroll-length", "4",
+                      "--iterations", "1", "--set", "num_minibatches=2", "--set", "update_epochs=1"]) == 0
+    record = json.loads(out.read_text())
+    assert record["ms_per_env_step"] > 0 and record["env_steps_per_s"] > 0 and record["compile_s"] > 0
+    assert "ms per env step" in out.with_suffix(".md").read_text()
+    row = _load("env_throughput").measure("PointReach", "warp", 4, 2, 1, graph_mode="jax")
+    assert row["graph_mode"] == "jax" and row["env_steps_per_s"] > 0
+    with pytest.raises(ValueError, match="EnvConfig.warp_graph_mode"):
+        _load("env_throughput").measure("PointReach", "warp", 4, 2, 1, graph_mode="fast")
