@@ -37,6 +37,7 @@ from door_rl.perception.config import DatasetConfig  # noqa: F401  (its home unt
 from door_rl.validation import check_int, check_range
 
 FORMAT_VERSION = 1
+DEPTH_RANGE_M = 8.0  # the rendered depth's range [m]: farther reads as this
 CLASSES = handle_scene.HANDLE_TYPES
 
 
@@ -141,7 +142,9 @@ class Renderer:
         rgb, depth, seg, _ = jax.vmap(lambda mm, dd: mjx.render_with_segmentation(mm, dd, self._ctx))(models, datas)
         cam = self.ids.camera
         image = render_util.get_rgb(self._ctx, cam, rgb)  # [B, H, W, 3] in [0, 1]
-        depth_m = render_util.get_depth(self._ctx, cam, depth, 1.0)[..., 0]
+        # MJX returns depth divided by its scale and clamped to [0, 1]: read on DEPTH_RANGE_M (a power
+        # of two, so exact in float32) rather than 1 m, past which a door would read as 1 m.
+        depth_m = render_util.get_depth(self._ctx, cam, depth, DEPTH_RANGE_M)[..., 0] * DEPTH_RANGE_M
         seg_ids = render_util.get_segmentation(self._ctx, cam, seg)  # [B, H, W] geom ids
         # Sensor: gain and pixel noise, drawn from the same key.
         noise_keys = jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys)

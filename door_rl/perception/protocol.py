@@ -101,7 +101,6 @@ DISTANCE_TARGET_MM = 4.0  # the paper's distance error, as a median over 10-100 
 POSITION_TARGET_MM = 10.0  # 3-D error at 50 cm
 DEPTH_POSITION_TARGET_MM = 5.0  # the depth method's 3-D error at 50 cm (the grasp needs a few millimetres)
 DEFAULT_RESOLUTION = (320, 240)  # image size [px] of a protocol run unless told otherwise
-DEPTH_RANGE_M = 8.0  # the rendered depth's range [m]: farther reads 8 m, beyond the door plane fit's 4 m
 # The camera frame of a camera looking straight at the door (along world +y): columns are the
 # image's right (world x), the image's up (world z) and backwards (world -y), as MuJoCo's cam_xmat.
 STRAIGHT_CAMERA_MAT = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -310,20 +309,6 @@ def _renderer_class():
             self.protocol = config
             super().__init__(config.dataset_config())
             self._grip = grip_local_m(self.mj_model, config.handle)
-
-        def _render_batch(self, keys):
-            # The parent reads depth as render_util.get_depth(..., depth_scale=1.0), which clamps it
-            # to [0, 1] m: beyond D = 93 cm the door lies past 1 m and its depth would saturate. While
-            # the parent is traced, depth is read on a DEPTH_RANGE_M scale and scaled back (a power
-            # of two: exact in float32). Images, boxes and poses do not change.
-            from mujoco.mjx._src import render_util
-
-            get_depth, far = render_util.get_depth, DEPTH_RANGE_M
-            render_util.get_depth = lambda rc, cam, data, scale: get_depth(rc, cam, data, scale * far) * far
-            try:
-                return super()._render_batch(keys)
-            finally:
-                render_util.get_depth = get_depth
 
         def sample(self, key):
             c = self.protocol

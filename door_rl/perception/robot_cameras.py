@@ -24,6 +24,7 @@ from door_rl.perception import positioning
 from door_rl.perception.camera import CameraIntrinsics, camera_to_world, quat_to_mat
 
 CAMERAS = ("wrist_camera", "base_camera")
+DEPTH_RANGE_M = 8.0  # the rendered depth's range [m]: farther reads as this (MJX clamps to its scale)
 
 
 
@@ -99,7 +100,7 @@ class RobotCameras:
             box, has_box = mask_box(jnp.isin(seg_ids, jnp.asarray(self.handle_geoms)))
             out[name] = {
                 "images": (jnp.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(jnp.uint8),
-                "depth_m": render_util.get_depth(self._ctx, cam, depth, 1.0)[..., 0],
+                "depth_m": render_util.get_depth(self._ctx, cam, depth, DEPTH_RANGE_M)[..., 0] * DEPTH_RANGE_M,
                 "segmentation": seg_ids,
                 "boxes": box,
                 "has_box": has_box,
