@@ -5,9 +5,10 @@
 #   bash benchmarks/gpu_speed.sh fresh OUT   # first on a fresh machine: time to the first iteration,
 #                                            # then env steps/s per MuJoCo Warp graph mode and batch
 #   bash benchmarks/gpu_speed.sh train OUT [GRAPH_MODE]
-#                                            # training at the paper's shape per graph mode, profiles
-#                                            # of one iteration, compile with XLA's autotuning off,
-#                                            # DoorOpen at 32,768-65,536 worlds, impl="jax" rows
+#                                            # the other graph modes at small batches, profiles of one
+#                                            # iteration (TRPO at the paper's shape, PPO at 4,096),
+#                                            # training at the paper's shape, DoorOpen at 32,768-65,536
+#                                            # worlds, the PPO compile with XLA's autotuning off
 #
 # SRC (default: this checkout) is the source tree on PYTHONPATH. Each step has its own time limit,
 # so one that hangs leaves the others their time; every step writes its JSON as it goes.
@@ -26,24 +27,29 @@ case "$part" in
       > "$out/first_iteration.log" 2>&1
     export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warpcache}
     timeout 280 python "$src/benchmarks/env_throughput.py" --tasks DoorReach --impls warp \
-      --graph-modes auto jax warp_staged none --batch-sizes 128 1024 8192 32768 \
+      --graph-modes auto warp_staged none --batch-sizes 128 1024 8192 32768 \
       --out "$out/env_graph_modes.json" > "$out/env_graph_modes.log" 2>&1
     cat "$out/gpu.txt" "$out/first_iteration.md"; quiet "$out/env_graph_modes.log" | tail -20
     ;;
   train)
+    # As run on 2026-12-24 (docs/benchmarks.md), every result kept in one tarball (a call returns
+    # at most eight files).
     export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warpcache}
-    timeout 200 python "$src/benchmarks/train_graph_modes.py" --algo trpo --num-envs 16 --seeds 8 \
-      --graph-modes auto "$mode" --out "$out/train_graph_trpo_16x8.json" > "$out/train.log" 2>&1
-    timeout 80 python "$src/benchmarks/profile_iteration.py" --algo trpo --num-envs 16 --seeds 8 --graph-mode "$mode" \
-      --out "$out/profile_trpo_16x8.json" >> "$out/train.log" 2>&1
+    raw="$out/raw"; log="$out/train.log"; mkdir -p "$raw"
+    timeout 100 python "$src/benchmarks/env_throughput.py" --tasks DoorReach --impls warp --graph-modes warp_staged none \
+      --batch-sizes 128 1024 --out "$raw/env_graph_modes2.json" >> "$log" 2>&1
+    timeout 80 python "$src/benchmarks/profile_iteration.py" --algo trpo --num-envs 16 --seeds 8 \
+      --out "$raw/profile_trpo_16x8.json" >> "$log" 2>&1
     timeout 80 python "$src/benchmarks/profile_iteration.py" --algo ppo --num-envs 4096 --set num_minibatches=32 \
-      --graph-mode "$mode" --out "$out/profile_ppo_4096.json" >> "$out/train.log" 2>&1
-    XLA_FLAGS="--xla_gpu_autotune_level=0" timeout 70 python "$src/benchmarks/profile_iteration.py" --algo ppo \
-      --num-envs 4096 --set num_minibatches=32 --graph-mode "$mode" --out "$out/profile_ppo_4096_autotune0.json" \
-      >> "$out/train.log" 2>&1
-    timeout 120 python "$src/benchmarks/env_throughput.py" --tasks DoorOpen --impls warp --graph-modes auto "$mode" \
-      --batch-sizes 32768 65536 --out "$out/env_door_open.json" >> "$out/train.log" 2>&1
-    quiet "$out/train.log" | grep -v "^{" | tail -60
+      --out "$raw/profile_ppo_4096.json" >> "$log" 2>&1
+    timeout 100 python "$src/benchmarks/train_graph_modes.py" --algo trpo --num-envs 16 --seeds 8 --graph-modes "$mode" \
+      --out "$raw/train_trpo_16x8.json" >> "$log" 2>&1
+    timeout 80 python "$src/benchmarks/env_throughput.py" --tasks DoorOpen --impls warp --batch-sizes 32768 65536 \
+      --out "$raw/env_door_open.json" >> "$log" 2>&1
+    XLA_FLAGS=--xla_gpu_autotune_level=0 timeout 70 python "$src/benchmarks/profile_iteration.py" --algo ppo \
+      --num-envs 4096 --set num_minibatches=32 --out "$raw/profile_ppo_4096_autotune0.json" >> "$log" 2>&1
+    tar czf "$out/raw.tgz" -C "$raw" .
+    quiet "$log" | grep -v "^{" | tail -45
     ;;
   *) echo "unknown part $part (fresh or train)"; exit 2 ;;
 esac

@@ -67,7 +67,7 @@ def main(argv=None) -> int:
     p.add_argument("--unroll-length", type=int, default=32)
     p.add_argument("--chunk-iterations", type=int, default=10)
     p.add_argument("--chunks", type=int, default=3)
-    p.add_argument("--graph-modes", nargs="+", default=["auto", "jax", "warp_staged", "none"], choices=WARP_GRAPH_MODES)
+    p.add_argument("--graph-modes", nargs="+", default=["auto", "warp_staged", "none"], choices=WARP_GRAPH_MODES)
     p.add_argument("--env-set", action="append", metavar="NAME=VALUE", help="more env fields, as door-rl train takes")
     a = p.parse_args(argv)
     rows = []

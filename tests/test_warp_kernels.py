@@ -73,3 +73,5 @@ def test_graph_mode_names_map_to_mjx_values_and_the_cpu_keeps_mjx_default(monkey
     assert warp_kernels.graph_mode("auto") is None
     assert warp_kernels.graph_mode("warp_staged") == mjxw_types.GraphMode.WARP_STAGED
     assert warp_kernels.graph_mode("none") == mjxw_types.GraphMode.NONE
+    with pytest.raises(ValueError, match="warp_graph_mode='jax' does not run the door tasks on a GPU"):
+        warp_kernels.graph_mode("jax")

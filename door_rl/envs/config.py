@@ -99,8 +99,9 @@ class EnvConfig:
       warp_graph_mode: how MuJoCo Warp's calls are captured as CUDA graphs on a GPU (impl="warp";
         the CPU has none and ignores it). "auto": MJX's default ("warp" on a GPU: Warp captures
         each call and replays the graph when the buffers' addresses match, recapturing when
-        they do not). "jax": XLA captures the Warp kernels inside its own command buffers with
-        the rest of the step. "warp_staged": Warp's graph on fixed staging buffers (always a
+        they do not). "jax": XLA would capture the Warp kernels inside its own command buffers
+        with the rest of the step; on a GPU the door tasks refuse it (MuJoCo Warp's solver loop
+        is a conditional graph node XLA cannot nest: it failed on an H200). "warp_staged": Warp's graph on fixed staging buffers (always a
         replay, plus copies in and out). "none": every kernel launched one by one. The physics
         is the same in every mode; only the launch cost differs (docs/benchmarks.md).
       expert_start_probability: DoorOpen only: the share of *training* episodes (those the

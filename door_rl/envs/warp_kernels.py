@@ -168,5 +168,12 @@ def graph_mode(name: str):
     import jax
     if name == "auto" or jax.default_backend() == "cpu":
         return None
+    if name == "jax":
+        # Measured on an H200 (2026-12-24, docs/benchmarks.md): XLA cannot take MuJoCo Warp's
+        # step into its own CUDA graph (the solver's loop is a conditional graph node, which a
+        # child graph may not hold), and the first run of the step fails deep inside XLA.
+        raise ValueError("EnvConfig.warp_graph_mode='jax' does not run the door tasks on a GPU (MuJoCo Warp's solver "
+                         "loop is a conditional CUDA graph node, which XLA cannot nest in its graphs: "
+                         "CUDA_ERROR_NOT_SUPPORTED); use 'auto', 'warp_staged' or 'none'")
     from mujoco.mjx.warp import types as mjxw_types
     return getattr(mjxw_types.GraphMode, name.upper())
