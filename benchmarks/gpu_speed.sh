@@ -30,6 +30,10 @@ case "$part" in
       --graph-modes auto warp_staged none --batch-sizes 128 1024 8192 32768 \
       --out "$out/env_graph_modes.json" > "$out/env_graph_modes.log" 2>&1
     cat "$out/gpu.txt" "$out/first_iteration.md"; quiet "$out/env_graph_modes.log" | tail -20
+    # The kernels this machine built, to carry to a fresh one and measure its first iteration with
+    # them (a device call returns files of at most 16 MB each: split).
+    tar czf /tmp/warp_cache.tgz -C "$WARP_CACHE_PATH" . && du -h /tmp/warp_cache.tgz \
+      && split -b 15000000 -d /tmp/warp_cache.tgz "$out/warp_cache.tgz.part"
     ;;
   train)
     # As run on 2026-12-24 (docs/benchmarks.md), every result kept in one tarball (a call returns
