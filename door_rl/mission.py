@@ -55,7 +55,7 @@ from door_rl.robot.scene_model import planar_from_world, planar_to_world
 from door_rl.validation import check_range
 
 OUTCOMES = ("opened", "open_failed", "handle_not_found", "implausible_detection", "not_aligned",
-            "no_door_in_view", "look_pose_unreachable")
+            "no_door_in_view", "look_pose_unreachable", "handle_not_seen", "not_reached")
 BASE_CAMERA, WRIST_CAMERA = "base_camera", "wrist_camera"
 OPENERS = ("policy", "scripted")
 # The handle catalogue the robot knows (xml/door.xml's lever): radius and where on its length
@@ -91,6 +91,21 @@ class MissionConfig:
       lever_length_m: (lo, hi) lengths the lever's points may span.
       handle_step_m: a depth pixel nearer than the door plane by this is a handle point.
       min_handle_points: a box with fewer handle points behind it is not a handle.
+      approach_standoff_m: where the approach ends: frame 0's origin (the arm's waist) this far
+        in front of the door plane, straight in front of the handle's grasp point, facing the door
+        (the middle of the placements the DoorOpen policies were trained from) [m].
+      approach_tolerance_m, approach_heading_tolerance_rad: the approach ends within these of
+        that pose (by the robot's odometry) [m], [rad].
+      approach_speed_m_s, approach_gain_per_s: the base's speed is gain x the remaining distance,
+        capped [m/s], [1/s] (its turn rate as the alignment's: align_gain_per_s, max_yaw_rate_rad_s).
+      approach_timeout_s: the approach gives up ("not_reached") after this long [s].
+      approach_depth_width, approach_depth_height: the base camera's depth image during the
+        approach [px] (the handle is a few pixels at 3 m; more than the alignment needs).
+      approach_relook_s, approach_relook_min_m: the handle and the plane are measured again this
+        often while frame 0 is farther than `approach_relook_min_m` from the plane (nearer, the
+        base camera no longer sees a handle above about 1 m) [s], [m].
+      approach_min_points: depth pixels a handle needs in the base camera's far view.
+      approach_max_distance_m: backing away to bring the handle into view stops here ("handle_not_seen") [m].
       door_open_rad: the door angle (sensed) that ends the opening.
       open_timeout_steps: the opening's control periods (None: the policy's episode length).
     """
@@ -117,6 +132,18 @@ class MissionConfig:
     lever_length_m: tuple = (0.06, 0.25)
     handle_step_m: float = 0.02
     min_handle_points: int = 20
+    approach_standoff_m: float = 0.6
+    approach_tolerance_m: float = 0.01
+    approach_heading_tolerance_rad: float = math.radians(3.0)
+    approach_speed_m_s: float = 0.3
+    approach_gain_per_s: float = 1.0
+    approach_timeout_s: float = 40.0
+    approach_depth_width: int = 320
+    approach_depth_height: int = 240
+    approach_relook_s: float = 0.5
+    approach_relook_min_m: float = 1.4
+    approach_min_points: int = 4
+    approach_max_distance_m: float = 3.8
     door_open_rad: float = math.radians(60.0)
     open_timeout_steps: int | None = None
 
@@ -128,9 +155,15 @@ class MissionConfig:
                              ("relook_move_s", 0.1, 20.0),
                              ("look_move_s", 0.1, 20.0), ("park_move_s", 0.1, 20.0), ("settle_s", 0.0, 10.0),
                              ("score_threshold", 0.0, 1.0), ("handle_step_m", 0.002, 0.2),
-                             ("door_open_rad", 0.05, math.radians(95.0))):
+                             ("door_open_rad", 0.05, math.radians(95.0)),
+                             ("approach_standoff_m", 0.3, 1.0), ("approach_tolerance_m", 0.005, 0.3),
+                             ("approach_heading_tolerance_rad", 1e-3, 0.5), ("approach_speed_m_s", 0.01, 0.5),
+                             ("approach_gain_per_s", 0.05, 10.0), ("approach_timeout_s", 1.0, 600.0),
+                             ("approach_relook_s", 0.02, 10.0), ("approach_relook_min_m", 0.5, 4.0),
+                             ("approach_max_distance_m", 1.0, 6.0)):
             check_range(f"MissionConfig.{name}", getattr(self, name), lo, hi)
-        for name in ("depth_width", "depth_height", "image_width", "image_height", "min_handle_points"):
+        for name in ("depth_width", "depth_height", "image_width", "image_height", "min_handle_points",
+                     "approach_depth_width", "approach_depth_height", "approach_min_points"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 4096):
                 raise ValueError(f"MissionConfig.{name} must be an integer in [1, 4096], got {v!r}")
@@ -257,6 +290,107 @@ def align(robot, geom: RobotGeometry, config: MissionConfig, period_s: float, q_
     n, c = _plane_in_frame0(plane, geom)
     return {"ok": True, "reason": None, "yaw_error_rad": plane.yaw_error_rad, "distance_m": plane.distance_m,
             "normal_frame0": n, "offset_frame0_m": c, "time_s": robot.clock() - t0, "yaw_errors_rad": errors}
+
+
+def far_handle(depth_m, intr: CameraIntrinsics, geom: RobotGeometry, config: MissionConfig, n, c,
+               right_hinged: bool) -> tuple[np.ndarray | None, int]:
+    """The handle's grasp point in frame 0 from the base camera's depth alone, seen from afar:
+    the pixels anywhere in the image that stand a handle's standoff out of the door plane at a
+    height a handle may have (the floor just in front of the wall stands out of the plane too,
+    but at the floor's height), and the lever's 3/4 point from them as `locate` takes it.
+    (None, count) when fewer than `config.approach_min_points` such pixels are seen."""
+    h, w = np.asarray(depth_m).shape
+    pts = handle_depth.handle_points(intr, depth_m, (0.0, 0.0, float(w), float(h)), geom.base_camera_pos,
+                                     geom.base_camera_mat, n, c, step_m=config.handle_step_m,
+                                     far_m=config.handle_standoff_m[1] + 2.0 * LEVER_RADIUS_M, grow=0.0)
+    height = pts[:, 2] + geom.frame0_height_m
+    pts = pts[(height >= config.handle_height_m[0]) & (height <= config.handle_height_m[1])]
+    if len(pts) < config.approach_min_points:
+        return None, int(len(pts))
+    lever = handle_depth.lever_from_points(pts, n, c, handle_depth.lever_axis(n, 1.0 if right_hinged else -1.0),
+                                           LEVER_RADIUS_M)
+    return lever.point_at(GRASP_FRACTION, LEVER_LENGTH_M), int(len(pts))
+
+
+def _wrap(angle: float) -> float:
+    return float((angle + math.pi) % (2.0 * math.pi) - math.pi)
+
+
+def approach(robot, geom: RobotGeometry, config: MissionConfig, period_s: float, q_hold) -> dict:
+    """Drives the platform from afar to the working area in front of the handle: frame 0's origin
+    `approach_standoff_m` in front of the door plane, straight in front of the grasp point,
+    facing the door.
+
+    What it sees the door with: the base camera's depth image — the door plane (as `align`) and
+    the handle's pixels standing out of it (`far_handle`). That gives the goal in the robot's own
+    frame at the moment of the look; the robot's odometry (differences of its reported base pose,
+    nothing of the door's) carries the goal while it drives, and each new look while the handle
+    is still in view (farther than `approach_relook_min_m`) replaces it. The arm holds `q_hold`
+    throughout. Too near to see the handle (the camera is 0.32 m above the floor and looks
+    level, 60 degrees high), it backs away along the door's normal until it does."""
+    intr = CameraIntrinsics.from_model(geom.mj_model, BASE_CAMERA, config.approach_depth_width,
+                                       config.approach_depth_height)
+    fit = PlaneFitConfig()
+    t0 = robot.clock()
+    goal = None  # (x, y, heading) of frame 0 at the goal, in the odometry's (the door's) frame
+    looks, last_look, backing = [], -math.inf, None  # backing: the base velocity while it backs away
+    while True:
+        now = robot.clock()
+        if now - t0 > config.approach_timeout_s:
+            return {"ok": False, "reason": "not_reached" if goal is not None else "handle_not_seen",
+                    "time_s": now - t0, "looks": looks}
+        pose = np.asarray(robot.read().base_pose_in_door, float)
+        if now - last_look >= config.approach_relook_s:
+            depth = robot.render(config.approach_depth_width, config.approach_depth_height, camera=BASE_CAMERA,
+                                 depth=True)
+            last_look = now
+            try:
+                plane = fit_door_plane(intr, depth, fit)
+            except NoDoorPlane as err:
+                if goal is None:
+                    return {"ok": False, "reason": "no_door_in_view", "detail": str(err), "time_s": now - t0,
+                            "looks": looks}
+                plane = None
+            if plane is not None:
+                n, c = _plane_in_frame0(plane, geom)
+                distance = -c  # frame 0's origin in front of the plane
+                if goal is None or distance > config.approach_relook_min_m:
+                    grasp, count = far_handle(depth, intr, geom, config, n, c, robot.read().right_hinged)
+                    looks.append({"time_s": now - t0, "distance_m": distance, "points": count,
+                                  "yaw_error_rad": plane.yaw_error_rad})
+                    if grasp is not None:
+                        on_plane = grasp - (float(grasp @ n) - c) * n
+                        g = on_plane + config.approach_standoff_m * n
+                        door_xy = _frame0_to_door(np.array([g[0], g[1], 0.0]), pose, geom.frame0_height_m)[:2]
+                        goal = np.array([door_xy[0], door_xy[1], pose[2] + math.atan2(-n[1], -n[0])])
+                        backing = None
+                    elif goal is None:
+                        if distance > config.approach_max_distance_m:
+                            return {"ok": False, "reason": "handle_not_seen", "time_s": now - t0, "looks": looks}
+                        # No handle in view yet: face the door and back away along its normal.
+                        away = min(config.approach_speed_m_s, 0.2) * n[:2]
+                        rate = float(np.clip(config.align_gain_per_s * plane.yaw_error_rad,
+                                             -config.max_yaw_rate_rad_s, config.max_yaw_rate_rad_s))
+                        backing = np.array([away[0], away[1], rate])
+        if goal is None:  # backing away (or, without a plane yet, standing) until a look sees the handle
+            robot.send(RobotCommand(joint_target_rad=np.asarray(q_hold, float), gripper_opening=1.0,
+                                    base_velocity=backing if backing is not None else np.zeros(3)))
+            continue
+        err = _door_to_frame0(np.array([goal[0], goal[1], geom.frame0_height_m]), pose, geom.frame0_height_m)[:2]
+        heading_err = _wrap(goal[2] - pose[2])
+        dist = float(np.linalg.norm(err))
+        if dist <= config.approach_tolerance_m and abs(heading_err) <= config.approach_heading_tolerance_rad:
+            break
+        v = config.approach_gain_per_s * err
+        if np.linalg.norm(v) > config.approach_speed_m_s:
+            v *= config.approach_speed_m_s / np.linalg.norm(v)
+        rate = float(np.clip(config.align_gain_per_s * heading_err, -config.max_yaw_rate_rad_s,
+                             config.max_yaw_rate_rad_s))
+        robot.send(RobotCommand(joint_target_rad=np.asarray(q_hold, float), gripper_opening=1.0,
+                                base_velocity=np.array([v[0], v[1], rate])))
+    _hold(robot, q_hold, period_s, period_s)
+    return {"ok": True, "reason": None, "time_s": robot.clock() - t0, "looks": looks,
+            "goal_in_door": goal.tolist(), "final_error_m": dist, "final_heading_error_rad": heading_err}
 
 
 def ahead_on_plane(geom: RobotGeometry, config: MissionConfig, n, c) -> np.ndarray:
@@ -502,14 +636,16 @@ def load_detector(run_dir="trained/handle_detector"):
 
 def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig(), geom: RobotGeometry | None = None,
                 runner_kwargs: dict | None = None, open_with: str = "policy", on_event=None,
-                grasp_in_door_override=None) -> MissionResult:
+                grasp_in_door_override=None, approach_first: bool = False) -> MissionResult:
     """Aligns, looks, locates and opens (see the module's docstring) on `robot`, which must have
     the driver methods, `clock`, `sleep` and `render`; `policy` is the exported DoorOpen policy
     (deploy.load_policy), `detector` (model config, parameters) from `load_detector`;
     `open_with` "policy" (the policy through the runner) or "scripted" (`scripted_open`, the
     §2.4 trajectory; `policy` then only sets the control period).
 
-    `phases` of the result: "align", "search1".."search3" (the looks until a handle was seen),
+    `approach_first`: drive from afar to the working area first (`approach`, phase "approach").
+
+    `phases` of the result: "approach" (with `approach_first`), "align", "search1".."search3" (the looks until a handle was seen),
     "measure1", "measure2" (the centred looks), "locate" (which look's estimate is used, and the
     grasp point in the door frame), "open" (the runner's episode or the trajectory's steps).
 
@@ -532,6 +668,15 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
     phases: dict = {}
     first = robot.read()
     q_park = np.asarray(first.joint_pos_rad, float)
+
+    if approach_first:
+        wall = time.perf_counter()
+        event("phase", {"name": "approach"})
+        rec = approach(robot, geom, config, period, q_park)
+        rec["wall_s"] = time.perf_counter() - wall
+        phases["approach"] = rec
+        if not rec["ok"]:
+            return MissionResult(rec["reason"], phases)
 
     wall = time.perf_counter()
     event("phase", {"name": "align"})
@@ -629,8 +774,8 @@ def mission_record(result: MissionResult) -> dict:
 
 
 # --------------------------------------------------------------------------- on the stand-in robot
-FAILURES = ("handle_not_found", "implausible_detection", "not_aligned", "no_door_in_view", "look_pose_unreachable",
-            "position_error", "collision", "latch_not_released", "time_out")
+FAILURES = ("no_door_in_view", "handle_not_seen", "not_reached", "not_aligned", "handle_not_found",
+            "implausible_detection", "look_pose_unreachable", "position_error", "collision", "latch_not_released", "time_out")
 
 
 def true_grasp_in_door(driver) -> np.ndarray:
@@ -641,6 +786,19 @@ def true_grasp_in_door(driver) -> np.ndarray:
     yaw = 2.0 * math.atan2(q[3], q[0])
     g = d.site_xpos[ids.handle_grasp_site] - root
     return np.array([*planar_from_world(g[:2], yaw), g[2]])
+
+
+def true_frame0_in_door(driver) -> np.ndarray:
+    """The stand-in's frame 0 (x, y, heading) in the door frame (ground truth, for scoring only)."""
+    d, m, ids = driver.data, driver.model, driver.ids
+    root = d.mocap_pos[ids.door_mocap]
+    q = d.mocap_quat[ids.door_mocap]
+    yaw = 2.0 * math.atan2(q[3], q[0])
+    site = m.site("arm_frame0").id
+    p = d.site_xpos[site] - root
+    x_axis = d.site_xmat[site].reshape(3, 3)[:, 0]
+    heading = math.atan2(x_axis[1], x_axis[0]) - yaw
+    return np.array([*planar_from_world(p[:2], yaw), _wrap(heading)])
 
 
 def failure_kind(result: MissionResult, status: dict, estimate_error_m: float | None,
@@ -663,20 +821,30 @@ def failure_kind(result: MissionResult, status: dict, estimate_error_m: float | 
 def standin_trials(policy_dir, doors: int = 100, seed: int = 0, perturbed: bool = True,
                    config: MissionConfig = MissionConfig(), yaw_error_rad: tuple = (-0.4, 0.4),
                    detector_dir="trained/handle_detector", open_with: str = "policy", target: str = "estimated",
+                   approach_from_m: tuple | None = None, lateral_offset_m: tuple | None = None,
                    log=lambda line: None) -> dict:
     """`doors` missions on the stand-in robot (`sim.standin`, one randomized door each, the
     platform turned by up to `yaw_error_rad` against it), scored by its ground truth: per door
     the outcome, the failure's kind, the handle estimate's error in the door frame, the phases;
     and the summary (success rate, per-phase rates, failure counts, estimate errors).
     `target` "true" opens on the true grasp point instead of the estimate (a diagnostic: what the
-    opener does with exact targets, the perception and the rest of the sequence unchanged)."""
+    opener does with exact targets, the perception and the rest of the sequence unchanged).
+    `approach_from_m` (lo, hi): the platform starts this far from the door (its waist from the
+    door plane, drawn per door) and the mission drives in first (`approach`); `lateral_offset_m`
+    (lo, hi) replaces the stand-in's sideways placement range (off-axis starts)."""
     if target not in ("estimated", "true"):
         raise ValueError(f"standin_trials target must be 'estimated' or 'true', got {target!r}")
     from door_rl.deploy import load_policy
     from door_rl.sim.standin import StandInConfig, StandInDriver
 
     policy = load_policy(policy_dir)
-    standin = StandInConfig(task="DoorOpen", control_dt_s=policy.control_period_s, yaw_error_rad=tuple(yaw_error_rad))
+    placement = {}
+    if approach_from_m is not None:
+        placement["platform_distance_m"] = tuple(approach_from_m)
+    if lateral_offset_m is not None:
+        placement["lateral_offset_m"] = tuple(lateral_offset_m)
+    standin = StandInConfig(task="DoorOpen", control_dt_s=policy.control_period_s, yaw_error_rad=tuple(yaw_error_rad),
+                            **placement)
     standin = standin if perturbed else standin.perturbations_off()
     driver = StandInDriver(standin, seed=seed)
     geom = RobotGeometry.from_model(driver.model)
@@ -686,8 +854,15 @@ def standin_trials(policy_dir, doors: int = 100, seed: int = 0, perturbed: bool 
         driver.reset(episode_seed=k)
         truth = true_grasp_in_door(driver)
         t0 = time.perf_counter()
+        start, marks = true_frame0_in_door(driver), {}
+
+        def mark(kind, info, marks=marks):  # where the approach left the platform: the truth as alignment starts
+            if kind == "phase" and info["name"] == "align":
+                marks["aligning"] = true_frame0_in_door(driver)
+
         result = run_mission(driver, policy, detector, config, geom, open_with=open_with,
-                             grasp_in_door_override=truth if target == "true" else None)
+                             grasp_in_door_override=truth if target == "true" else None,
+                             approach_first=approach_from_m is not None, on_event=mark)
         status = driver.status()
         est = result.phases.get("locate", {}).get("grasp_in_door_m")
         err = None if est is None else np.asarray(est) - truth
@@ -698,7 +873,13 @@ def standin_trials(policy_dir, doors: int = 100, seed: int = 0, perturbed: bool 
                    placement_yaw_rad=driver.episode.placement_yaw_rad, truth_grasp_in_door_m=truth.tolist(),
                    estimate_error_m=None if err is None else err.tolist(), estimate_error_norm_m=err_norm,
                    door_angle_rad=status["door_angle_rad"], panel_contact=status["panel_contact"],
-                   max_door_vel_rad_s=status["max_door_vel_rad_s"])
+                   max_door_vel_rad_s=status["max_door_vel_rad_s"], start_frame0_in_door=start.tolist())
+        if "aligning" in marks and approach_from_m is not None:
+            # Where the approach stopped, by the stand-in's truth: the waist's distance from the door
+            # plane, its sideways offset from the grasp point, its heading off the door's normal.
+            end = marks["aligning"]
+            row.update(approach_end_distance_m=float(end[0]), approach_end_lateral_m=float(end[1] - truth[1]),
+                       approach_end_heading_rad=_wrap(float(end[2]) - math.pi))
         row["success"] = row["failure"] is None
         rows.append(_jsonable(row))
         log(f"door {k}: {result.outcome}, failure {row['failure']}, estimate error "
@@ -713,14 +894,28 @@ def standin_trials(policy_dir, doors: int = 100, seed: int = 0, perturbed: bool 
 def summarize_trials(rows: list[dict]) -> dict:
     """Success and per-phase rates, failure counts and the estimate's errors of `standin_trials` rows."""
     n = len(rows)
-    reached = {"aligned": sum(bool(r["phases"]["align"].get("ok")) for r in rows),
+    reached = {"aligned": sum(bool(r["phases"].get("align", {}).get("ok")) for r in rows),
                "located": sum("locate" in r["phases"] for r in rows),
                "opened": sum(r["outcome"] == "opened" for r in rows)}
     errs = np.array([r["estimate_error_norm_m"] for r in rows if r["estimate_error_norm_m"] is not None])
     axes = np.array([r["estimate_error_m"] for r in rows if r["estimate_error_m"] is not None])
     failures = {k: sum(r["failure"] == k for r in rows) for k in FAILURES}
     yaw = np.array([abs(r["phases"]["align"]["yaw_error_rad"]) for r in rows
-                    if r["phases"]["align"].get("yaw_error_rad") is not None])
+                    if r["phases"].get("align", {}).get("yaw_error_rad") is not None])
+    approach = {}
+    if any("approach" in r["phases"] for r in rows):
+        reached = {"approached": sum(bool(r["phases"].get("approach", {}).get("ok")) for r in rows), **reached}
+        ended = [r for r in rows if "approach_end_distance_m" in r]
+        if ended:
+            dist = np.array([r["approach_end_distance_m"] for r in ended])
+            lat = np.abs([r["approach_end_lateral_m"] for r in ended])
+            head = np.abs([r["approach_end_heading_rad"] for r in ended])
+            times = [r["phases"]["approach"]["time_s"] for r in ended]
+            approach = {"approach_end_distance_m_range": [float(dist.min()), float(dist.max())],
+                        "approach_end_lateral_mm_median_max": [float(np.median(lat) * 1000), float(lat.max() * 1000)],
+                        "approach_end_heading_deg_median_max": [float(np.degrees(np.median(head))),
+                                                                float(np.degrees(head.max()))],
+                        "approach_time_s_median_max": [float(np.median(times)), float(np.max(times))]}
     return {
         "doors": n, "success_rate": float(np.mean([r["success"] for r in rows])) if n else math.nan,
         "phase_counts": reached, "failures": {k: v for k, v in failures.items() if v},
@@ -731,6 +926,7 @@ def summarize_trials(rows: list[dict]) -> dict:
         "align_residual_yaw_deg_max": float(np.degrees(yaw.max())) if len(yaw) else None,
         "panel_contact": int(sum(r["panel_contact"] for r in rows)),
         "wall_s_median": float(np.median([r["wall_s"] for r in rows])) if n else math.nan,
+        **approach,
     }
 
 

@@ -3,6 +3,10 @@ perturbations off and on, opened by the kept DoorOpen policy through the runner 
 §2.4 trajectory, scored by the stand-in's ground truth (door_rl.mission.standin_trials).
 
     python experiments/mission_standin.py --doors 100 --out docs/data/mission
+    python experiments/mission_standin.py --doors 100 --approach --open-with policy --out docs/data/mission
+
+`--approach`: every platform starts 1.5-3 m from its door, up to 0.4 m off the handle's axis
+and turned up to 0.4 rad, and drives in first (files named ..._approach).
 
 Writes `standin_{policy,scripted}_perturbations_{off,on}.json` (every door's record and the
 summary) and `standin.md` (the summaries side by side) into --out. About 2-3 s a door on two cores.
@@ -34,6 +38,8 @@ def main(argv=None) -> int:
     p.add_argument("--open-with", nargs="+", default=["policy", "scripted"], choices=("policy", "scripted"))
     p.add_argument("--target", choices=("estimated", "true"), default="estimated",
                    help="true: open on the true grasp point (a diagnostic; files named ..._true_target)")
+    p.add_argument("--approach", action="store_true",
+                   help="start 1.5-3 m away, up to 0.4 m off-axis, and drive in first (files named ..._approach)")
     a = p.parse_args(argv)
 
     from door_rl import mission
@@ -46,11 +52,13 @@ def main(argv=None) -> int:
     for opener, setting in [(o, s) for o in a.open_with for s in ([a.only] if a.only else ["off", "on"])]:
         t0 = time.perf_counter()
         r = mission.standin_trials(exported, doors=a.doors, seed=a.seed, perturbed=setting == "on", open_with=opener,
-                                   target=a.target, detector_dir=ROOT / "trained" / "handle_detector", log=print)
+                                   target=a.target, detector_dir=ROOT / "trained" / "handle_detector", log=print,
+                                   approach_from_m=(1.5, 3.0) if a.approach else None,
+                                   lateral_offset_m=(-0.4, 0.4) if a.approach else None)
         r.update(policy=os.path.relpath(a.policy, ROOT), wall_s=time.perf_counter() - t0,
                  machine=f"{platform.machine()}, {os.cpu_count()} CPUs", date=time.strftime("%Y-%m-%d"),
                  command=" ".join(["python", "experiments/mission_standin.py"] + (argv or sys.argv[1:])))
-        suffix = "_true_target" if a.target == "true" else ""
+        suffix = ("_true_target" if a.target == "true" else "") + ("_approach" if a.approach else "")
         (out / f"standin_{opener}_perturbations_{setting}{suffix}.json").write_text(json.dumps(r, indent=1))
         results[(opener, setting)] = r
         print(opener, setting, json.dumps(r["summary"], indent=1))
@@ -64,7 +72,8 @@ def main(argv=None) -> int:
         pc = s["phase_counts"]
         lines.append(f"| {opener} | {setting} | {s['doors']} | {s['success_rate']:.3f} | {pc['aligned']} | {pc['located']} | "
                      f"{pc['opened']} | {f} | {e} | {s['panel_contact']} | {s['wall_s_median']:.1f} |")
-    (out / f"standin{'_true_target' if a.target == 'true' else ''}.md").write_text("\n".join(lines) + "\n")
+    name = "standin" + ("_true_target" if a.target == "true" else "") + ("_approach" if a.approach else "")
+    (out / f"{name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 

@@ -6,7 +6,9 @@ turned image, the failure taxonomy. With OpenGL, in one fresh subprocess (as tes
 does, and skipped with the renderer's reason where there is none): each phase on fixed doors —
 alignment within tolerance against the true yaw, the handle located within 1 cm, the door opened
 past its target without touching the panel (a left- and a right-hinged door with the policy, a
-right-hinged one with the §2.4 trajectory planned on the estimate) — and the two refusals: a
+right-hinged one with the §2.4 trajectory planned on the estimate; the right-hinged policy door
+starts 2.4 m away, off its axis and turned, and drives in first, ending in the working area) —
+and the two refusals: a
 handle out of the camera's view ends "handle_not_found", a handle at a height no door here has
 ends "implausible_detection", neither with the gripper ever closed.
 """
@@ -33,7 +35,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 @pytest.mark.parametrize("field, value", [("align_tolerance_rad", 0.0), ("look_standoff_m", 2.0),
                                           ("image_width", 0), ("handle_height_m", (1.2, 0.8)),
-                                          ("open_timeout_steps", 0)])
+                                          ("open_timeout_steps", 0), ("approach_standoff_m", 2.0),
+                                          ("approach_depth_width", 0)])
 def test_bad_mission_settings_are_refused_by_name(field, value):
     with pytest.raises(ValueError, match=field):
         mission.MissionConfig(**{field: value})
@@ -108,21 +111,32 @@ _MISSIONS = textwrap.dedent("""
         n_cam = robot.data.xmat[root_id].reshape(3, 3)[:, 0] @ robot.data.cam_xmat[cid].reshape(3, 3)
         aligned["true_yaw_rad"] = float(np.arctan2(n_cam[0], n_cam[2]))  # the door root's +x is its normal
         return rec
+    approach = mission.approach
+    def approach_and_mark(robot, *args, **kwargs):  # where the approach left frame 0, by the truth
+        rec = approach(robot, *args, **kwargs)
+        aligned["after_approach"] = mission.true_frame0_in_door(robot).tolist()
+        return rec
+    mission.approach = approach_and_mark
     mission.align = align_and_look
     out = {}
-    for name, episode, yaw, config, opener in (
-            ("left", 0, 0.3, mission.MissionConfig(), "policy"), ("right", 4, -0.3, mission.MissionConfig(), "policy"),
-            ("scripted", 4, 0.2, mission.MissionConfig(), "scripted"),
-            ("out_of_view", 0, 0.3, mission.MissionConfig(look_height_m=0.5), "policy"),
-            ("implausible", 0, 0.3, mission.MissionConfig(handle_height_m=(1.3, 1.6)), "policy")):
+    # "right" starts 2.4 m from its door, 0.3 m off its axis and turned, and drives in first.
+    for name, episode, yaw, config, opener, far in (
+            ("left", 0, 0.3, mission.MissionConfig(), "policy", None),
+            ("right", 4, -0.3, mission.MissionConfig(), "policy", (2.4, -0.3)),
+            ("scripted", 4, 0.2, mission.MissionConfig(), "scripted", None),
+            ("out_of_view", 0, 0.3, mission.MissionConfig(look_height_m=0.5), "policy", None),
+            ("implausible", 0, 0.3, mission.MissionConfig(handle_height_m=(1.3, 1.6)), "policy", None)):
+        place = {} if far is None else {"platform_distance_m": (far[0], far[0]), "lateral_offset_m": (far[1], far[1])}
         driver = StandInDriver(StandInConfig.unperturbed(task="DoorOpen", control_dt_s=policy.control_period_s,
-                                                         yaw_error_rad=(yaw, yaw)), seed=0)
+                                                         yaw_error_rad=(yaw, yaw), **place), seed=0)
         driver.reset(episode_seed=episode)
         truth = mission.true_grasp_in_door(driver)
         closed = []
         send = driver.send
         driver.send = lambda c: (closed.append(c.gripper_opening < 0.5), send(c))[1]
-        r = mission.run_mission(driver, policy, detector, config, open_with=opener)
+        aligned.pop("after_approach", None)
+        start = mission.true_frame0_in_door(driver).tolist()
+        r = mission.run_mission(driver, policy, detector, config, open_with=opener, approach_first=far is not None)
         est = r.phases.get("locate", {}).get("grasp_in_door_m")
         st = driver.status()
         out[name] = {"outcome": r.outcome, "phases": sorted(r.phases), "right_hinged": st["right_hinged"],
@@ -131,7 +145,8 @@ _MISSIONS = textwrap.dedent("""
                      "estimate_error_m": None if est is None else float(np.linalg.norm(np.asarray(est) - truth)),
                      "success": st["success"], "panel_contact": st["panel_contact"],
                      "door_angle_rad": st["door_angle_rad"], "handle_angle_rad": st["handle_angle_rad"],
-                     "gripper_closed_ever": any(closed)}
+                     "gripper_closed_ever": any(closed), "start_frame0": start,
+                     "after_approach_frame0": aligned.get("after_approach"), "truth_grasp": truth.tolist()}
     print("RESULT: " + json.dumps(out))
 """)
 
@@ -153,6 +168,18 @@ def test_alignment_ends_within_tolerance_of_the_true_yaw(missions, door):
     r = missions[door]
     assert abs(r["align_yaw_rad"]) <= mission.MissionConfig().align_tolerance_rad + 1e-9
     assert abs(r["true_yaw_rad"]) < math.radians(1.0)
+
+
+def test_the_approach_drives_from_afar_to_the_working_area_in_front_of_the_handle(missions):
+    r = missions["right"]  # from 2.4 m, 0.3 m off the handle's axis, turned 0.3 rad
+    x0, y0, h0 = r["start_frame0"]
+    assert x0 > 2.3 and abs(y0 - r["truth_grasp"][1]) > 0.25 and abs(abs(h0) - math.pi) > 0.25
+    x, y, h = r["after_approach_frame0"]
+    goal = mission.MissionConfig().approach_standoff_m
+    assert abs(x - goal) < 0.03  # the waist's distance from the door plane [m]
+    assert abs(y - r["truth_grasp"][1]) < 0.03  # straight in front of the grasp point
+    assert abs(abs(h) - math.pi) < math.radians(3.0)  # facing the door
+    assert "approach" in r["phases"]
 
 
 @pytest.mark.parametrize("door", ["left", "right"])

@@ -56,6 +56,7 @@ PERCEPTION_TARGET_ERROR_STD_M = PERCEPTION_MEDIAN_3D_ERROR_M / _CHI3_MEDIAN
 # (door.DOOR_RANGES: damping 1-6 N·m·s/rad, handle stiffness 1-2.5 N·m/rad), inside what the
 # door family supports (door.DOOR_LIMITS).
 STANDIN_DOOR_DAMPING = (0.5, 12.0)
+STANDIN_MAX_DISTANCE_M = 4.0  # the farthest platform start (the tasks' own placements end at 1 m)
 STANDIN_HANDLE_STIFFNESS = (0.7, 4.0)
 
 # The env's collision probes (door_rl.envs.rewards.ARM_PROBES, repeated here: this layer imports
@@ -126,7 +127,8 @@ class StandInConfig:
         family's limits (door.DOOR_LIMITS); the default reaches beyond training's door.DOOR_RANGES.
       handle_height_m, door_width_m, platform_distance_m, lateral_offset_m, yaw_error_rad,
         right_hinge_probability, grasp_friction, arm_start_noise_rad: the episode draws of the
-        env's `Randomization` (its defaults); not perturbations.
+        env's `Randomization` (its defaults); not perturbations. platform_distance_m may reach
+        STANDIN_MAX_DISTANCE_M, beyond the tasks' 1 m: a start for the full opening's approach.
       success_distance_m: DoorReach succeeds within this distance with the fingers closed on the lever.
       door_target_rad: DoorOpen succeeds when the door is open this far.
     """
@@ -178,7 +180,10 @@ class StandInConfig:
         for name in ("door_damping", "handle_stiffness", "handle_height_m", "door_width_m"):
             _pair(name, getattr(self, name), *door.DOOR_LIMITS[name])
         for name in ("platform_distance_m", "lateral_offset_m", "yaw_error_rad"):
-            _pair(name, getattr(self, name), *PLACEMENT_LIMITS[name])
+            # The stand-in may start the platform farther than the tasks place it (up to
+            # STANDIN_MAX_DISTANCE_M): the full opening's approach drives in from there.
+            lo, hi = PLACEMENT_LIMITS[name]
+            _pair(name, getattr(self, name), lo, STANDIN_MAX_DISTANCE_M if name == "platform_distance_m" else hi)
         _pair("grasp_friction", self.grasp_friction, 0.1, 3.0)
         check_range("StandInConfig.right_hinge_probability", self.right_hinge_probability, 0.0, 1.0)
         check_range("StandInConfig.success_distance_m", self.success_distance_m, 1e-4, 0.2)
