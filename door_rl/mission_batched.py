@@ -1,0 +1,706 @@
+"""The door opening with perception in the loop, batched in MJX: many randomized doors at once.
+
+The same sequence as `door_rl.mission.run_mission` (align, look, locate, park, open), run over a
+batch of worlds of the kept DoorOpen policy's own MJX env (impl="warp"), the physics jitted and
+scanned for the whole batch, host numpy only for the per-world perception fits:
+
+1. **reset** the worlds (`env.reset`, one key per door from the seed); the env's Randomization
+   draws the door (hinge side, handle height, width, damping, handle stiffness) and the
+   placement, the platform's yaw against the door widened to `BatchedConfig.yaw_error_rad`;
+2. **align**: the base camera's depth image (`perception.robot_cameras.RobotCameras`), the door
+   plane fitted per world (`perception.door_plane.fit_door_plane`), then a turn of the base with
+   the env's base-yaw action (arm held) for the measured yaw, repeated until the fit says the
+   camera looks along the normal within `MissionConfig.align_tolerance_rad`;
+3. **look / locate**: the arm driven to `mission.look_pose` with proportional joint-target
+   actions, the wrist camera's image and depth rendered, `mission.locate` per world (the camera's
+   pose from the measured joint angles by forward kinematics); the search looks to the left and
+   right for worlds that saw nothing, the centred nearer look(s) for those that did;
+4. **park** the arm at its start pose;
+5. **open**: the kept policy (deterministic, the mean action clipped, as `door-rl eval`) rolled
+   out in the same env state for its episode length, the observed target being the estimate:
+   the env's observation target offset (`info["target_offset"]`) is set per world to
+   (estimate - true grasp point) and turned with the door every step (`rotate_offset`), so the
+   policy sees the target the stand-in path's `mission.EstimatedTargetDriver` reports: the
+   estimate moved by the sensed handle and door angles about the door model's axes;
+6. **outcome**: the env's strict success (the door at its target, no violation over the whole
+   sequence, the preparation phases included) and a failure's kind (`FAILURES`).
+
+"Perturbations on" (`PERTURBED_ENV_FIELDS`, `perturbations_on`): the stand-in robot's default
+magnitudes where the env has the same knob (one control period of observation delay, 5 mm of
+noise on each target reading, 2 mrad / 0.02 rad/s of joint-reading noise; the kept policy's own
+random command latency stays as trained), and for the perception the stand-in's joint encoder
+calibration offsets (3 mrad std per joint and episode) and noise in the joint angles the camera
+pose is computed from, and its localisation noise (5 mm, 5 mrad) on the frame-0 pose that carries
+the estimate into the world. Not modelled here: servo gains and joint friction off nominal, the
+stand-in's heavier doors, noise on the handle and door angles, per-reading localisation noise.
+
+Layer: mission (the top: may import every layer but the command line).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+from door_rl.mission import (BASE_CAMERA, WRIST_CAMERA, MissionConfig, RobotGeometry, _plane_in_frame0,
+                             ahead_on_plane, load_detector, locate, look_pose)
+from door_rl.validation import check_int, check_range
+
+# A world's failure, the first cause in this order that applies (mission.FAILURES' order, with
+# the grasp's loss apart from a latch that was never released).
+FAILURES = ("no_door_in_view", "not_aligned", "look_pose_unreachable", "handle_not_found", "implausible_detection",
+            "collision", "position_error", "grasp_slip", "latch_not_released", "overspeed", "time_out")
+# The env's observation perturbations that "perturbations on" sets, from the stand-in robot's
+# defaults (door_rl.sim.standin.StandInConfig): observation_latency_steps, target_noise_std_m,
+# joint_pos_noise_std_rad, joint_vel_noise_std_rad_s.
+PERTURBED_ENV_FIELDS = ("obs_latency_steps", "obs_target_noise_std_m", "obs_joint_pos_noise_std_rad",
+                        "obs_joint_vel_noise_std_rad_s")
+# The env's target offset exists only when EnvConfig.obs_target_error_std_m > 0; its per-episode
+# draw is replaced by the estimate's error before the opening, so this size does not matter.
+_OFFSET_ENABLING_STD_M = 1e-6
+
+
+@dataclasses.dataclass(frozen=True)
+class BatchedConfig:
+    """How the batched sequence is run.
+
+    Attributes:
+      batch_worlds: worlds simulated and rendered together (the env's MuJoCo Warp buffers and the
+        renderer are sized for it); the doors are processed in batches of this many.
+      yaw_error_rad: (lo, hi) the platform's yaw against the door at the start [rad] (the env's
+        Randomization.yaw_error_rad; its limits are +-0.5).
+      align_rounds: render-fit-turn rounds before a world is "not_aligned".
+      align_settle_steps: still control steps after each turn before the next image.
+      move_max_steps: control steps a joint-space move may take before it stops where it is.
+      move_tolerance_rad: a move ends when every joint target is this close to the goal.
+      position_tolerance_m: a failed opening with the estimate farther than this from the true
+        grasp point is a "position_error".
+      calibration_offset_std_rad, joint_noise_std_rad: with perturbations on, the joint angles the
+        wrist camera's pose is computed from carry a per-episode offset and per-image noise (std
+        per joint) [rad] (the stand-in's defaults).
+      localisation_noise_m, localisation_noise_rad: with perturbations on, the frame-0 pose that
+        carries the estimate from frame 0 into the world (the door frame) is off by this (std per
+        axis x, y and heading) [m, rad] (the stand-in's defaults).
+    """
+
+    batch_worlds: int = 128
+    yaw_error_rad: tuple = (-0.4, 0.4)
+    align_rounds: int = 8
+    align_settle_steps: int = 10
+    move_max_steps: int = 400
+    move_tolerance_rad: float = 1e-3
+    position_tolerance_m: float = 0.02
+    calibration_offset_std_rad: float = 0.003
+    joint_noise_std_rad: float = 0.002
+    localisation_noise_m: float = 0.005
+    localisation_noise_rad: float = 0.005
+
+    def __post_init__(self):
+        check_int("BatchedConfig.batch_worlds", self.batch_worlds, 1, 4096)
+        check_int("BatchedConfig.align_rounds", self.align_rounds, 1, 100)
+        check_int("BatchedConfig.align_settle_steps", self.align_settle_steps, 0, 1000)
+        check_int("BatchedConfig.move_max_steps", self.move_max_steps, 1, 10_000)
+        check_range("BatchedConfig.move_tolerance_rad", self.move_tolerance_rad, 1e-6, 0.1)
+        check_range("BatchedConfig.position_tolerance_m", self.position_tolerance_m, 1e-4, 1.0)
+        for name, hi in (("calibration_offset_std_rad", 0.1), ("joint_noise_std_rad", 0.1),
+                         ("localisation_noise_m", 0.05), ("localisation_noise_rad", 0.1)):
+            check_range(f"BatchedConfig.{name}", getattr(self, name), 0.0, hi)
+        v = self.yaw_error_rad
+        if not (isinstance(v, tuple) and len(v) == 2 and -0.5 <= v[0] <= v[1] <= 0.5):
+            raise ValueError(f"BatchedConfig.yaw_error_rad must be a pair (lo, hi) with -0.5 <= lo <= hi <= 0.5 rad "
+                             f"(the env's placement limits), got {v!r}")
+
+
+def perturbations_on() -> dict:
+    """The env fields "perturbations on" sets, from the stand-in's default magnitudes."""
+    from door_rl.sim.standin import StandInConfig
+
+    s = StandInConfig()
+    return {"obs_latency_steps": s.observation_latency_steps, "obs_target_noise_std_m": s.target_noise_std_m,
+            "obs_joint_pos_noise_std_rad": s.joint_pos_noise_std_rad,
+            "obs_joint_vel_noise_std_rad_s": s.joint_vel_noise_std_rad_s}
+
+
+# --------------------------------------------------------------------------- the rotating offset
+def _axis_rotation(axis, angle):
+    """The rotation matrix [3, 3] about the unit `axis` by `angle` (Rodrigues), jnp."""
+    import jax.numpy as jnp
+
+    k = jnp.asarray(axis)
+    kx = jnp.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return jnp.eye(3) + jnp.sin(angle) * kx + (1.0 - jnp.cos(angle)) * (kx @ kx)
+
+
+def _hinge_axis(right_hinged):
+    import jax.numpy as jnp
+
+    rh = jnp.asarray(right_hinged, jnp.float32) > 0.5
+    return jnp.where(rh, jnp.array([0.0, 0.0, 1.0]), jnp.array([0.0, 0.0, -1.0]))
+
+
+def rotate_offset(offset_door, handle_angle, door_angle, right_hinged):
+    """The door-frame offset (estimated - true target) after the handle turned by `handle_angle`
+    and the door by `door_angle` [rad], exactly as the stand-in path moves its estimated target
+    (mission.EstimatedTargetDriver). There the estimate turns with the handle about the pivot the
+    robot infers from it (the estimate plus the catalogue's grasp-to-pivot offset,
+    mission._door_axes), so the estimate and the truth turn about parallel axes M through pivots
+    that differ by the offset itself: the handle's turn moves both by the same rotation of the
+    same lever arm and leaves their difference as it was. The door's swing turns both about the
+    one hinge axis N through the door frame's origin, which rotates the difference: offset(t) =
+    R_N(door) offset(0) (N = (0, 0, -1) left-hinged, (0, 0, 1) right-hinged). `handle_angle` is
+    taken so that a caller passes what the driver reads; it cannot change the result. Pure jnp;
+    `right_hinged` a bool or 0/1."""
+    del handle_angle
+    import jax.numpy as jnp
+
+    return _axis_rotation(_hinge_axis(right_hinged), door_angle) @ jnp.asarray(offset_door)
+
+
+def unrotate_offset(offset_door, handle_angle, door_angle, right_hinged):
+    """The inverse of `rotate_offset`: the offset at rest from one seen at these angles."""
+    import jax.numpy as jnp
+
+    del handle_angle
+    return _axis_rotation(_hinge_axis(right_hinged), -door_angle) @ jnp.asarray(offset_door)
+
+
+def _yaw_matrix(yaw):
+    import jax.numpy as jnp
+
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    return jnp.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+# --------------------------------------------------------------------------- the env and its programs
+def build_env(policy_dir, worlds: int, perturbed: bool, yaw_error_rad=(-0.4, 0.4)):
+    """The kept policy's own DoorOpen env (its config.json's EnvConfig fields and training
+    ranges), MuJoCo Warp's buffers sized for `worlds`, the platform's yaw range widened, the
+    target offset enabled, and with `perturbed` the stand-in's observation perturbations."""
+    from door_rl import envs
+    from door_rl.training import env_spec
+    from door_rl.training.loop import load_configs, run_env_fields
+
+    name, fields = run_env_fields(policy_dir)
+    if name != "DoorOpen":
+        raise ValueError(f"the batched mission needs a DoorOpen policy, {policy_dir} is one for {name!r}")
+    fields = dict(fields, impl="warp", max_worlds=int(worlds),
+                  obs_target_error_std_m=max(float(fields.get("obs_target_error_std_m", 0.0)), _OFFSET_ENABLING_STD_M))
+    if perturbed:
+        fields.update(perturbations_on())
+    config, _ = load_configs(policy_dir)
+    ranges = {**env_spec.training_ranges(config), "yaw_error_rad": [float(v) for v in yaw_error_rad]}
+    return envs.make(name, config=envs.default_config(name, **fields), randomization=env_spec.randomization(ranges),
+                     reward_scales=env_spec.reward_scales(name, getattr(config, "reward_overrides", ())))
+
+
+class _Programs:
+    """The jitted batched programs over one env: reset, the scripted moves, the policy's opening."""
+
+    def __init__(self, env, policy, open_steps: int, move_max_steps: int, move_tolerance_rad: float):
+        import jax
+        import jax.numpy as jnp
+
+        self.env = env
+        js = jnp.asarray(env.config.joint_step_rad)
+        vmax = float(env.config.base_speed[2])
+        arm = env.arm_qpos
+        signals = jax.vmap(env.eval_signals)
+        step = jax.vmap(env.step)
+        swap = jax.vmap(env.swap_action_frame)
+        self.reset = jax.jit(jax.vmap(env.reset))
+
+        lat_max = env.config.act_latency_steps
+
+        def pending_target(info):
+            """The joint targets once the commands already sent have acted: with command latency the
+            servos act on earlier commands, and a proportional step on the present targets alone
+            would overshoot and never settle (gain 1 with one step of delay oscillates)."""
+            if lat_max == 0:
+                return info["q_target"]
+            hist = info["action_history"][:, :, :6]  # [B, L, 6], oldest first, as sent (world frame)
+            lat = info["act_latency"] if "act_latency" in info else jnp.full(hist.shape[0], lat_max)
+            unapplied = jnp.arange(lat_max)[None, :] >= (lat_max - lat)[:, None]  # the newest `lat` commands
+            return info["q_target"] + jnp.sum(hist * unapplied[:, :, None], axis=1) * js
+
+        def scripted_action(state, q_goal, yaw_rate):
+            """Proportional joint-target actions toward q_goal, gripper open, the base turning at
+            `yaw_rate` [rad/s]; in the world's own frame, turned into the policy's frame here since
+            the env mirrors every action it gets for a left-hinged door (observe_as_right_hinged)."""
+            d_arm = jnp.clip((q_goal - pending_target(state.info)) / js, -1.0, 1.0)
+            n = d_arm.shape[0]
+            a = jnp.concatenate([d_arm, jnp.ones((n, 1)), jnp.zeros((n, 2)),
+                                 jnp.clip(yaw_rate / vmax, -1.0, 1.0)[:, None]], axis=1)
+            return swap(state.info, a)
+
+        def move(state, q_goal, yaw_rate, yaw_steps, settle_steps):
+            """Arm toward q_goal (until there or move_max_steps), the base turning at yaw_rate for
+            yaw_steps steps per world, then settle_steps still steps with the targets held."""
+            def cond(c):
+                k, s = c
+                far = jnp.any(jnp.abs(q_goal - pending_target(s.info)) > move_tolerance_rad)
+                return (k < move_max_steps) & (far | (k < jnp.max(yaw_steps)))
+
+            def body(c):
+                k, s = c
+                return k + 1, step(s, scripted_action(s, q_goal, jnp.where(k < yaw_steps, yaw_rate, 0.0)))
+
+            k, state = jax.lax.while_loop(cond, body, (jnp.int32(0), state))
+            zero = jnp.zeros_like(yaw_rate)
+            state = jax.lax.fori_loop(0, settle_steps, lambda _, s: step(s, scripted_action(s, q_goal, zero)),
+                                      state)
+            return state, k
+
+        self.move = jax.jit(move)
+
+        def world_offset(info, data, offset_rest):
+            """This world's target offset in the world frame at its present handle and door angles."""
+            q_door = data.mocap_quat[env.door_mocap]
+            rot = _yaw_matrix(2.0 * jnp.arctan2(q_door[3], q_door[0]))
+            return rot @ rotate_offset(offset_rest, data.qpos[env.handle_qpos], data.qpos[env.door_qpos],
+                                       info["door_params"]["right_hinged"])
+
+        def observe(info, data):
+            obs = env._observe_for_policy(data, info)
+            finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+            return jnp.where(finite, jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0), jnp.zeros_like(obs))
+
+        latency = env.config.obs_latency_steps
+
+        def with_offset(prev_info, nxt, offset_rest):
+            """`nxt` with the offset of its own angles and the observation remade with it (the env
+            made this step's observation with the offset of the step before; the noise draw is the
+            same, from the same key). With an observation delay the report line is rebuilt from the
+            previous state's (corrected) line, as the env's `_delayed` does."""
+            info = dict(nxt.info)
+            info["target_offset"] = world_offset(info, nxt.pipeline_state, offset_rest)
+            fresh = observe(info, nxt.pipeline_state)
+            if latency > 0:
+                entries = jnp.concatenate([prev_info["obs_history"], fresh[None]])
+                lat = info.get("obs_latency")
+                obs = entries[0] if lat is None else entries[latency - lat]
+                info["obs_history"] = entries[1:]
+            else:
+                obs = fresh
+            return nxt.replace(obs=obs, info=info)
+
+        def start_opening(state, offset_rest):
+            """The policy's episode starts here: offset set, the observation remade, a delayed
+            report line filled with the present report (as at a reset)."""
+            def one(s, off):
+                info = dict(s.info)
+                info["target_offset"] = world_offset(info, s.pipeline_state, off)
+                obs = observe(info, s.pipeline_state)
+                if latency > 0:
+                    info["obs_history"] = jnp.tile(obs[None], (latency, 1))
+                return s.replace(obs=obs, info=info)
+            return jax.vmap(one)(state, offset_rest)
+
+        def open_door(state, offset_rest, attempt):
+            """The policy's rollout (deterministic) for open_steps or until every attempted world has
+            ended; per world: success, its step, peak door speed, contact steps, latch and grasp
+            records, as `training.evaluate` keeps them."""
+            state = start_opening(state, offset_rest)
+            sig0 = signals(state)
+            n = attempt.shape[0]
+            c0 = {"state": state, "alive": attempt, "success": jnp.zeros(n, bool),
+                  "steps_to_success": jnp.full(n, -1, jnp.int32), "length": jnp.zeros(n, jnp.int32),
+                  "peak_door_speed": jnp.zeros(n), "contact_steps": jnp.zeros(n, jnp.int32),
+                  "released": sig0["latch_released"], "grasped": sig0["fingers_closed"] & ~sig0["latch_released"],
+                  "grasp_broken": jnp.zeros(n, bool), "at_target": sig0["door_at_target"],
+                  "peak_handle": state.pipeline_state.qpos[:, env.handle_qpos],
+                  "peak_door": state.pipeline_state.qpos[:, env.door_qpos]}
+            hold = jax.vmap(lambda info: env.swap_action_frame(info, jnp.zeros(10).at[6].set(1.0)))
+
+            def body(tc):
+                t, c = tc
+                s, alive = c["state"], c["alive"]
+                a = jnp.clip(jax.vmap(policy)(s.obs), -1.0, 1.0)
+                a = jnp.where(attempt[:, None], a, hold(s.info))  # worlds not opening: the arm held, parked
+                nxt = step(s, a)
+                nxt = jax.vmap(with_offset)(s.info, nxt, offset_rest)
+                sig = signals(nxt)
+                won = alive & (nxt.metrics["reward/success"] > 0.5)
+                before = alive & ~c["released"]
+                let_go = before & c["grasped"] & ~sig["fingers_closed"] & ~sig["latch_released"]
+                qp = nxt.pipeline_state.qpos
+                out = {"state": nxt, "alive": alive & (nxt.done < 0.5), "success": c["success"] | won,
+                       "steps_to_success": jnp.where(won & ~c["success"], t + 1, c["steps_to_success"]),
+                       "length": c["length"] + alive,
+                       "peak_door_speed": jnp.where(alive, jnp.maximum(c["peak_door_speed"], sig["door_speed"]),
+                                                    c["peak_door_speed"]),
+                       "contact_steps": c["contact_steps"] + (alive & sig["contact"]),
+                       "released": c["released"] | (alive & sig["latch_released"]),
+                       "grasped": c["grasped"] | (before & sig["fingers_closed"]),
+                       "grasp_broken": c["grasp_broken"] | let_go,
+                       "at_target": c["at_target"] | (alive & sig["door_at_target"]),
+                       "peak_handle": jnp.where(alive, jnp.maximum(c["peak_handle"], qp[:, env.handle_qpos]),
+                                                c["peak_handle"]),
+                       "peak_door": jnp.where(alive, jnp.maximum(c["peak_door"], qp[:, env.door_qpos]),
+                                              c["peak_door"])}
+                return t + 1, out
+
+            _, c = jax.lax.while_loop(lambda tc: (tc[0] < open_steps) & jnp.any(tc[1]["alive"]), body,
+                                      (jnp.int32(0), c0))
+            return c
+
+        self.open_door = jax.jit(open_door)
+
+
+# --------------------------------------------------------------------------- one batch
+def _frame0_pose(data, env, i) -> tuple[np.ndarray, np.ndarray]:
+    return (np.asarray(data.site_xpos[i, env.frame0_site], float),
+            np.asarray(data.site_xmat[i, env.frame0_site], float).reshape(3, 3))
+
+
+def _door_yaw(data, env, i) -> float:
+    q = np.asarray(data.mocap_quat[i, env.door_mocap], float)
+    return 2.0 * math.atan2(q[3], q[0])
+
+
+def _true_residual_yaw(data, env, i) -> float:
+    """The base's heading against the door's inward normal (0: facing it), from the physics state."""
+    _, r0 = _frame0_pose(data, env, i)
+    yaw = math.atan2(r0[1, 0], r0[0, 0]) - _door_yaw(data, env, i) - math.pi
+    return math.atan2(math.sin(yaw), math.cos(yaw))
+
+
+def _run_batch(programs, cams, detector, keys, geom, config: MissionConfig, bc: BatchedConfig, perturbed: bool,
+               rng: np.random.Generator, open_steps: int, log) -> list[dict]:
+    import jax.numpy as jnp
+
+    from door_rl.perception.camera import CameraIntrinsics
+    from door_rl.perception.door_plane import NoDoorPlane, PlaneFitConfig, fit_door_plane
+
+    env = programs.env
+    n = len(keys)
+    dt = float(env.dt)
+    vmax = float(env.config.base_speed[2])
+    base_cams, wrist_cams = cams
+    state = programs.reset(keys)
+    q_park = np.asarray(state.info["q_target"], float)
+    right = np.asarray(state.info["door_params"]["right_hinged"]) > 0.5
+    rows = [{"right_hinged": bool(right[i]),
+             "handle_height_m": float(state.info["door_params"]["handle_height_m"][i]),
+             "yaw_error_start_rad": float(state.info["door_params"]["yaw_error_rad"][i]),
+             "platform_distance_m": float(state.info["door_params"]["platform_distance_m"][i]),
+             "lateral_offset_m": float(state.info["door_params"]["lateral_offset_m"][i]),
+             "outcome": None, "steps": {}} for i in range(n)]
+    contact_phase = [None] * n
+
+    def note_contact(phase):
+        """The phase in which each world's robot first touched the panel (the collision test)."""
+        flags = np.asarray(state.info["episode_violations"]["contact"]) > 0.5
+        for i in np.nonzero(flags)[0]:
+            if contact_phase[i] is None:
+                contact_phase[i] = phase
+
+    calib = rng.normal(0.0, bc.calibration_offset_std_rad, (n, 6)) if perturbed else np.zeros((n, 6))
+
+    # ---- align
+    intr_b = base_cams.intrinsics[BASE_CAMERA]
+    fit = PlaneFitConfig()
+    planes = [None] * n
+    pending = np.ones(n, bool)
+    align_steps = 0
+    for rnd in range(bc.align_rounds + 1):
+        depth = base_cams.render(state)[BASE_CAMERA]["depth_m"]
+        yaw = np.zeros(n)
+        for i in np.nonzero(pending)[0]:
+            try:
+                plane = fit_door_plane(intr_b, depth[i], fit)
+            except NoDoorPlane:
+                rows[i]["outcome"] = "no_door_in_view"
+                pending[i] = False
+                continue
+            yaw[i] = plane.yaw_error_rad
+            rows[i]["align_yaw_measured_rad"] = plane.yaw_error_rad
+            rows[i]["align_rounds"] = rnd
+            if abs(plane.yaw_error_rad) <= config.align_tolerance_rad:
+                planes[i] = _plane_in_frame0(plane, geom)
+                pending[i] = False
+        if not pending.any() or rnd == bc.align_rounds:
+            break
+        # One turn per round for the measured yaw, all worlds over the same number of steps (the
+        # largest yaw at the base's full yaw speed): each world at its own constant rate.
+        turn = np.where(pending, yaw, 0.0)
+        steps = max(1, int(math.ceil(np.abs(turn).max() / (vmax * dt))))
+        rate = turn / (steps * dt)
+        state, k = programs.move(state, jnp.asarray(state.info["q_target"]), jnp.asarray(rate, jnp.float32),
+                                 jnp.full(n, steps, jnp.int32), bc.align_settle_steps)
+        align_steps += int(k) + bc.align_settle_steps
+        note_contact("align")
+    for i in np.nonzero(pending)[0]:
+        rows[i]["outcome"] = "not_aligned"
+    data = state.pipeline_state
+    for i in range(n):
+        rows[i]["align_residual_yaw_true_rad"] = _true_residual_yaw(data, env, i)
+        rows[i]["aligned"] = planes[i] is not None
+    rows_steps = {"align": align_steps}
+
+    # ---- look and locate
+    intr_w = wrist_cams.intrinsics[WRIST_CAMERA]
+    if intr_w != CameraIntrinsics.from_model(geom.mj_model, WRIST_CAMERA, config.image_width, config.image_height):
+        raise ValueError("the wrist camera's rendered intrinsics differ from those mission.locate assumes")
+    q_from = q_park.copy()
+    found = [None] * n  # (reason, estimate, world pose of frame 0 at the image, true grasp point, angles)
+    looked = np.zeros(n, bool)
+
+    def look(name, aims, standoff, active):
+        """One batched look: the active worlds' arms to their look poses, the others held; images;
+        `locate` per active world. Returns {world: (reason, estimate, capture)}."""
+        nonlocal state
+        goals = np.asarray(state.info["q_target"], float).copy()
+        reach = {}
+        for i in np.nonzero(active)[0]:
+            n_i, c_i = planes[i]
+            q = look_pose(geom, config, n_i, c_i, q_from[i], aims[i], standoff)
+            if q is None:
+                reach[i] = False
+            else:
+                goals[i], reach[i] = q, True
+        settle = int(round(config.settle_s / dt))
+        state, k = programs.move(state, jnp.asarray(goals, jnp.float32), jnp.zeros(n, jnp.float32),
+                                 jnp.zeros(n, jnp.int32), settle)
+        rows_steps[name] = int(k) + settle
+        note_contact(name)
+        images = wrist_cams.render(state)[WRIST_CAMERA]
+        d = state.pipeline_state
+        out = {}
+        for i, ok in reach.items():
+            if not ok:
+                out[i] = ("look_pose_unreachable", None, None)
+                continue
+            q_meas = np.asarray(d.qpos[i][env.arm_qpos], float)
+            if perturbed:  # the encoders' offsets and noise enter the camera's pose, not the physics
+                q_meas = q_meas + calib[i] + rng.normal(0.0, bc.joint_noise_std_rad, 6)
+            n_i, c_i = planes[i]
+            reason, est, rec = locate(detector, images["images"][i], images["depth_m"][i], q_meas, geom, config,
+                                      n_i, c_i, bool(right[i]))
+            q_from[i] = goals[i]
+            p0, r0 = _frame0_pose(d, env, i)
+            capture = {"frame0_pos": p0, "frame0_rot": r0, "truth": np.asarray(d.site_xpos[i, env.handle_grasp_site]),
+                       "handle": float(d.qpos[i][env.handle_qpos]), "door": float(d.qpos[i][env.door_qpos]),
+                       "record": rec}
+            out[i] = (reason, est, capture)
+        return out
+
+    e_dirs = {}
+    for i in range(n):
+        if planes[i] is not None:
+            n_i = planes[i][0]
+            e = np.cross([0.0, 0.0, 1.0], n_i)
+            e_dirs[i] = (ahead_on_plane(geom, config, *planes[i]), e / np.linalg.norm(e))
+    search_active = np.array([planes[i] is not None for i in range(n)])
+    for j, shift in enumerate((0.0, config.search_shift_m, -config.search_shift_m)):
+        if not search_active.any():
+            break
+        aims = {i: e_dirs[i][0] + shift * e_dirs[i][1] for i in e_dirs}
+        res = look(f"search{j + 1}", aims, None, search_active)
+        for i, (reason, est, cap) in res.items():
+            looked[i] |= reason != "look_pose_unreachable"
+            if est is not None:
+                found[i] = (reason, est, cap)
+                rows[i]["found_at"] = f"search{j + 1}"
+                search_active[i] = False
+    measure_active = np.array([f is not None for f in found])
+    for j in range(2):
+        if not measure_active.any():
+            break
+        aims = {i: found[i][1].grasp_point_m for i in np.nonzero(measure_active)[0]}
+        res = look(f"measure{j + 1}", aims, config.second_look_standoff_m, measure_active)
+        for i, (reason, est, cap) in res.items():
+            measure_active[i] = False
+            if est is None:  # lost at the centred look: the last estimate and its verdict stay
+                continue
+            moved = float(np.linalg.norm(est.grasp_point_m - found[i][1].grasp_point_m))
+            found[i] = (reason, est, cap)
+            rows[i]["used_look"] = f"measure{j + 1}"
+            measure_active[i] = moved >= 0.01
+    for i in range(n):
+        if rows[i]["outcome"] is not None:
+            continue
+        if found[i] is None:
+            rows[i]["outcome"] = "handle_not_found" if looked[i] else "look_pose_unreachable"
+        elif found[i][0] is not None:
+            rows[i]["outcome"] = found[i][0]
+
+    # ---- the estimate's error and the offset at rest (the simulator's bookkeeping of the
+    # estimate: the true grasp point is read here only to form estimate - truth, which the env
+    # adds to the target the policy observes; the policy never sees the truth itself)
+    offset_rest = np.zeros((n, 3))
+    for i in range(n):
+        if found[i] is None:
+            continue
+        _, est, cap = found[i]
+        p0, r0 = cap["frame0_pos"], cap["frame0_rot"]
+        if perturbed:  # localisation's error on the pose that takes the estimate into the door frame
+            dx, dy = rng.normal(0.0, bc.localisation_noise_m, 2)
+            dh = rng.normal(0.0, bc.localisation_noise_rad)
+            ch, sh = math.cos(dh), math.sin(dh)
+            r0 = np.array([[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]]) @ r0
+            p0 = p0 + np.array([dx, dy, 0.0])
+        est_world = p0 + r0 @ est.grasp_point_m
+        err_world = est_world - cap["truth"]
+        door_rot = np.asarray(_yaw_matrix(_door_yaw(state.pipeline_state, env, i)))
+        err_door = door_rot.T @ err_world  # along the door's outward normal, along the door, up
+        offset_rest[i] = np.asarray(unrotate_offset(err_door, cap["handle"], cap["door"], right[i]))
+        rows[i].update(estimate_error_m=err_door.tolist(), estimate_error_norm_m=float(np.linalg.norm(err_world)),
+                       estimate_lever_length_m=est.lever_length_m, estimate_height_m=est.height_m,
+                       estimate_standoff_m=est.standoff_m, detector_score=est.score, handle_points=est.points)
+        rows[i].setdefault("used_look", rows[i].get("found_at"))
+
+    # ---- park, then open
+    settle = int(round(config.settle_s / dt))
+    state, k = programs.move(state, jnp.asarray(q_park, jnp.float32), jnp.zeros(n, jnp.float32),
+                             jnp.zeros(n, jnp.int32), settle)
+    rows_steps["park"] = int(k) + settle
+    note_contact("park")
+    attempt = np.array([r["outcome"] is None for r in rows])
+    c = programs.open_door(state, jnp.asarray(offset_rest, jnp.float32), jnp.asarray(attempt))
+    violations = {k: np.asarray(v) > 0.5 for k, v in c["state"].info["episode_violations"].items()}
+    door_final = np.asarray(c["state"].pipeline_state.qpos[:, env.door_qpos])
+    c = {k: np.asarray(v) for k, v in c.items() if k != "state"}
+    for i, row in enumerate(rows):
+        row["steps"] = dict(rows_steps)
+        row["contact_before_open"] = contact_phase[i] is not None
+        row["contact_phase"] = contact_phase[i] if contact_phase[i] is not None else (
+            "open" if violations["contact"][i] else None)
+        row["violations"] = {k: bool(v[i]) for k, v in violations.items()}
+        row["door_angle_final_rad"] = float(door_final[i])
+        if not attempt[i]:
+            continue
+        row.update(success=bool(c["success"][i]), open_steps=int(c["length"][i]),
+                   time_to_target_s=float(c["steps_to_success"][i] * dt) if c["steps_to_success"][i] >= 0 else None,
+                   peak_door_vel_rad_s=float(c["peak_door_speed"][i]), contact_steps=int(c["contact_steps"][i]),
+                   latch_released=bool(c["released"][i]), grasped_before_unlatch=bool(c["grasped"][i]),
+                   grasp_let_go_before_unlatch=bool(c["grasp_broken"][i]), door_reached_target=bool(c["at_target"][i]),
+                   peak_handle_angle_rad=float(c["peak_handle"][i]), peak_door_angle_rad=float(c["peak_door"][i]))
+        row["outcome"] = "opened" if row["door_reached_target"] else "open_failed"
+    for row in rows:
+        row.setdefault("success", False)
+        row["failure"] = failure_kind(row, bc.position_tolerance_m)
+        row["success"] = row["failure"] is None
+    return rows
+
+
+def failure_kind(row: dict, position_tolerance_m: float = 0.02) -> str | None:
+    """None for a success (the env's strict success over the whole sequence), else the first cause
+    in FAILURES' order that applies: a phase's refusal; a robot-panel contact (the strict rule's
+    contact flag, at any step of the sequence); an estimate off by more than the tolerance; the
+    latch never released with the handle grasped and let go (grasp_slip) or otherwise
+    (latch_not_released); the door at its target with a speed violation (overspeed); else a
+    time-out (the door short of its target when the episode's steps ran out)."""
+    if row["outcome"] not in ("opened", "open_failed"):
+        return row["outcome"]
+    if row["violations"].get("contact"):
+        return "collision"
+    if row["success"]:
+        return None
+    err = row.get("estimate_error_norm_m")
+    if err is not None and err > position_tolerance_m:
+        return "position_error"
+    if not row["latch_released"]:
+        return "grasp_slip" if row["grasp_let_go_before_unlatch"] else "latch_not_released"
+    if row["door_reached_target"]:
+        return "overspeed"
+    return "time_out"
+
+
+def summarize(rows: list[dict], control_dt_s: float) -> dict:
+    """Success, per-phase counts, failures by kind, the estimate's errors and the motion figures
+    of `run_batched`'s rows."""
+    n = len(rows)
+    attempted = [r for r in rows if r["outcome"] in ("opened", "open_failed")]
+    wins = [r for r in rows if r["success"]]
+    errs = np.array([r["estimate_error_norm_m"] for r in rows if r.get("estimate_error_norm_m") is not None])
+    axes = np.array([r["estimate_error_m"] for r in rows if r.get("estimate_error_m") is not None])
+    located = [r for r in attempted if r.get("estimate_error_norm_m") is not None]
+    res_meas = np.array([abs(r["align_yaw_measured_rad"]) for r in rows if r["aligned"]])
+    res_true = np.array([abs(r["align_residual_yaw_true_rad"]) for r in rows if r["aligned"]])
+    t60 = np.array([r["time_to_target_s"] for r in wins if r.get("time_to_target_s") is not None])
+    peak = np.array([r["peak_door_vel_rad_s"] for r in attempted])
+    pct = lambda a, q: float(np.percentile(a, q)) if len(a) else None  # noqa: E731
+    mm = lambda a, q: None if not len(a) else float(np.percentile(a, q) * 1000)  # noqa: E731
+    return {
+        "doors": n, "success_rate": len(wins) / n if n else math.nan,
+        "phase_counts": {"aligned": sum(r["aligned"] for r in rows),
+                         "handle_seen": sum(r.get("found_at") is not None for r in rows),
+                         "located": len(located), "door_reached_target": sum(r["outcome"] == "opened" for r in rows),
+                         "success": len(wins)},
+        "found_at": {k: sum(r.get("found_at") == k for r in rows) for k in ("search1", "search2", "search3")},
+        "failures": {k: v for k in FAILURES if (v := sum(r["failure"] == k for r in rows))},
+        "estimate_error_median_mm": mm(errs, 50), "estimate_error_p90_mm": mm(errs, 90),
+        "estimate_error_max_mm": None if not len(errs) else float(errs.max() * 1000),
+        "estimate_bias_mm": (axes.mean(axis=0) * 1000).tolist() if len(axes) else None,
+        "align_residual_yaw_measured_deg_max": float(np.degrees(res_meas.max())) if len(res_meas) else None,
+        "align_residual_yaw_true_deg_max": float(np.degrees(res_true.max())) if len(res_true) else None,
+        "align_rounds_max": max((r.get("align_rounds", 0) for r in rows), default=0),
+        "contact_episodes": sum(bool(r["violations"].get("contact")) for r in rows),
+        "contact_before_open": sum(r["contact_before_open"] for r in rows),
+        "contact_steps_total": int(sum(r.get("contact_steps", 0) for r in attempted)),
+        "peak_door_vel_rad_s_median": pct(peak, 50), "peak_door_vel_rad_s_max": float(peak.max()) if len(peak) else None,
+        "time_to_target_s_median": pct(t60, 50), "time_to_target_s_max": float(t60.max()) if len(t60) else None,
+        "control_dt_s": control_dt_s,
+    }
+
+
+def run_batched(policy_dir="trained/door_open_ppo", detector_dir="trained/handle_detector", doors: int = 16,
+                seed: int = 0, perturbed: bool = False, config: MissionConfig = MissionConfig(),
+                batched: BatchedConfig = BatchedConfig(), log=lambda line: None, on_batch=None) -> dict:
+    """The sequence over `doors` randomized doors (door k drawn from the key fold_in(seed, k), so a
+    door is the same whatever the batch size), `batched.batch_worlds` at a time; returns the
+    settings, the summary and one row per door (its draws, phases' numbers, estimate, outcome and
+    failure's kind). `on_batch(result so far)`, if given, is called after each batch (a long run
+    keeps what it has measured if it is stopped)."""
+    import jax
+
+    from door_rl.deploy.runner import _jsonable  # NaN / Inf as null, numpy as lists
+    from door_rl.perception.robot_cameras import RobotCameras
+    from door_rl.training.kept import policy_functions
+
+    check_int("run_batched doors", doors, 1, 1_000_000)
+    if not isinstance(config, MissionConfig):
+        raise ValueError(f"run_batched config must be a MissionConfig, got {type(config).__name__}")
+    if not isinstance(batched, BatchedConfig):
+        raise ValueError(f"run_batched batched must be a BatchedConfig, got {type(batched).__name__}")
+    t_start = time.perf_counter()
+    worlds = min(batched.batch_worlds, doors)
+    env = build_env(policy_dir, worlds, perturbed, batched.yaw_error_rad)
+    deterministic, _, policy_info = policy_functions(policy_dir, env)
+    open_steps = config.open_timeout_steps or int(env.config.episode_length)
+    programs = _Programs(env, deterministic, open_steps, batched.move_max_steps, batched.move_tolerance_rad)
+    cams = (RobotCameras(env, worlds, config.depth_width, config.depth_height, cameras=(BASE_CAMERA,)),
+            RobotCameras(env, worlds, config.image_width, config.image_height, cameras=(WRIST_CAMERA,)))
+    geom = RobotGeometry.from_model(env.mj_model)
+    detector = load_detector(detector_dir)
+    rng = np.random.default_rng(seed + (1 << 20 if perturbed else 0))
+    root = jax.random.PRNGKey(seed)
+    def result(rows):
+        return {"policy": str(policy_dir), "detector": str(detector_dir), "perturbed": perturbed, "seed": seed,
+                "doors": len(rows), "doors_asked": doors, "batch_worlds": worlds, "policy_checkpoint": policy_info["checkpoint"],
+                "env_config": _jsonable(dataclasses.asdict(env.config)),
+                "perturbations_on": perturbations_on() if perturbed else None,
+                "config": _jsonable(dataclasses.asdict(config)), "batched": _jsonable(dataclasses.asdict(batched)),
+                "summary": summarize(rows, float(env.dt)), "wall_s": time.perf_counter() - t_start,
+                "rows": rows}
+
+    rows = []
+    for start in range(0, doors, worlds):
+        t0 = time.perf_counter()
+        ids = list(range(start, min(start + worlds, doors)))
+        padded = ids + [doors + j for j in range(worlds - len(ids))]  # a short last batch filled with spare doors
+        keys = jax.vmap(lambda k: jax.random.fold_in(root, k))(np.asarray(padded, np.uint32))
+        batch = _run_batch(programs, cams, detector, keys, geom, config, batched, perturbed, rng, open_steps, log)
+        wall = time.perf_counter() - t0
+        for k, row in zip(ids, batch):
+            row.update(door=k, batch_wall_s=wall)
+            rows.append(_jsonable(row))
+        done = sum(r["success"] for r in rows)
+        log(f"doors {ids[0]}-{ids[-1]}: {wall:.1f} s ({wall / len(ids):.2f} s a door), success so far {done}/{len(rows)}")
+        if on_batch is not None:
+            on_batch(result(rows))
+    return result(rows)
+

@@ -1,0 +1,95 @@
+"""The door opening with perception in the loop, batched in MJX over many randomized doors
+(door_rl.mission_batched.run_batched): per-phase success, the failures by kind, the handle
+estimate's errors and the opening's motion, perturbations off or on.
+
+    python experiments/mission_batched.py --doors 1000 --perturbations off --out docs/data/mission_batched
+
+Writes `batched_perturbations_{off,on}.json` (settings, summary, every door's row) and `.csv`
+(one row per door) into --out, and `batched.md` (the summaries found there side by side).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+CSV_FIELDS = ("door", "right_hinged", "handle_height_m", "yaw_error_start_rad", "platform_distance_m",
+              "lateral_offset_m", "aligned", "align_rounds", "align_yaw_measured_rad", "align_residual_yaw_true_rad",
+              "found_at", "used_look", "estimate_error_norm_m", "outcome", "failure", "success", "contact_phase",
+              "time_to_target_s", "peak_door_vel_rad_s", "contact_steps", "latch_released", "grasped_before_unlatch",
+              "grasp_let_go_before_unlatch", "door_reached_target", "door_angle_final_rad")
+
+
+def table(results: dict) -> str:
+    lines = ["| perturbations | doors | success | aligned | handle seen | located | door at 60° | failures | "
+             "estimate error median / p90 / max [mm] | contact (of which before the opening) | peak door speed median / max [rad/s] | "
+             "time to 60° median / max [s] | s per door |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for setting, r in results.items():
+        s = r["summary"]
+        pc = s["phase_counts"]
+        f = ", ".join(f"{k} {v}" for k, v in s["failures"].items()) or "none"
+        e = " / ".join("-" if s[k] is None else f"{s[k]:.1f}" for k in ("estimate_error_median_mm", "estimate_error_p90_mm",
+                                                                        "estimate_error_max_mm"))
+        v = " / ".join("-" if s[k] is None else f"{s[k]:.2f}" for k in ("peak_door_vel_rad_s_median", "peak_door_vel_rad_s_max"))
+        t = " / ".join("-" if s[k] is None else f"{s[k]:.2f}" for k in ("time_to_target_s_median", "time_to_target_s_max"))
+        lines.append(f"| {setting} | {s['doors']} | {s['success_rate']:.3f} | {pc['aligned']} | {pc['handle_seen']} | "
+                     f"{pc['located']} | {pc['door_reached_target']} | {f} | {e} | {s['contact_episodes']} "
+                     f"({s['contact_before_open']}) | {v} | {t} | {r['wall_s'] / s['doors']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--doors", type=int, default=1000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--perturbations", choices=("off", "on"), default="off")
+    p.add_argument("--batch-worlds", type=int, default=128, help="worlds simulated and rendered together")
+    p.add_argument("--policy", default=str(ROOT / "trained" / "door_open_ppo"), help="a kept DoorOpen policy")
+    p.add_argument("--detector", default=str(ROOT / "trained" / "handle_detector"))
+    p.add_argument("--out", required=True)
+    a = p.parse_args(argv)
+
+    from door_rl import mission_batched
+
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    command = " ".join(["python", "experiments/mission_batched.py"] + (argv or sys.argv[1:]))
+
+    def write(r):
+        """The result so far: JSON, CSV and the side-by-side table (after every batch)."""
+        r.update(policy=os.path.relpath(a.policy, ROOT), detector=os.path.relpath(a.detector, ROOT),
+                 machine=f"{platform.machine()}, {os.cpu_count()} CPUs", date=time.strftime("%Y-%m-%d"), command=command)
+        stem = out / f"batched_perturbations_{a.perturbations}"
+        stem.with_suffix(".json").write_text(json.dumps(r, indent=1))
+        with stem.with_suffix(".csv").open("w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=CSV_FIELDS, extrasaction="ignore")
+            w.writeheader()
+            for row in r["rows"]:
+                w.writerow({k: row.get(k) for k in CSV_FIELDS})
+        results = {}
+        for setting in ("off", "on"):
+            f = out / f"batched_perturbations_{setting}.json"
+            if f.exists():
+                results[setting] = json.loads(f.read_text())
+        (out / "batched.md").write_text(table(results))
+        return results
+
+    r = mission_batched.run_batched(a.policy, a.detector, doors=a.doors, seed=a.seed, perturbed=a.perturbations == "on",
+                                    batched=mission_batched.BatchedConfig(batch_worlds=a.batch_worlds),
+                                    log=lambda line: print(line, flush=True), on_batch=write)
+    results = write(r)
+    print(json.dumps(r["summary"], indent=1))
+    print(table(results))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
