@@ -1,6 +1,9 @@
 """The door opening with perception in the loop, phase by phase: align, look, locate, open.
 
-A robot stands in front of a closed door, turned against it. `run_mission` then
+A robot stands before a closed door, turned against it. `run_mission` then
+0. (with `approach_first`) **approaches** it from afar (1.5-3 m in the trials): the base
+   camera's depth gives the door plane and the handle's pixels standing out of it, hence the
+   working area in front of the handle, which the base drives to on its odometry (`approach`);
 1. **aligns** the platform: the base camera's depth image gives the door's plane
    (`perception.door_plane`); the base turns until the camera looks along the door's normal
    within `MissionConfig.align_tolerance_rad`;
@@ -26,8 +29,8 @@ A robot stands in front of a closed door, turned against it. `run_mission` then
    (`scripted_open`).
 
 What the robot is still told rather than seeing (`docs/mission.md`): its pose in the door frame
-(localisation, as the runner's contract has it), the hinge side, and the handle and door angles.
-The approach from 1.5–3 m is not part of this module yet.
+(localisation, as the runner's contract has it; the approach uses only its differences, as
+odometry), the hinge side, and the handle and door angles.
 
 The robot is anything with the runner's driver methods plus `clock`, `sleep` and `render(width,
 height, camera=..., depth=...)` for its two cameras, and its MJCF as `model` unless a
