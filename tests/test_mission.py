@@ -147,6 +147,16 @@ _MISSIONS = textwrap.dedent("""
                      "door_angle_rad": st["door_angle_rad"], "handle_angle_rad": st["handle_angle_rad"],
                      "gripper_closed_ever": any(closed), "start_frame0": start,
                      "after_approach_frame0": aligned.get("after_approach"), "truth_grasp": truth.tolist()}
+    # Too near to see the handle (1 m away the base camera sees nothing above 0.75 m): it backs away first.
+    driver = StandInDriver(StandInConfig.unperturbed(task="DoorOpen", control_dt_s=policy.control_period_s,
+                                                     platform_distance_m=(1.0, 1.0), yaw_error_rad=(0.2, 0.2)), seed=0)
+    driver.reset(episode_seed=0)
+    rec = mission.approach(driver, mission.RobotGeometry.from_model(driver.model), mission.MissionConfig(),
+                           policy.control_period_s, np.asarray(driver.read().joint_pos_rad))
+    out["backs_away"] = {"ok": rec["ok"], "first_points": rec["looks"][0]["points"],
+                         "farthest_m": max(l["distance_m"] for l in rec["looks"]),
+                         "after": mission.true_frame0_in_door(driver).tolist(),
+                         "truth_grasp": mission.true_grasp_in_door(driver).tolist()}
     print("RESULT: " + json.dumps(out))
 """)
 
@@ -180,6 +190,13 @@ def test_the_approach_drives_from_afar_to_the_working_area_in_front_of_the_handl
     assert abs(y - r["truth_grasp"][1]) < 0.03  # straight in front of the grasp point
     assert abs(abs(h) - math.pi) < math.radians(3.0)  # facing the door
     assert "approach" in r["phases"]
+
+
+def test_too_near_to_see_the_handle_the_approach_backs_away_until_it_does(missions):
+    r = missions["backs_away"]
+    assert r["first_points"] < mission.MissionConfig().approach_min_points and r["farthest_m"] > 1.1
+    assert r["ok"] and abs(r["after"][0] - mission.MissionConfig().approach_standoff_m) < 0.03
+    assert abs(r["after"][1] - r["truth_grasp"][1]) < 0.05
 
 
 @pytest.mark.parametrize("door", ["left", "right"])
