@@ -523,6 +523,16 @@ def _algo_in(argv) -> str:
     return "ppo"
 
 
+def _approach_distance(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a distance in metres, got {text!r}") from None
+    if not 1.5 <= value <= 4.0:
+        raise argparse.ArgumentTypeError(f"must lie in [1.5, 4] m, got {value:g}")
+    return value
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     _choose_gl_backend()  # before MuJoCo is first imported
     import tempfile
@@ -538,7 +548,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if not (policy / "policy.json").is_file():  # a kept policy or run: exported first
         policy = export.export_policy(policy, Path(tempfile.mkdtemp(prefix="door_rl_demo_")) / "policy", onnx=False)
     mission.demo(args.out, policy, detector_dir=args.detector, door=args.door, seed=args.seed,
-                 perturbed=args.perturbations == "on", open_with=args.open_with, every=args.every)
+                 perturbed=args.perturbations == "on", open_with=args.open_with, every=args.every,
+                 approach_from_m=args.approach_from)
     return 0
 
 
@@ -660,6 +671,8 @@ def build_parser(algo: str = "ppo") -> argparse.ArgumentParser:
     p.add_argument("--open-with", choices=("policy", "scripted"), default="policy",
                    help="the exported policy through the runner, or the §2.4 trajectory (default policy)")
     p.add_argument("--every", type=_positive_int, default=2, help="film every n-th control period (default 2)")
+    p.add_argument("--approach-from", type=_approach_distance, default=None, metavar="M",
+                   help="start M metres from the door (1.5-4), 0.3 m off the handle's axis, and drive in first")
     p.add_argument("--out", default="runs/demo", help="folder for the video and summary.json (default runs/demo)")
     p.set_defaults(func=cmd_demo)
 

@@ -954,10 +954,13 @@ def _inset(frame: np.ndarray, rgb: np.ndarray, box_px, height_px: int, label: st
 
 
 def demo(out_dir, policy_dir, detector_dir="trained/handle_detector", door: int = 0, seed: int = 0,
-         perturbed: bool = True, open_with: str = "policy", every: int = 2, log=print) -> dict:
+         perturbed: bool = True, open_with: str = "policy", every: int = 2, approach_from_m: float | None = None,
+         log=print) -> dict:
     """One door opened on the stand-in robot, filmed: `demo.gif` (or .mp4 with the `[video]`
     extra) with the phase on every frame and the wrist camera's last image in the corner, and
-    `summary.json` (outcome, phases, the estimate's error against the stand-in's truth)."""
+    `summary.json` (outcome, phases, the estimate's error against the stand-in's truth).
+    `approach_from_m`: the platform starts this far from the door, 0.3 m off the handle's axis,
+    and drives in first (`approach`)."""
     import json
 
     from door_rl.deploy import load_policy
@@ -967,7 +970,9 @@ def demo(out_dir, policy_dir, detector_dir="trained/handle_detector", door: int 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     policy = load_policy(policy_dir)
-    standin = StandInConfig(task="DoorOpen", control_dt_s=policy.control_period_s, yaw_error_rad=(-0.4, 0.4))
+    far = {} if approach_from_m is None else {"platform_distance_m": (approach_from_m, approach_from_m),
+                                              "lateral_offset_m": (0.3, 0.3)}
+    standin = StandInConfig(task="DoorOpen", control_dt_s=policy.control_period_s, yaw_error_rad=(-0.4, 0.4), **far)
     driver = StandInDriver(standin if perturbed else standin.perturbations_off(), seed=seed)
     driver.reset(episode_seed=door)
     truth = true_grasp_in_door(driver)
@@ -982,7 +987,8 @@ def demo(out_dir, policy_dir, detector_dir="trained/handle_detector", door: int 
             images.append((n, info["look"], info["rgb"], info["box_px"]))
 
     t0 = time.perf_counter()
-    result = run_mission(recorder, policy, load_detector(detector_dir), open_with=open_with, on_event=on_event)
+    result = run_mission(recorder, policy, load_detector(detector_dir), open_with=open_with, on_event=on_event,
+                         approach_first=approach_from_m is not None)
     status = driver.status()
     est = result.phases.get("locate", {}).get("grasp_in_door_m")
     err = None if est is None else float(np.linalg.norm(np.asarray(est) - truth))
@@ -1020,6 +1026,7 @@ def demo(out_dir, policy_dir, detector_dir="trained/handle_detector", door: int 
         else:
             n = video._write_gif(frames(), path, rollout.fps, int(rollout.fps))
     summary = {"door": door, "seed": seed, "perturbed": perturbed, "open_with": open_with, "policy": str(policy_dir),
+               "approach_from_m": approach_from_m,
                "outcome": result.outcome, "failure": failure, "success": failure is None,
                "estimate_error_m": err, "door_angle_rad": status["door_angle_rad"],
                "panel_contact": status["panel_contact"], "video": str(path), "frames": n,

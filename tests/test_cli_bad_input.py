@@ -168,7 +168,8 @@ def test_options_argparse_rejects_exit_2_naming_the_option(capsys):
                          (["train", "--tensorboard", "maybe"], "--tensorboard"),
                          (["train", "--algo", "sac"], "--algo"),
                          (["eval", "x", "--episodes", "0"], "--episodes"),
-                         (["detect", "protocol", "--per-distance", "0"], "--per-distance")):
+                         (["detect", "protocol", "--per-distance", "0"], "--per-distance"),
+                         (["demo", "--approach-from", "9"], "--approach-from")):
         with pytest.raises(SystemExit) as exit_info:
             cli.main(argv)
         assert exit_info.value.code == 2
