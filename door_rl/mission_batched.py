@@ -53,6 +53,7 @@ from door_rl.validation import check_int, check_range
 # the grasp's loss apart from a latch that was never released).
 FAILURES = ("no_door_in_view", "not_aligned", "look_pose_unreachable", "handle_not_found", "implausible_detection",
             "collision", "position_error", "grasp_slip", "latch_not_released", "overspeed", "time_out")
+THROUGH = ("locate", "open")  # where run_batched stops
 # The env's observation perturbations that "perturbations on" sets, from the stand-in robot's
 # defaults (door_rl.sim.standin.StandInConfig): observation_latency_steps, target_noise_std_m,
 # joint_pos_noise_std_rad, joint_vel_noise_std_rad_s.
@@ -311,7 +312,8 @@ class _Programs:
                   "released": sig0["latch_released"], "grasped": sig0["fingers_closed"] & ~sig0["latch_released"],
                   "grasp_broken": jnp.zeros(n, bool), "at_target": sig0["door_at_target"],
                   "peak_handle": state.pipeline_state.qpos[:, env.handle_qpos],
-                  "peak_door": state.pipeline_state.qpos[:, env.door_qpos]}
+                  "peak_door": state.pipeline_state.qpos[:, env.door_qpos],
+                  "violations": state.info["episode_violations"]}
             hold = jax.vmap(lambda info: env.swap_action_frame(info, jnp.zeros(10).at[6].set(1.0)))
 
             def body(tc):
@@ -339,7 +341,12 @@ class _Programs:
                        "peak_handle": jnp.where(alive, jnp.maximum(c["peak_handle"], qp[:, env.handle_qpos]),
                                                 c["peak_handle"]),
                        "peak_door": jnp.where(alive, jnp.maximum(c["peak_door"], qp[:, env.door_qpos]),
-                                              c["peak_door"])}
+                                              c["peak_door"]),
+                       # The strict rule's flags as they stood when the world's episode ended: a world
+                       # that succeeded is stepped on with the rest, and what it does then is no part
+                       # of its episode.
+                       "violations": {k: jnp.where(alive, v, c["violations"][k])
+                                      for k, v in nxt.info["episode_violations"].items()}}
                 return t + 1, out
 
             _, c = jax.lax.while_loop(lambda tc: (tc[0] < open_steps) & jnp.any(tc[1]["alive"]), body,
@@ -368,7 +375,7 @@ def _true_residual_yaw(data, env, i) -> float:
 
 
 def _run_batch(programs, cams, detector, keys, geom, config: MissionConfig, bc: BatchedConfig, perturbed: bool,
-               rng: np.random.Generator, open_steps: int, log) -> list[dict]:
+               rng: np.random.Generator, through: str = "open") -> list[dict]:
     import jax.numpy as jnp
 
     from door_rl.perception.camera import CameraIntrinsics
@@ -552,6 +559,17 @@ def _run_batch(programs, cams, detector, keys, geom, config: MissionConfig, bc: 
                        estimate_standoff_m=est.standoff_m, detector_score=est.score, handle_points=est.points)
         rows[i].setdefault("used_look", rows[i].get("found_at"))
 
+    if through == "locate":  # the phases up to the estimate only (a test of them; nothing opened)
+        for i, row in enumerate(rows):
+            row["steps"] = dict(rows_steps)
+            row["contact_before_open"] = contact_phase[i] is not None
+            row["contact_phase"] = contact_phase[i]
+            row["violations"] = {k: bool(np.asarray(v[i]) > 0.5) for k, v in state.info["episode_violations"].items()}
+            row["failure"] = row["outcome"]
+            row["outcome"] = row["outcome"] or "located"
+            row["success"] = False
+        return rows
+
     # ---- park, then open
     settle = int(round(config.settle_s / dt))
     state, k = programs.move(state, jnp.asarray(q_park, jnp.float32), jnp.zeros(n, jnp.float32),
@@ -560,9 +578,9 @@ def _run_batch(programs, cams, detector, keys, geom, config: MissionConfig, bc: 
     note_contact("park")
     attempt = np.array([r["outcome"] is None for r in rows])
     c = programs.open_door(state, jnp.asarray(offset_rest, jnp.float32), jnp.asarray(attempt))
-    violations = {k: np.asarray(v) > 0.5 for k, v in c["state"].info["episode_violations"].items()}
+    violations = {k: np.asarray(v) > 0.5 for k, v in c["violations"].items()}
     door_final = np.asarray(c["state"].pipeline_state.qpos[:, env.door_qpos])
-    c = {k: np.asarray(v) for k, v in c.items() if k != "state"}
+    c = {k: np.asarray(v) for k, v in c.items() if k not in ("state", "violations")}
     for i, row in enumerate(rows):
         row["steps"] = dict(rows_steps)
         row["contact_before_open"] = contact_phase[i] is not None
@@ -628,7 +646,7 @@ def summarize(rows: list[dict], control_dt_s: float) -> dict:
         "doors": n, "success_rate": len(wins) / n if n else math.nan,
         "phase_counts": {"aligned": sum(r["aligned"] for r in rows),
                          "handle_seen": sum(r.get("found_at") is not None for r in rows),
-                         "located": len(located), "door_reached_target": sum(r["outcome"] == "opened" for r in rows),
+                         "located": len(located) + sum(r["outcome"] == "located" for r in rows), "door_reached_target": sum(r["outcome"] == "opened" for r in rows),
                          "success": len(wins)},
         "found_at": {k: sum(r.get("found_at") == k for r in rows) for k in ("search1", "search2", "search3")},
         "failures": {k: v for k in FAILURES if (v := sum(r["failure"] == k for r in rows))},
@@ -649,12 +667,14 @@ def summarize(rows: list[dict], control_dt_s: float) -> dict:
 
 def run_batched(policy_dir="trained/door_open_ppo", detector_dir="trained/handle_detector", doors: int = 16,
                 seed: int = 0, perturbed: bool = False, config: MissionConfig = MissionConfig(),
-                batched: BatchedConfig = BatchedConfig(), log=lambda line: None, on_batch=None) -> dict:
+                batched: BatchedConfig = BatchedConfig(), log=lambda line: None, on_batch=None,
+                through: str = "open") -> dict:
     """The sequence over `doors` randomized doors (door k drawn from the key fold_in(seed, k), so a
     door is the same whatever the batch size), `batched.batch_worlds` at a time; returns the
     settings, the summary and one row per door (its draws, phases' numbers, estimate, outcome and
     failure's kind). `on_batch(result so far)`, if given, is called after each batch (a long run
-    keeps what it has measured if it is stopped)."""
+    keeps what it has measured if it is stopped). `through` "locate" stops after the handle's
+    estimate (nothing parked or opened; a door that got that far has the outcome "located")."""
     import jax
 
     from door_rl.deploy.runner import _jsonable  # NaN / Inf as null, numpy as lists
@@ -662,6 +682,8 @@ def run_batched(policy_dir="trained/door_open_ppo", detector_dir="trained/handle
     from door_rl.training.kept import policy_functions
 
     check_int("run_batched doors", doors, 1, 1_000_000)
+    if through not in THROUGH:
+        raise ValueError(f"run_batched through must be one of {THROUGH}, got {through!r}")
     if not isinstance(config, MissionConfig):
         raise ValueError(f"run_batched config must be a MissionConfig, got {type(config).__name__}")
     if not isinstance(batched, BatchedConfig):
@@ -693,7 +715,7 @@ def run_batched(policy_dir="trained/door_open_ppo", detector_dir="trained/handle
         ids = list(range(start, min(start + worlds, doors)))
         padded = ids + [doors + j for j in range(worlds - len(ids))]  # a short last batch filled with spare doors
         keys = jax.vmap(lambda k: jax.random.fold_in(root, k))(np.asarray(padded, np.uint32))
-        batch = _run_batch(programs, cams, detector, keys, geom, config, batched, perturbed, rng, open_steps, log)
+        batch = _run_batch(programs, cams, detector, keys, geom, config, batched, perturbed, rng, through)
         wall = time.perf_counter() - t0
         for k, row in zip(ids, batch):
             row.update(door=k, batch_wall_s=wall)
