@@ -31,7 +31,7 @@ def scene() -> DoorScene:
 # (the sum of its tests' times in `--junitxml`), measured on this workplace's 2-core machine,
 # 2026-12-21 (test_mission.py 2026-12-22, from --durations); files not listed follow in collection order.
 FILE_SECONDS = {
-    "test_notebooks.py": 219, "test_parallel.py": 129, "test_mission_batched.py": 122, "test_envs.py": 78, "test_checkpoint.py": 73,
+    "test_notebooks.py": 219, "test_parallel.py": 129, "test_envs.py": 78, "test_checkpoint.py": 73,
     "test_strict_success.py": 66, "test_adapters.py": 62, "test_ppo.py": 50, "test_door_open_curriculum.py": 43,
     "test_kinematics.py": 42, "test_export.py": 41, "test_independent_checks.py": 40,
     "test_obs_perturbation.py": 40, "test_reset_refresh.py": 39, "test_learners_cli.py": 38, "test_video.py": 36,

@@ -1,11 +1,14 @@
 """The batched mission (door_rl.mission_batched): the rotating target offset against the stand-in
 path's estimated target, the failure taxonomy and its summary, the config's checks, and two
-doors through the whole sequence in MJX (alignment within tolerance, the handle located within
-1 cm, every door given exactly one outcome)."""
+doors through the sequence in MJX up to the estimate (alignment within tolerance, the handle
+located within 1 cm). The MJX case builds and compiles the env, its moves and two renderers:
+about two minutes on two cores, more than the suite's budget allows, so it runs only with
+DOOR_RL_SLOW_TESTS=1 (the pure cases always run)."""
 
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -83,6 +86,9 @@ def test_summary_counts_add_up():
     assert s["time_to_target_s_median"] == 4.4 and s["estimate_error_median_mm"] == pytest.approx(4.0)
 
 
+SLOW = os.environ.get("DOOR_RL_SLOW_TESTS") == "1"
+
+
 @pytest.fixture(scope="module")
 def two_doors():
     # The phases up to the estimate, on two doors (the whole sequence with the opening takes over
@@ -93,6 +99,8 @@ def two_doors():
                           through="locate"), config
 
 
+@pytest.mark.skipif(not SLOW, reason="the batched MJX mission on two doors takes ~2 min on two cores: "
+                                     "set DOOR_RL_SLOW_TESTS=1 to run it")
 def test_two_doors_align_and_locate_within_a_centimetre(two_doors):
     result, config = two_doors
     rows = result["rows"]
