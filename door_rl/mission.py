@@ -242,10 +242,8 @@ def _smooth(u: float) -> float:
 
 
 def _plane_in_frame0(plane: DoorPlane, geom: RobotGeometry) -> tuple[np.ndarray, float]:
-    """(n, c) of the plane n·p = c in frame 0, n the unit normal pointing at the robot."""
-    n = geom.base_camera_mat @ plane.normal_cam
-    c = plane.offset_m + float(n @ geom.base_camera_pos)
-    return n, c
+    """(n, c) of the base camera's plane n·p = c in frame 0, n the unit normal pointing at the robot."""
+    return plane.in_frame(geom.base_camera_pos, geom.base_camera_mat)
 
 
 def _move_arm(robot, q_from, q_to, seconds: float, period_s: float, opening: float = 1.0) -> None:
@@ -672,22 +670,17 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
     first = robot.read()
     q_park = np.asarray(first.joint_pos_rad, float)
 
-    if approach_first:
+    def base_phase(name, fn) -> dict:  # the platform's phases: the arm parked, the base moving
         wall = time.perf_counter()
-        event("phase", {"name": "approach"})
-        rec = approach(robot, geom, config, period, q_park)
+        event("phase", {"name": name})
+        rec = phases[name] = fn(robot, geom, config, period, q_park)
         rec["wall_s"] = time.perf_counter() - wall
-        phases["approach"] = rec
+        return rec
+
+    for name, fn in ((("approach", approach),) if approach_first else ()) + (("align", align),):
+        rec = base_phase(name, fn)
         if not rec["ok"]:
             return MissionResult(rec["reason"], phases)
-
-    wall = time.perf_counter()
-    event("phase", {"name": "align"})
-    rec = align(robot, geom, config, period, q_park)
-    rec["wall_s"] = time.perf_counter() - wall
-    phases["align"] = rec
-    if not rec["ok"]:
-        return MissionResult(rec["reason"], phases)
     n, c = rec["normal_frame0"], rec["offset_frame0_m"]
 
     def look_and_locate(name, aim, standoff, q_from, move_s):
@@ -781,22 +774,24 @@ FAILURES = ("no_door_in_view", "handle_not_seen", "not_reached", "not_aligned", 
             "implausible_detection", "look_pose_unreachable", "position_error", "collision", "latch_not_released", "time_out")
 
 
+def _door_root(driver) -> tuple[np.ndarray, float]:
+    """The stand-in's door frame: its origin (world) and yaw (ground truth)."""
+    d, ids = driver.data, driver.ids
+    q = d.mocap_quat[ids.door_mocap]
+    return d.mocap_pos[ids.door_mocap], 2.0 * math.atan2(q[3], q[0])
+
+
 def true_grasp_in_door(driver) -> np.ndarray:
     """The stand-in's handle grasp point in the door frame (ground truth, for scoring only)."""
-    d, ids = driver.data, driver.ids
-    root = d.mocap_pos[ids.door_mocap]
-    q = d.mocap_quat[ids.door_mocap]
-    yaw = 2.0 * math.atan2(q[3], q[0])
-    g = d.site_xpos[ids.handle_grasp_site] - root
+    root, yaw = _door_root(driver)
+    g = driver.data.site_xpos[driver.ids.handle_grasp_site] - root
     return np.array([*planar_from_world(g[:2], yaw), g[2]])
 
 
 def true_frame0_in_door(driver) -> np.ndarray:
     """The stand-in's frame 0 (x, y, heading) in the door frame (ground truth, for scoring only)."""
-    d, m, ids = driver.data, driver.model, driver.ids
-    root = d.mocap_pos[ids.door_mocap]
-    q = d.mocap_quat[ids.door_mocap]
-    yaw = 2.0 * math.atan2(q[3], q[0])
+    d, m = driver.data, driver.model
+    root, yaw = _door_root(driver)
     site = m.site("arm_frame0").id
     p = d.site_xpos[site] - root
     x_axis = d.site_xmat[site].reshape(3, 3)[:, 0]

@@ -45,7 +45,7 @@ import time
 
 import numpy as np
 
-from door_rl.mission import (BASE_CAMERA, WRIST_CAMERA, MissionConfig, RobotGeometry, _plane_in_frame0,
+from door_rl.mission import (BASE_CAMERA, WRIST_CAMERA, MissionConfig, RobotGeometry, _plane_in_frame0, _wrap,
                              ahead_on_plane, load_detector, locate, look_pose)
 from door_rl.validation import check_int, check_range
 
@@ -142,30 +142,20 @@ def _hinge_axis(right_hinged):
     return jnp.where(rh, jnp.array([0.0, 0.0, 1.0]), jnp.array([0.0, 0.0, -1.0]))
 
 
-def rotate_offset(offset_door, handle_angle, door_angle, right_hinged):
-    """The door-frame offset (estimated - true target) after the handle turned by `handle_angle`
-    and the door by `door_angle` [rad], exactly as the stand-in path moves its estimated target
-    (mission.EstimatedTargetDriver). There the estimate turns with the handle about the pivot the
-    robot infers from it (the estimate plus the catalogue's grasp-to-pivot offset,
-    mission._door_axes), so the estimate and the truth turn about parallel axes M through pivots
-    that differ by the offset itself: the handle's turn moves both by the same rotation of the
-    same lever arm and leaves their difference as it was. The door's swing turns both about the
-    one hinge axis N through the door frame's origin, which rotates the difference: offset(t) =
-    R_N(door) offset(0) (N = (0, 0, -1) left-hinged, (0, 0, 1) right-hinged). `handle_angle` is
-    taken so that a caller passes what the driver reads; it cannot change the result. Pure jnp;
-    `right_hinged` a bool or 0/1."""
-    del handle_angle
+def rotate_offset(offset_door, door_angle, right_hinged):
+    """The door-frame offset (estimated - true target) once the door has swung by `door_angle`
+    [rad], exactly as the stand-in path moves its estimated target (mission.EstimatedTargetDriver).
+    There the estimate turns with the handle about the pivot the robot infers from it (the
+    estimate plus the catalogue's grasp-to-pivot offset, mission._door_axes), so the estimate and
+    the truth turn about parallel axes M through pivots that differ by the offset itself: the
+    handle's turn moves both by the same rotation of the same lever arm and leaves their
+    difference as it was, so it takes no handle angle. The door's swing turns both about the one
+    hinge axis N through the door frame's origin, which rotates the difference: offset(t) =
+    R_N(door) offset(0) (N = (0, 0, -1) left-hinged, (0, 0, 1) right-hinged); a negative angle
+    undoes it. Pure jnp; `right_hinged` a bool or 0/1."""
     import jax.numpy as jnp
 
     return _axis_rotation(_hinge_axis(right_hinged), door_angle) @ jnp.asarray(offset_door)
-
-
-def unrotate_offset(offset_door, handle_angle, door_angle, right_hinged):
-    """The inverse of `rotate_offset`: the offset at rest from one seen at these angles."""
-    import jax.numpy as jnp
-
-    del handle_angle
-    return _axis_rotation(_hinge_axis(right_hinged), -door_angle) @ jnp.asarray(offset_door)
 
 
 def _yaw_matrix(yaw):
@@ -260,8 +250,7 @@ class _Programs:
             """This world's target offset in the world frame at its present handle and door angles."""
             q_door = data.mocap_quat[env.door_mocap]
             rot = _yaw_matrix(2.0 * jnp.arctan2(q_door[3], q_door[0]))
-            return rot @ rotate_offset(offset_rest, data.qpos[env.handle_qpos], data.qpos[env.door_qpos],
-                                       info["door_params"]["right_hinged"])
+            return rot @ rotate_offset(offset_rest, data.qpos[env.door_qpos], info["door_params"]["right_hinged"])
 
         def observe(info, data):
             obs = env._observe_for_policy(data, info)
@@ -370,8 +359,7 @@ def _door_yaw(data, env, i) -> float:
 def _true_residual_yaw(data, env, i) -> float:
     """The base's heading against the door's inward normal (0: facing it), from the physics state."""
     _, r0 = _frame0_pose(data, env, i)
-    yaw = math.atan2(r0[1, 0], r0[0, 0]) - _door_yaw(data, env, i) - math.pi
-    return math.atan2(math.sin(yaw), math.cos(yaw))
+    return _wrap(math.atan2(r0[1, 0], r0[0, 0]) - _door_yaw(data, env, i) - math.pi)
 
 
 def _run_batch(programs, cams, detector, keys, geom, config: MissionConfig, bc: BatchedConfig, perturbed: bool,
@@ -489,7 +477,7 @@ def _run_batch(programs, cams, detector, keys, geom, config: MissionConfig, bc: 
             q_from[i] = goals[i]
             p0, r0 = _frame0_pose(d, env, i)
             capture = {"frame0_pos": p0, "frame0_rot": r0, "truth": np.asarray(d.site_xpos[i, env.handle_grasp_site]),
-                       "handle": float(d.qpos[i][env.handle_qpos]), "door": float(d.qpos[i][env.door_qpos]),
+                       "door": float(d.qpos[i][env.door_qpos]),
                        "record": rec}
             out[i] = (reason, est, capture)
         return out
@@ -553,7 +541,7 @@ def _run_batch(programs, cams, detector, keys, geom, config: MissionConfig, bc: 
         err_world = est_world - cap["truth"]
         door_rot = np.asarray(_yaw_matrix(_door_yaw(state.pipeline_state, env, i)))
         err_door = door_rot.T @ err_world  # along the door's outward normal, along the door, up
-        offset_rest[i] = np.asarray(unrotate_offset(err_door, cap["handle"], cap["door"], right[i]))
+        offset_rest[i] = np.asarray(rotate_offset(err_door, -cap["door"], right[i]))
         rows[i].update(estimate_error_m=err_door.tolist(), estimate_error_norm_m=float(np.linalg.norm(err_world)),
                        estimate_lever_length_m=est.lever_length_m, estimate_height_m=est.height_m,
                        estimate_standoff_m=est.standoff_m, detector_score=est.score, handle_points=est.points)

@@ -27,9 +27,9 @@ def test_rotated_offset_is_the_estimated_targets_motion(right_hinged):
     d_true = mission.EstimatedTargetDriver(None, truth, right_hinged, 0.9)
     for h, d in [(0.0, 0.0), (0.3, 0.0), (0.52, 0.05), (0.1, 0.8), (0.0, math.radians(60.0)), (0.45, 1.2)]:
         want = d_est.target_in_door(h, d) - d_true.target_in_door(h, d)
-        got = np.asarray(mb.rotate_offset(est - truth, h, d, right_hinged), float)
+        got = np.asarray(mb.rotate_offset(est - truth, d, right_hinged), float)
         np.testing.assert_allclose(got, want, atol=1e-6)
-        back = np.asarray(mb.unrotate_offset(got, h, d, right_hinged), float)
+        back = np.asarray(mb.rotate_offset(got, -d, right_hinged), float)
         np.testing.assert_allclose(back, est - truth, atol=1e-6)
 
 

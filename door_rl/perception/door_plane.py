@@ -68,6 +68,13 @@ class DoorPlane:
     inliers: int
     rms_m: float  # the inliers' distance to the plane, root mean square
 
+    def in_frame(self, cam_pos, cam_mat) -> tuple[np.ndarray, float]:
+        """(n, c) of this plane n·x = c in the frame the camera's pose (position, rotation whose
+        columns are the camera's axes) is given in; n still points at the camera."""
+        n = np.asarray(cam_mat, dtype=np.float64).reshape(3, 3) @ self.normal_cam
+        # n_cam·p_cam = d with p_cam = R^T (x - cam_pos): (R n_cam)·x = d + (R n_cam)·cam_pos.
+        return n, float(self.offset_m + n @ np.asarray(cam_pos, dtype=np.float64))
+
     @property
     def distance_m(self) -> float:
         """The camera centre's perpendicular distance to the plane."""

@@ -452,6 +452,27 @@ def _error_summary(errors_mm, distance_cm) -> dict:
     return out
 
 
+def _components(x) -> dict:
+    """Camera-frame components [3] by name: lateral (image right), vertical (image up), depth (backwards)."""
+    return dict(zip(("lateral", "vertical", "depth"), np.asarray(x).tolist()))
+
+
+def _at_50cm(errors_mm, distance_cm, components_mm=None, p90: bool = True) -> dict:
+    """The 3-D error's figures at D = 50 cm (the paper's point): count, median, (p90,) max and,
+    given the errors' camera-frame components [N, 3], their signed median; {} without one there."""
+    e = np.asarray(errors_mm, dtype=np.float64)
+    at50 = np.isclose(np.asarray(distance_cm, dtype=np.float64), 50.0)
+    if not at50.any():
+        return {}
+    out = {"count": int(at50.sum()), "median_mm": float(np.median(e[at50]))}
+    if p90:
+        out["p90_mm"] = float(np.percentile(e[at50], 90.0))
+    out["max_mm"] = float(e[at50].max())
+    if components_mm is not None:
+        out["components_median_signed_mm"] = _components(np.median(np.asarray(components_mm)[at50], 0))
+    return out
+
+
 def _per_distance_mean_errors(fit, D, K):
     """The paper's protocol averages K over a distance's measurements: the fit's error on the means."""
     levels = np.unique(D)
@@ -532,21 +553,18 @@ def analyse(sets: dict, boxes: dict, config: ProtocolConfig, intr: CameraIntrins
         err_mm = 1000.0 * np.linalg.norm(p_est - truth, axis=1)
         # Components in the camera frame: lateral (image right), vertical (image up), depth (backwards).
         comp_mm = 1000.0 * np.einsum("ni,nij->nj", p_est - truth, arrays["camera_mat"][sel].astype(np.float64))
-        components = lambda x: dict(zip(("lateral", "vertical", "depth"), x.tolist()))
         position = {"overall": _error_summary(err_mm, d),
-                    "components_median_signed_mm": components(np.median(comp_mm, 0)),
-                    "components_median_abs_mm": components(np.median(np.abs(comp_mm), 0))}
-        at50 = np.isclose(d, 50.0)
-        if at50.any():
-            position["at_50cm"] = {"count": int(at50.sum()), "median_mm": float(np.median(err_mm[at50])),
-                                   "max_mm": float(err_mm[at50].max()),
-                                   "components_median_signed_mm": components(np.median(comp_mm[at50], 0))}
+                    "components_median_signed_mm": _components(np.median(comp_mm, 0)),
+                    "components_median_abs_mm": _components(np.median(np.abs(comp_mm), 0))}
+        at50 = _at_50cm(err_mm, d, comp_mm, p90=False)
+        if at50:
+            position["at_50cm"] = at50
         result["position_error_mm"][name] = position
         result["targets"][name] = {"distance_median_le_4mm": bool(np.median(distance_err) <= DISTANCE_TARGET_MM)}
-        if at50.any():
+        if at50:
             result["targets"][name].update(
-                position_at_50cm_median_lt_10mm=bool(np.median(err_mm[at50]) < POSITION_TARGET_MM),
-                position_at_50cm_max_lt_10mm=bool(err_mm[at50].max() < POSITION_TARGET_MM))
+                position_at_50cm_median_lt_10mm=bool(at50["median_mm"] < POSITION_TARGET_MM),
+                position_at_50cm_max_lt_10mm=bool(at50["max_mm"] < POSITION_TARGET_MM))
         rows = []
         for level in levels:
             here = d == level
@@ -592,9 +610,7 @@ def door_plane_world(intr: CameraIntrinsics, depth_m, cam_pos, cam_mat,
     """(n, c, distance): the door plane {x: x·n = c} fitted to a depth image (`door_plane.fit_door_plane`,
     camera frame) in the world frame, n towards the camera, and the camera's distance to it [m]."""
     plane = door_plane.fit_door_plane(intr, depth_m, plane_config)
-    n = np.asarray(cam_mat, dtype=np.float64).reshape(3, 3) @ plane.normal_cam
-    # n_cam·p_cam = d with p_cam = R^T (x - cam_pos): (R n_cam)·x = d + (R n_cam)·cam_pos.
-    return n, float(plane.offset_m + n @ np.asarray(cam_pos, dtype=np.float64)), plane.distance_m
+    return (*plane.in_frame(cam_pos, cam_mat), plane.distance_m)
 
 
 def depth_estimates(arrays: dict, box_sources: dict, config: ProtocolConfig, intr: CameraIntrinsics,
@@ -670,16 +686,12 @@ def _signed_spread(x_mm) -> dict:
 
 def _depth_errors(d, distance_signed_mm, position_err_mm, components_mm, plane_err_mm, front_err_mm) -> dict:
     """The depth method's error figures over measurements at D [cm]."""
-    components = lambda x: dict(zip(("lateral", "vertical", "depth"), x.tolist()))
     position = {"overall": _error_summary(position_err_mm, d),
-                "components_median_signed_mm": components(np.median(components_mm, 0)),
-                "components_median_abs_mm": components(np.median(np.abs(components_mm), 0))}
-    at50 = np.isclose(d, 50.0)
-    if at50.any():
-        position["at_50cm"] = {"count": int(at50.sum()), "median_mm": float(np.median(position_err_mm[at50])),
-                               "p90_mm": float(np.percentile(position_err_mm[at50], 90.0)),
-                               "max_mm": float(position_err_mm[at50].max()),
-                               "components_median_signed_mm": components(np.median(components_mm[at50], 0))}
+                "components_median_signed_mm": _components(np.median(components_mm, 0)),
+                "components_median_abs_mm": _components(np.median(np.abs(components_mm), 0))}
+    at50 = _at_50cm(position_err_mm, d, components_mm)
+    if at50:
+        position["at_50cm"] = at50
     return {"distance_error_mm": {**_error_summary(np.abs(distance_signed_mm), d),
                                   "median_signed_mm": float(np.median(distance_signed_mm))},
             "position_error_mm": position,
@@ -748,11 +760,9 @@ def _box_size_pooled(box_size: dict, names) -> dict:
     pos = np.concatenate([r["position_error_mm"] for r in raw])
     out = {"sets": [n for n in names if n in box_size["raw"]], "used": int(d.size),
            "distance_error_mm": _error_summary(dist, d), "position_error_mm": {"overall": _error_summary(pos, d)}}
-    at50 = np.isclose(d, 50.0)
-    if at50.any():
-        out["position_error_mm"]["at_50cm"] = {"count": int(at50.sum()), "median_mm": float(np.median(pos[at50])),
-                                               "p90_mm": float(np.percentile(pos[at50], 90.0)),
-                                               "max_mm": float(pos[at50].max())}
+    at50 = _at_50cm(pos, d)
+    if at50:
+        out["position_error_mm"]["at_50cm"] = at50
     return out
 
 
