@@ -83,6 +83,9 @@ class MissionConfig:
       look_standoff_m: the wrist camera's distance from the door plane when it looks [m].
       look_height_m: the wrist camera's height above the floor when it looks [m].
       second_look_standoff_m: the measuring look's standoff, centred on the handle the search found [m].
+      measure_lift_m: the measuring look puts the lever's middle this far above its image's
+        centre in the camera's own (unturned) image, whose bottom the gripper's palm fills in
+        ray-traced views (`measure_aim`) [m].
       search_shift_m: the search looks straight ahead, then this far to the left and to the right [m].
       look_move_s, relook_move_s, park_move_s: joint-space moves to the first look pose, from it
         to the second, and back to the parked pose [s].
@@ -122,6 +125,7 @@ class MissionConfig:
     look_standoff_m: float = 0.40
     look_height_m: float = 1.0
     second_look_standoff_m: float = 0.30
+    measure_lift_m: float = 0.05
     search_shift_m: float = 0.25
     look_move_s: float = 2.0
     relook_move_s: float = 1.0
@@ -155,6 +159,7 @@ class MissionConfig:
                              ("align_gain_per_s", 0.01, 20.0), ("max_yaw_rate_rad_s", 0.01, 3.0),
                              ("look_standoff_m", 0.15, 1.0), ("look_height_m", 0.3, 1.6),
                              ("second_look_standoff_m", 0.15, 1.0), ("search_shift_m", 0.0, 0.6),
+                             ("measure_lift_m", -0.15, 0.15),
                              ("relook_move_s", 0.1, 20.0),
                              ("look_move_s", 0.1, 20.0), ("park_move_s", 0.1, 20.0), ("settle_s", 0.0, 10.0),
                              ("score_threshold", 0.0, 1.0), ("handle_step_m", 0.002, 0.2),
@@ -418,6 +423,32 @@ def look_pose(geom: RobotGeometry, config: MissionConfig, n, c, q_start, aim_m, 
     p6 = cam_pos - rot @ mount_pos
     res = _look_ik()(jnp.asarray(p6, jnp.float32), jnp.asarray(rot, jnp.float32), jnp.asarray(q_start, jnp.float32))
     return np.asarray(res.q, float) if bool(res.success) else None
+
+
+def wrist_image_down(geom: RobotGeometry, n) -> np.ndarray:
+    """The frame-0 direction toward the bottom of the wrist camera's own (unturned) image in a
+    look pose facing the plane with normal n (MuJoCo's cameras: +y up in the image)."""
+    import jax.numpy as jnp
+
+    from door_rl.expert.plan import grasp_orientation
+    from door_rl.perception.robot_cameras import wrist_camera_mount
+
+    rot = np.asarray(grasp_orientation(jnp.asarray(np.asarray(n, float), jnp.float32)), float)
+    _, mount_rot = wrist_camera_mount(geom.mj_model)
+    return -(rot @ mount_rot)[:, 1]
+
+
+def measure_aim(geom: RobotGeometry, config: MissionConfig, estimate: "HandleEstimate", n,
+                right_hinged: bool) -> np.ndarray:
+    """Where the measuring look aims: the lever's middle (from the estimate's grasp point, the
+    lever's 3/4 point), moved `measure_lift_m` toward the bottom of the camera's own image, so the
+    lever sits above its centre. The lever lies along that image's vertical, and the gripper's
+    palm fills the image's bottom fifth in ray-traced views: a lever centred on its grasp point
+    hides its pivot there when it points up the image (a left-hinged door's), and is measured
+    short."""
+    tip_dir = handle_depth.lever_axis(n, 1.0 if right_hinged else -1.0)
+    middle = np.asarray(estimate.grasp_point_m, float) - (GRASP_FRACTION - 0.5) * LEVER_LENGTH_M * tip_dir
+    return middle + config.measure_lift_m * wrist_image_down(geom, n)
 
 
 _LOOK_IK = []
@@ -727,8 +758,9 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
     # Centred on what was seen, and once more if that moved the estimate by over a centimetre (a
     # lever first seen at the image's edge is measured short, so its first centre is off).
     for j in range(2):
-        q_from, reason2, found2, state2 = look_and_locate(f"measure{j + 1}", estimate.grasp_point_m,
-                                                          config.second_look_standoff_m, q_from, config.relook_move_s)
+        aim = measure_aim(geom, config, estimate, n, state.right_hinged)
+        q_from, reason2, found2, state2 = look_and_locate(f"measure{j + 1}", aim, config.second_look_standoff_m,
+                                                          q_from, config.relook_move_s)
         if found2 is None:  # lost at the centred look: keep the last estimate and its verdict
             break
         moved = float(np.linalg.norm(found2.grasp_point_m - estimate.grasp_point_m))

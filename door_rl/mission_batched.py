@@ -46,7 +46,7 @@ import time
 import numpy as np
 
 from door_rl.mission import (BASE_CAMERA, WRIST_CAMERA, MissionConfig, RobotGeometry, _plane_in_frame0, _wrap,
-                             ahead_on_plane, load_detector, locate, look_pose)
+                             ahead_on_plane, load_detector, locate, look_pose, measure_aim)
 from door_rl.validation import check_int, check_range
 
 # A world's failure, the first cause in this order that applies (mission.FAILURES' order, with
@@ -220,7 +220,11 @@ class _Programs:
             """Proportional joint-target actions toward q_goal, gripper open, the base turning at
             `yaw_rate` [rad/s]; in the world's own frame, turned into the policy's frame here since
             the env mirrors every action it gets for a left-hinged door (observe_as_right_hinged)."""
-            d_arm = jnp.clip((q_goal - pending_target(state.info)) / js, -1.0, 1.0)
+            # Every joint at the same fraction of its way (the largest at its full step): a straight
+            # line in joint space, as the stand-in path's moves; each joint at its own full step
+            # would swing the elbow toward the door first when the platform stands near it.
+            d_arm = (q_goal - pending_target(state.info)) / js
+            d_arm = d_arm / jnp.maximum(1.0, jnp.max(jnp.abs(d_arm), axis=1, keepdims=True))
             n = d_arm.shape[0]
             a = jnp.concatenate([d_arm, jnp.ones((n, 1)), jnp.zeros((n, 2)),
                                  jnp.clip(yaw_rate / vmax, -1.0, 1.0)[:, None]], axis=1)
@@ -504,7 +508,8 @@ def _run_batch(programs, cams, detector, keys, geom, config: MissionConfig, bc: 
     for j in range(2):
         if not measure_active.any():
             break
-        aims = {i: found[i][1].grasp_point_m for i in np.nonzero(measure_active)[0]}
+        aims = {i: measure_aim(geom, config, found[i][1], planes[i][0], bool(right[i]))
+                for i in np.nonzero(measure_active)[0]}
         res = look(f"measure{j + 1}", aims, config.second_look_standoff_m, measure_active)
         for i, (reason, est, cap) in res.items():
             measure_active[i] = False

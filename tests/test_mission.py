@@ -72,6 +72,28 @@ def test_a_box_found_in_the_quarter_turned_image_is_turned_back():
     np.testing.assert_allclose(box, (40, 100, 200, 130))
 
 
+@pytest.mark.parametrize("right_hinged", [False, True])
+def test_the_measuring_look_puts_the_whole_lever_above_the_images_centre(right_hinged):
+    # The wrist camera's own image has the lever along its vertical and the gripper's palm at its
+    # bottom: aimed at the grasp point (the 3/4 point), a lever pointing up the image (a
+    # left-hinged door's) would have its pivot 9.75 cm below the centre, under the palm.
+    driver = StandInDriver(StandInConfig.unperturbed(task="DoorOpen"), seed=0)
+    geom = mission.RobotGeometry.from_model(driver.model)
+    config = mission.MissionConfig()
+    for n in (np.array([1.0, 0.0, 0.0]), np.array([0.98, -0.2, 0.0]) / np.linalg.norm([0.98, -0.2, 0.0])):
+        down = mission.wrist_image_down(geom, n)
+        np.testing.assert_allclose(down, mission.handle_depth.lever_axis(n, 1.0), atol=1e-6)
+        tip = mission.handle_depth.lever_axis(n, 1.0 if right_hinged else -1.0)
+        grasp = np.array([0.5, 0.1, 0.2])
+        pivot = grasp - mission.GRASP_FRACTION * mission.LEVER_LENGTH_M * tip
+        end = pivot + mission.LEVER_LENGTH_M * tip
+        est = mission.HandleEstimate(grasp_point_m=grasp, lever_length_m=0.13, standoff_m=0.06, height_m=1.0,
+                                     box_px=np.zeros(4), score=1.0, points=100)
+        aim = mission.measure_aim(geom, config, est, n, right_hinged)
+        below = sorted(float((p - aim) @ down) for p in (pivot, end))  # how far down the image each end lies
+        np.testing.assert_allclose(below, [-0.065 - config.measure_lift_m, 0.065 - config.measure_lift_m], atol=1e-6)
+
+
 def test_failures_are_named_by_the_first_cause_that_applies():
     status = {"panel_contact": False, "success": True, "door_angle_rad": 1.1}
     opened = mission.MissionResult("opened", {})
