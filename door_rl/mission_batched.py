@@ -46,12 +46,13 @@ import time
 import numpy as np
 
 from door_rl.mission import (BASE_CAMERA, WRIST_CAMERA, MissionConfig, RobotGeometry, _plane_in_frame0, _wrap,
-                             ahead_on_plane, load_detector, locate, look_pose, measure_aim)
+                             ahead_on_plane, far_handle, load_detector, locate, look_pose, measure_aim)
+from door_rl.robot.scene_model import APPROACH_MAX_DISTANCE_M
 from door_rl.validation import check_int, check_range
 
 # A world's failure, the first cause in this order that applies (mission.FAILURES' order, with
 # the grasp's loss apart from a latch that was never released).
-FAILURES = ("no_door_in_view", "not_aligned", "look_pose_unreachable", "handle_not_found", "implausible_detection",
+FAILURES = ("handle_not_seen", "not_reached", "no_door_in_view", "not_aligned", "look_pose_unreachable", "handle_not_found", "implausible_detection",
             "collision", "position_error", "grasp_slip", "latch_not_released", "overspeed", "time_out")
 THROUGH = ("locate", "open")  # where run_batched stops
 # The env's observation perturbations that "perturbations on" sets, from the stand-in robot's
@@ -85,6 +86,10 @@ class BatchedConfig:
       localisation_noise_m, localisation_noise_rad: with perturbations on, the frame-0 pose that
         carries the estimate from frame 0 into the world (the door frame) is off by this (std per
         axis x, y and heading) [m, rad] (the stand-in's defaults).
+      approach_from_m: None, or (lo, hi): the platform starts this far from the door (frame 0's
+        origin to the door plane) and drives in first (the approach, `_approach`) [m].
+      approach_lateral_m: with `approach_from_m`, the grasp point's offset from frame 0's axis
+        at the start (lo, hi) [m].
     """
 
     batch_worlds: int = 128
@@ -98,6 +103,8 @@ class BatchedConfig:
     joint_noise_std_rad: float = 0.002
     localisation_noise_m: float = 0.005
     localisation_noise_rad: float = 0.005
+    approach_from_m: tuple | None = None
+    approach_lateral_m: tuple = (-0.4, 0.4)
 
     def __post_init__(self):
         check_int("BatchedConfig.batch_worlds", self.batch_worlds, 1, 4096)
@@ -109,6 +116,14 @@ class BatchedConfig:
         for name, hi in (("calibration_offset_std_rad", 0.1), ("joint_noise_std_rad", 0.1),
                          ("localisation_noise_m", 0.05), ("localisation_noise_rad", 0.1)):
             check_range(f"BatchedConfig.{name}", getattr(self, name), 0.0, hi)
+        for name, lo_lim, hi_lim in (("approach_from_m", 1.0, APPROACH_MAX_DISTANCE_M),
+                                     ("approach_lateral_m", -0.4, 0.4)):
+            v = getattr(self, name)
+            if v is None and name == "approach_from_m":
+                continue
+            if not (isinstance(v, tuple) and len(v) == 2 and lo_lim <= v[0] <= v[1] <= hi_lim):
+                raise ValueError(f"BatchedConfig.{name} must be a pair (lo, hi) with {lo_lim} <= lo <= hi <= "
+                                 f"{hi_lim} m, got {v!r}")
         v = self.yaw_error_rad
         if not (isinstance(v, tuple) and len(v) == 2 and -0.5 <= v[0] <= v[1] <= 0.5):
             raise ValueError(f"BatchedConfig.yaw_error_rad must be a pair (lo, hi) with -0.5 <= lo <= hi <= 0.5 rad "
@@ -166,10 +181,12 @@ def _yaw_matrix(yaw):
 
 
 # --------------------------------------------------------------------------- the env and its programs
-def build_env(policy_dir, worlds: int, perturbed: bool, yaw_error_rad=(-0.4, 0.4)):
+def build_env(policy_dir, worlds: int, perturbed: bool, yaw_error_rad=(-0.4, 0.4), approach_from_m=None,
+              approach_lateral_m=(-0.4, 0.4)):
     """The kept policy's own DoorOpen env (its config.json's EnvConfig fields and training
-    ranges), MuJoCo Warp's buffers sized for `worlds`, the platform's yaw range widened, the
-    target offset enabled, and with `perturbed` the stand-in's observation perturbations."""
+    ranges), MuJoCo Warp's buffers sized for `worlds`, the platform's yaw range widened (and its
+    distance and offset those of an approach's start with `approach_from_m`), the target offset
+    enabled, and with `perturbed` the stand-in's observation perturbations."""
     from door_rl import envs
     from door_rl.training import env_spec
     from door_rl.training.loop import load_configs, run_env_fields
@@ -183,6 +200,9 @@ def build_env(policy_dir, worlds: int, perturbed: bool, yaw_error_rad=(-0.4, 0.4
         fields.update(perturbations_on())
     config, _ = load_configs(policy_dir)
     ranges = {**env_spec.training_ranges(config), "yaw_error_rad": [float(v) for v in yaw_error_rad]}
+    if approach_from_m is not None:
+        ranges.update(platform_distance_m=[float(v) for v in approach_from_m],
+                      lateral_offset_m=[float(v) for v in approach_lateral_m])
     return envs.make(name, config=envs.default_config(name, **fields), randomization=env_spec.randomization(ranges),
                      reward_scales=env_spec.reward_scales(name, getattr(config, "reward_overrides", ())))
 
@@ -216,19 +236,24 @@ class _Programs:
             unapplied = jnp.arange(lat_max)[None, :] >= (lat_max - lat)[:, None]  # the newest `lat` commands
             return info["q_target"] + jnp.sum(hist * unapplied[:, :, None], axis=1) * js
 
-        def scripted_action(state, q_goal, yaw_rate):
-            """Proportional joint-target actions toward q_goal, gripper open, the base turning at
-            `yaw_rate` [rad/s]; in the world's own frame, turned into the policy's frame here since
-            the env mirrors every action it gets for a left-hinged door (observe_as_right_hinged)."""
+        base_speed = jnp.asarray(env.config.base_speed)
+
+        def scripted_action(state, q_goal, base_velocity):
+            """Proportional joint-target actions toward q_goal, gripper open, the base at
+            `base_velocity` [n, 3] (x, y [m/s] in its own frame, yaw rate [rad/s]); in the world's
+            own frame, turned into the policy's frame here since the env mirrors every action it
+            gets for a left-hinged door (observe_as_right_hinged)."""
             # Every joint at the same fraction of its way (the largest at its full step): a straight
             # line in joint space, as the stand-in path's moves; each joint at its own full step
             # would swing the elbow toward the door first when the platform stands near it.
             d_arm = (q_goal - pending_target(state.info)) / js
             d_arm = d_arm / jnp.maximum(1.0, jnp.max(jnp.abs(d_arm), axis=1, keepdims=True))
             n = d_arm.shape[0]
-            a = jnp.concatenate([d_arm, jnp.ones((n, 1)), jnp.zeros((n, 2)),
-                                 jnp.clip(yaw_rate / vmax, -1.0, 1.0)[:, None]], axis=1)
+            a = jnp.concatenate([d_arm, jnp.ones((n, 1)), jnp.clip(base_velocity / base_speed, -1.0, 1.0)], axis=1)
             return swap(state.info, a)
+
+        def turning(yaw_rate):
+            return jnp.stack([jnp.zeros_like(yaw_rate), jnp.zeros_like(yaw_rate), yaw_rate], axis=1)
 
         def move(state, q_goal, yaw_rate, yaw_steps, settle_steps):
             """Arm toward q_goal (until there or move_max_steps), the base turning at yaw_rate for
@@ -240,15 +265,44 @@ class _Programs:
 
             def body(c):
                 k, s = c
-                return k + 1, step(s, scripted_action(s, q_goal, jnp.where(k < yaw_steps, yaw_rate, 0.0)))
+                return k + 1, step(s, scripted_action(s, q_goal, turning(jnp.where(k < yaw_steps, yaw_rate, 0.0))))
 
             k, state = jax.lax.while_loop(cond, body, (jnp.int32(0), state))
-            zero = jnp.zeros_like(yaw_rate)
+            zero = turning(jnp.zeros_like(yaw_rate))
             state = jax.lax.fori_loop(0, settle_steps, lambda _, s: step(s, scripted_action(s, q_goal, zero)),
                                       state)
             return state, k
 
         self.move = jax.jit(move)
+
+        frame0 = env.frame0_site
+
+        def drive(state, goal, use_goal, velocity, steps, speed_m_s, gain_per_s, yaw_gain_per_s, yaw_rate_max):
+            """The base for `steps` control steps, the arm held where it is: each world with use_goal
+            toward its goal [n, 3] (frame 0's world x, y [m] and heading [rad]) at gain_per_s x the
+            remaining distance (at most speed_m_s) and yaw_gain_per_s x the heading error (at most
+            yaw_rate_max), by the physics' frame-0 pose (the odometry's); the others at `velocity`
+            [n, 3] (frame 0's x, y [m/s] and yaw rate [rad/s]; zero: standing)."""
+            q_hold = state.info["q_target"]
+
+            def body(_, s):
+                d = s.pipeline_state
+                p0 = d.site_xpos[:, frame0, :2]
+                r0 = d.site_xmat[:, frame0].reshape(-1, 3, 3)
+                heading = jnp.arctan2(r0[:, 1, 0], r0[:, 0, 0])
+                err = goal[:, :2] - p0
+                ch, sh = jnp.cos(heading), jnp.sin(heading)
+                err_own = jnp.stack([ch * err[:, 0] + sh * err[:, 1], -sh * err[:, 0] + ch * err[:, 1]], axis=1)
+                v = gain_per_s * err_own
+                v = v * jnp.minimum(1.0, speed_m_s / jnp.maximum(jnp.linalg.norm(v, axis=1, keepdims=True), 1e-9))
+                dh = jnp.mod(goal[:, 2] - heading + jnp.pi, 2.0 * jnp.pi) - jnp.pi
+                rate = jnp.clip(yaw_gain_per_s * dh, -yaw_rate_max, yaw_rate_max)
+                cmd = jnp.where(use_goal[:, None], jnp.concatenate([v, rate[:, None]], axis=1), velocity)
+                return step(s, scripted_action(s, q_hold, cmd))
+
+            return jax.lax.fori_loop(0, steps, body, state)
+
+        self.drive = jax.jit(drive, static_argnums=(4,))
 
         def world_offset(info, data, offset_rest):
             """This world's target offset in the world frame at its present handle and door angles."""
@@ -366,6 +420,106 @@ def _true_residual_yaw(data, env, i) -> float:
     return _wrap(math.atan2(r0[1, 0], r0[0, 0]) - _door_yaw(data, env, i) - math.pi)
 
 
+def _approach(programs, far_cams, state, geom, config: MissionConfig, rows: list[dict]):
+    """`mission.approach` over the batch: each world's base camera depth (the door plane and the
+    handle's pixels standing out of it, `far_handle`) gives its goal, frame 0 `approach_standoff_m`
+    in front of the plane straight in front of the grasp point and facing the door, carried in the
+    world frame by the physics' frame-0 pose (the odometry's) and replaced by a new look every
+    `approach_relook_s` while the world is farther than `approach_relook_min_m` from the plane; a
+    world that sees no handle at its first look faces the door and backs away until it does. The
+    base drives as `mission.approach`'s (its speed capped also by the env's base speed). Sets the
+    outcome of the worlds whose approach failed; returns (state, control steps taken)."""
+    import jax.numpy as jnp
+
+    from door_rl.perception.door_plane import NoDoorPlane, PlaneFitConfig, fit_door_plane
+
+    env = programs.env
+    n = len(rows)
+    dt = float(env.dt)
+    intr = far_cams.intrinsics[BASE_CAMERA]
+    fit = PlaneFitConfig()
+    right = np.asarray(state.info["door_params"]["right_hinged"]) > 0.5
+    speed = min(config.approach_speed_m_s, float(min(env.config.base_speed[:2])))
+    yaw_max = min(config.max_yaw_rate_rad_s, float(env.config.base_speed[2]))
+    relook_steps = max(1, int(round(config.approach_relook_s / dt)))
+    max_steps = int(round(config.approach_timeout_s / dt))
+    goal = np.zeros((n, 3))
+    has_goal = np.zeros(n, bool)
+    velocity = np.zeros((n, 3))  # backing away (or standing)
+    active = np.ones(n, bool)
+    looks = [[] for _ in range(n)]
+    steps = 0
+    while active.any():
+        d = state.pipeline_state
+        p0 = np.asarray(d.site_xpos[:, env.frame0_site], float)
+        r0 = np.asarray(d.site_xmat[:, env.frame0_site], float).reshape(n, 3, 3)
+        heading = np.arctan2(r0[:, 1, 0], r0[:, 0, 0])
+        err = goal[:, :2] - p0[:, :2]
+        err_heading = np.array([_wrap(v) for v in goal[:, 2] - heading])
+        arrived = has_goal & (np.linalg.norm(err, axis=1) <= config.approach_tolerance_m) & (
+            np.abs(err_heading) <= config.approach_heading_tolerance_rad)
+        for i in np.nonzero(active & arrived)[0]:
+            active[i] = False
+            rows[i].update(approach_ok=True, approach_time_s=steps * dt)
+        if steps >= max_steps:
+            for i in np.nonzero(active)[0]:
+                rows[i]["outcome"] = "not_reached" if has_goal[i] else "handle_not_seen"
+                rows[i].update(approach_ok=False, approach_time_s=steps * dt)
+            active[:] = False
+        if not active.any():
+            break
+        depth = far_cams.render(state)[BASE_CAMERA]["depth_m"]
+        for i in np.nonzero(active)[0]:
+            try:
+                plane = fit_door_plane(intr, depth[i], fit)
+            except NoDoorPlane:
+                if not has_goal[i]:
+                    rows[i]["outcome"] = "no_door_in_view"
+                    rows[i]["approach_ok"] = False
+                    active[i] = False
+                continue
+            nrm, c = _plane_in_frame0(plane, geom)
+            distance = -c  # frame 0's origin in front of the plane
+            if has_goal[i] and distance <= config.approach_relook_min_m:
+                continue
+            grasp, count = far_handle(depth[i], intr, geom, config, nrm, c, bool(right[i]))
+            looks[i].append({"time_s": steps * dt, "distance_m": distance, "points": count})
+            if grasp is not None:
+                on_plane = grasp - (float(grasp @ nrm) - c) * nrm
+                g = on_plane + config.approach_standoff_m * nrm
+                goal[i, :2] = (p0[i] + r0[i] @ np.array([g[0], g[1], 0.0]))[:2]
+                goal[i, 2] = heading[i] + math.atan2(-nrm[1], -nrm[0])
+                has_goal[i], velocity[i] = True, 0.0
+            elif not has_goal[i]:
+                if distance > config.approach_max_distance_m:
+                    rows[i].update(outcome="handle_not_seen", approach_ok=False)
+                    active[i] = False
+                    continue
+                away = min(speed, 0.2) * nrm[:2]  # no handle in view yet: face the door, back away
+                rate = float(np.clip(config.align_gain_per_s * plane.yaw_error_rad, -yaw_max, yaw_max))
+                velocity[i] = (away[0], away[1], rate)
+        use_goal = has_goal & active
+        state = programs.drive(state, jnp.asarray(goal, jnp.float32), jnp.asarray(use_goal),
+                               jnp.asarray(np.where(active[:, None], velocity, 0.0), jnp.float32), relook_steps,
+                               speed, config.approach_gain_per_s, config.align_gain_per_s, yaw_max)
+        steps += relook_steps
+    d = state.pipeline_state
+    for i in range(n):
+        rows[i]["approach_looks"] = len(looks[i])
+        rows[i]["approach_first_look"] = looks[i][0] if looks[i] else None
+        # Where it ended, by the physics' truth: frame 0 from the panel's outer face, sideways from
+        # the grasp point along the door, and its heading against facing the door.
+        p0, _ = _frame0_pose(d, env, i)
+        centre = np.asarray(d.geom_xpos[i, env.panel_geom], float)
+        axes = np.asarray(d.geom_xmat[i, env.panel_geom], float).reshape(3, 3)
+        half = np.asarray(state.info["door"]["geom_size"][i, env._panel_geom_row], float)
+        grasp = np.asarray(d.site_xpos[i, env.handle_grasp_site], float)
+        rows[i].update(approach_end_plane_m=float((p0 - centre) @ axes[:, 0] - half[0]),
+                       approach_end_lateral_m=float((p0 - grasp) @ axes[:, 1]),
+                       approach_end_heading_rad=_true_residual_yaw(d, env, i))
+    return state, steps
+
+
 def _run_batch(programs, cams, detector, keys, geom, config: MissionConfig, bc: BatchedConfig, perturbed: bool,
                rng: np.random.Generator, through: str = "open") -> list[dict]:
     import jax.numpy as jnp
@@ -377,7 +531,7 @@ def _run_batch(programs, cams, detector, keys, geom, config: MissionConfig, bc: 
     n = len(keys)
     dt = float(env.dt)
     vmax = float(env.config.base_speed[2])
-    base_cams, wrist_cams = cams
+    base_cams, wrist_cams, far_cams = cams
     state = programs.reset(keys)
     q_park = np.asarray(state.info["q_target"], float)
     right = np.asarray(state.info["door_params"]["right_hinged"]) > 0.5
@@ -398,11 +552,17 @@ def _run_batch(programs, cams, detector, keys, geom, config: MissionConfig, bc: 
 
     calib = rng.normal(0.0, bc.calibration_offset_std_rad, (n, 6)) if perturbed else np.zeros((n, 6))
 
+    # ---- approach
+    rows_steps = {}
+    if far_cams is not None:
+        state, rows_steps["approach"] = _approach(programs, far_cams, state, geom, config, rows)
+        note_contact("approach")
+
     # ---- align
     intr_b = base_cams.intrinsics[BASE_CAMERA]
     fit = PlaneFitConfig()
     planes = [None] * n
-    pending = np.ones(n, bool)
+    pending = np.array([r["outcome"] is None for r in rows])  # an approach that failed ends the sequence
     align_steps = 0
     for rnd in range(bc.align_rounds + 1):
         depth = base_cams.render(state)[BASE_CAMERA]["depth_m"]
@@ -437,7 +597,7 @@ def _run_batch(programs, cams, detector, keys, geom, config: MissionConfig, bc: 
     for i in range(n):
         rows[i]["align_residual_yaw_true_rad"] = _true_residual_yaw(data, env, i)
         rows[i]["aligned"] = planes[i] is not None
-    rows_steps = {"align": align_steps}
+    rows_steps["align"] = align_steps
 
     # ---- look and locate
     intr_w = wrist_cams.intrinsics[WRIST_CAMERA]
@@ -620,6 +780,20 @@ def failure_kind(row: dict, position_tolerance_m: float = 0.02) -> str | None:
     return "time_out"
 
 
+def _approach_summary(rows: list[dict]) -> dict:
+    """Where the approaches that arrived ended (by the truth) and how long they took."""
+    if not rows:
+        return {}
+    plane = np.array([r["approach_end_plane_m"] for r in rows])
+    lateral = np.abs([r["approach_end_lateral_m"] for r in rows])
+    heading = np.degrees(np.abs([r["approach_end_heading_rad"] for r in rows]))
+    times = np.array([r["approach_time_s"] for r in rows])
+    return {"end_plane_m_min": float(plane.min()), "end_plane_m_max": float(plane.max()),
+            "end_lateral_mm_median": float(np.median(lateral) * 1000), "end_lateral_mm_max": float(lateral.max() * 1000),
+            "end_heading_deg_max": float(heading.max()), "time_s_median": float(np.median(times)),
+            "time_s_max": float(times.max())}
+
+
 def summarize(rows: list[dict], control_dt_s: float) -> dict:
     """Success, per-phase counts, failures by kind, the estimate's errors and the motion figures
     of `run_batched`'s rows."""
@@ -633,14 +807,18 @@ def summarize(rows: list[dict], control_dt_s: float) -> dict:
     res_true = np.array([abs(r["align_residual_yaw_true_rad"]) for r in rows if r["aligned"]])
     t60 = np.array([r["time_to_target_s"] for r in wins if r.get("time_to_target_s") is not None])
     peak = np.array([r["peak_door_vel_rad_s"] for r in attempted])
+    approached = any("approach_ok" in r for r in rows)
     pct = lambda a, q: float(np.percentile(a, q)) if len(a) else None  # noqa: E731
     mm = lambda a, q: None if not len(a) else float(np.percentile(a, q) * 1000)  # noqa: E731
     return {
         "doors": n, "success_rate": len(wins) / n if n else math.nan,
-        "phase_counts": {"aligned": sum(r["aligned"] for r in rows),
+        "phase_counts": {**({"approached": sum(bool(r.get("approach_ok")) for r in rows)} if approached else {}),
+                         "aligned": sum(r["aligned"] for r in rows),
                          "handle_seen": sum(r.get("found_at") is not None for r in rows),
-                         "located": len(located) + sum(r["outcome"] == "located" for r in rows), "door_reached_target": sum(r["outcome"] == "opened" for r in rows),
+                         "located": len(located) + sum(r["outcome"] == "located" for r in rows),
+                         "door_reached_target": sum(r["outcome"] == "opened" for r in rows),
                          "success": len(wins)},
+        **({"approach": _approach_summary([r for r in rows if r.get("approach_ok")])} if approached else {}),
         "found_at": {k: sum(r.get("found_at") == k for r in rows) for k in ("search1", "search2", "search3")},
         "failures": {k: v for k in FAILURES if (v := sum(r["failure"] == k for r in rows))},
         "estimate_error_median_mm": mm(errs, 50), "estimate_error_p90_mm": mm(errs, 90),
@@ -683,12 +861,15 @@ def run_batched(policy_dir="trained/door_open_ppo", detector_dir="trained/handle
         raise ValueError(f"run_batched batched must be a BatchedConfig, got {type(batched).__name__}")
     t_start = time.perf_counter()
     worlds = min(batched.batch_worlds, doors)
-    env = build_env(policy_dir, worlds, perturbed, batched.yaw_error_rad)
+    env = build_env(policy_dir, worlds, perturbed, batched.yaw_error_rad, batched.approach_from_m,
+                    batched.approach_lateral_m)
     deterministic, _, policy_info = policy_functions(policy_dir, env)
     open_steps = config.open_timeout_steps or int(env.config.episode_length)
     programs = _Programs(env, deterministic, open_steps, batched.move_max_steps, batched.move_tolerance_rad)
     cams = (RobotCameras(env, worlds, config.depth_width, config.depth_height, cameras=(BASE_CAMERA,)),
-            RobotCameras(env, worlds, config.image_width, config.image_height, cameras=(WRIST_CAMERA,)))
+            RobotCameras(env, worlds, config.image_width, config.image_height, cameras=(WRIST_CAMERA,)),
+            RobotCameras(env, worlds, config.approach_depth_width, config.approach_depth_height,
+                         cameras=(BASE_CAMERA,)) if batched.approach_from_m is not None else None)
     geom = RobotGeometry.from_model(env.mj_model)
     detector = load_detector(detector_dir)
     rng = np.random.default_rng(seed + (1 << 20 if perturbed else 0))

@@ -61,6 +61,11 @@ def test_config_names_bad_fields():
         mb.BatchedConfig(batch_worlds=0)
     with pytest.raises(ValueError, match="BatchedConfig.position_tolerance_m"):
         mb.BatchedConfig(position_tolerance_m=-1.0)
+    with pytest.raises(ValueError, match=r"BatchedConfig.approach_from_m .* <= 4.0 m"):
+        mb.BatchedConfig(approach_from_m=(1.5, 5.0))
+    with pytest.raises(ValueError, match="BatchedConfig.approach_lateral_m"):
+        mb.BatchedConfig(approach_from_m=(1.5, 3.0), approach_lateral_m=(0.2, -0.2))
+    assert mb.BatchedConfig(approach_from_m=(1.5, 3.0)).approach_from_m == (1.5, 3.0)
 
 
 def _full_row(outcome, failure, **kw):

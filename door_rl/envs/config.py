@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from door_rl.robot.door import DOOR_LIMITS, DOOR_RANGES, RIGHT_HINGE_PROBABILITY
-from door_rl.robot.scene_model import PLACEMENT_LIMITS, PLACEMENT_RANGES
+from door_rl.robot.scene_model import APPROACH_MAX_DISTANCE_M, PLACEMENT_LIMITS, PLACEMENT_RANGES
 from door_rl.validation import check_range
 
 IMPLS = ("jax", "warp")
@@ -286,6 +286,9 @@ class Randomization:
 RANDOMIZATION_LIMITS = {
     **DOOR_LIMITS,
     **PLACEMENT_LIMITS,
+    # Farther than a parked placement for the batched mission's approach (door_rl.mission_batched):
+    # the platform drives in to the working area before anything is trained on.
+    "platform_distance_m": (PLACEMENT_LIMITS["platform_distance_m"][0], APPROACH_MAX_DISTANCE_M),
     "grasp_friction": (0.1, 3.0),
 }
 
@@ -304,7 +307,8 @@ def check_randomization(r: Randomization) -> None:
         lo, hi = value
         if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi):
             raise ValueError(f"Randomization.{name} must satisfy lo <= hi (finite), got [{lo:g}, {hi:g}]")
-        if lo < lo_lim or hi > hi_lim:
+        # The ranges are float32 (a limit such as -0.4 itself rounds outside the float64 limit).
+        if np.float32(lo) < np.float32(lo_lim) or np.float32(hi) > np.float32(hi_lim):
             raise ValueError(
                 f"Randomization.{name} must lie within [{lo_lim:g}, {hi_lim:g}], got [{lo:g}, {hi:g}]"
             )

@@ -163,6 +163,9 @@ PLACEMENT_LIMITS = {
     "lateral_offset_m": (-0.4, 0.4),
     "yaw_error_rad": (-0.5, 0.5),
 }
+# The farthest start the full opening's approach drives in from (the stand-in's and the batched
+# mission's, door_rl.mission): beyond the parked placements above, where no task is trained.
+APPROACH_MAX_DISTANCE_M = 4.0
 PLACEMENT_RANGES = {
     "platform_distance_m": (0.4, 0.8),
     "lateral_offset_m": (-0.15, 0.15),

@@ -37,8 +37,8 @@ from door_rl.deploy.robot import RobotCommand, RobotState
 from door_rl.robot import assets, door
 from door_rl.robot.arm_mjcf import PALM_CENTER_Z_M
 from door_rl.robot.kinematics import ARM_DH
-from door_rl.robot.scene_model import (PLACEMENT_LIMITS, PLACEMENT_RANGES, Q_HOME, SceneIds, door_root_pose,
-                                       planar_from_world, planar_to_world)
+from door_rl.robot.scene_model import (APPROACH_MAX_DISTANCE_M, PLACEMENT_LIMITS, PLACEMENT_RANGES, Q_HOME, SceneIds,
+                                       door_root_pose, planar_from_world, planar_to_world)
 from door_rl.validation import check_int, check_range
 
 TASKS = ("DoorReach", "DoorOpen")
@@ -56,7 +56,7 @@ PERCEPTION_TARGET_ERROR_STD_M = PERCEPTION_MEDIAN_3D_ERROR_M / _CHI3_MEDIAN
 # (door.DOOR_RANGES: damping 1-6 N·m·s/rad, handle stiffness 1-2.5 N·m/rad), inside what the
 # door family supports (door.DOOR_LIMITS).
 STANDIN_DOOR_DAMPING = (0.5, 12.0)
-STANDIN_MAX_DISTANCE_M = 4.0  # the farthest platform start (the tasks' own placements end at 1 m)
+STANDIN_MAX_DISTANCE_M = APPROACH_MAX_DISTANCE_M  # the farthest platform start (the tasks' own placements end at 1 m)
 STANDIN_HANDLE_STIFFNESS = (0.7, 4.0)
 
 # The env's collision probes (door_rl.envs.rewards.ARM_PROBES, repeated here: this layer imports
