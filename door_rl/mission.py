@@ -65,6 +65,7 @@ OPENERS = ("policy", "scripted")
 # the grasp point sits (3/4 from the pivot, the paper's grasp).
 LEVER_RADIUS_M = 0.011
 LEVER_LENGTH_M = 0.13
+LEVER_STANDOFF_M = 0.06  # its axis in front of the door's face
 GRASP_FRACTION = 0.75
 # The handle pivot from the grasp point in the door frame at rest, left-hinged door (the handle
 # body's origin is on the door-normal axis M; the grasp site is (0.06, -0.0975, 0) from it).
@@ -83,9 +84,9 @@ class MissionConfig:
       look_standoff_m: the wrist camera's distance from the door plane when it looks [m].
       look_height_m: the wrist camera's height above the floor when it looks [m].
       second_look_standoff_m: the measuring look's standoff, centred on the handle the search found [m].
-      measure_lift_m: the measuring look puts the lever's middle this far above its image's
-        centre in the camera's own (unturned) image, whose bottom the gripper's palm fills in
-        ray-traced views (`measure_aim`) [m].
+      look_lift_px: each look puts the lever's middle (the expected one while searching) this
+        far above the centre of the camera's own (unturned) image, whose bottom two fifths the
+        gripper's palm fills in ray-traced views (`lever_view_aim`) [px at image_height].
       search_shift_m: the search looks straight ahead, then this far to the left and to the right [m].
       look_move_s, relook_move_s, park_move_s: joint-space moves to the first look pose, from it
         to the second, and back to the parked pose [s].
@@ -125,7 +126,7 @@ class MissionConfig:
     look_standoff_m: float = 0.40
     look_height_m: float = 1.0
     second_look_standoff_m: float = 0.30
-    measure_lift_m: float = 0.05
+    look_lift_px: float = 48.0
     search_shift_m: float = 0.25
     look_move_s: float = 2.0
     relook_move_s: float = 1.0
@@ -159,7 +160,7 @@ class MissionConfig:
                              ("align_gain_per_s", 0.01, 20.0), ("max_yaw_rate_rad_s", 0.01, 3.0),
                              ("look_standoff_m", 0.15, 1.0), ("look_height_m", 0.3, 1.6),
                              ("second_look_standoff_m", 0.15, 1.0), ("search_shift_m", 0.0, 0.6),
-                             ("measure_lift_m", -0.15, 0.15),
+                             ("look_lift_px", -120.0, 120.0),
                              ("relook_move_s", 0.1, 20.0),
                              ("look_move_s", 0.1, 20.0), ("park_move_s", 0.1, 20.0), ("settle_s", 0.0, 10.0),
                              ("score_threshold", 0.0, 1.0), ("handle_step_m", 0.002, 0.2),
@@ -438,17 +439,33 @@ def wrist_image_down(geom: RobotGeometry, n) -> np.ndarray:
     return -(rot @ mount_rot)[:, 1]
 
 
+def lever_view_aim(geom: RobotGeometry, config: MissionConfig, grasp_m, n, right_hinged: bool,
+                   standoff_m: float) -> np.ndarray:
+    """Where a look `standoff_m` from the plane (n, c) aims (a frame-0 point) for a lever whose
+    grasp point (its 3/4 point) is `grasp_m`: its middle, moved toward the bottom of the camera's
+    own image so that the middle sits `look_lift_px` above the image's centre. The lever lies
+    along that image's vertical, and the gripper's palm fills its bottom two fifths in ray-traced
+    views: aimed at the grasp point itself, a lever pointing up the image (a left-hinged door's)
+    hides its pivot there and is measured short, or not found at all."""
+    tip_dir = handle_depth.lever_axis(n, 1.0 if right_hinged else -1.0)
+    middle = np.asarray(grasp_m, float) - (GRASP_FRACTION - 0.5) * LEVER_LENGTH_M * tip_dir
+    intr = CameraIntrinsics.from_model(geom.mj_model, WRIST_CAMERA, config.image_width, config.image_height)
+    lift_m = config.look_lift_px / intr.focal_px * (standoff_m - LEVER_STANDOFF_M)
+    return middle + lift_m * wrist_image_down(geom, n)
+
+
 def measure_aim(geom: RobotGeometry, config: MissionConfig, estimate: "HandleEstimate", n,
                 right_hinged: bool) -> np.ndarray:
-    """Where the measuring look aims: the lever's middle (from the estimate's grasp point, the
-    lever's 3/4 point), moved `measure_lift_m` toward the bottom of the camera's own image, so the
-    lever sits above its centre. The lever lies along that image's vertical, and the gripper's
-    palm fills the image's bottom fifth in ray-traced views: a lever centred on its grasp point
-    hides its pivot there when it points up the image (a left-hinged door's), and is measured
-    short."""
-    tip_dir = handle_depth.lever_axis(n, 1.0 if right_hinged else -1.0)
-    middle = np.asarray(estimate.grasp_point_m, float) - (GRASP_FRACTION - 0.5) * LEVER_LENGTH_M * tip_dir
-    return middle + config.measure_lift_m * wrist_image_down(geom, n)
+    """The measuring look's aim: `lever_view_aim` of the estimate at `second_look_standoff_m`."""
+    return lever_view_aim(geom, config, estimate.grasp_point_m, n, right_hinged, config.second_look_standoff_m)
+
+
+def search_aim(geom: RobotGeometry, config: MissionConfig, n, c, right_hinged: bool, shift_m: float) -> np.ndarray:
+    """A search look's aim: `lever_view_aim` of a grasp point presumed `shift_m` along the door
+    from the point straight ahead (`ahead_on_plane`), at `look_standoff_m`."""
+    e = handle_depth.lever_axis(n, 1.0)
+    return lever_view_aim(geom, config, ahead_on_plane(geom, config, n, c) + shift_m * e, n, right_hinged,
+                          config.look_standoff_m)
 
 
 _LOOK_IK = []
@@ -741,13 +758,12 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
     # Search: straight ahead, then to the left and to the right along the door, until a box with a
     # handle's points behind it is seen (its measure may still be off: a lever cut by the image's
     # edge looks short). Then a second look, centred on it and nearer, measures it.
-    e = np.cross([0.0, 0.0, 1.0], n)
-    e /= np.linalg.norm(e)
-    ahead = ahead_on_plane(geom, config, n, c)
+    right_hinged = first.right_hinged
     q_from, found, looked = q_park, None, False
     for i, shift in enumerate((0.0, config.search_shift_m, -config.search_shift_m)):
+        aim = search_aim(geom, config, n, c, right_hinged, shift)
         q_from, reason, found, state = look_and_locate(
-            f"search{i + 1}", ahead + shift * e, None, q_from, config.look_move_s if not looked else config.relook_move_s)
+            f"search{i + 1}", aim, None, q_from, config.look_move_s if not looked else config.relook_move_s)
         looked |= reason != "look_pose_unreachable"
         if found is not None:
             break
@@ -758,7 +774,7 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
     # Centred on what was seen, and once more if that moved the estimate by over a centimetre (a
     # lever first seen at the image's edge is measured short, so its first centre is off).
     for j in range(2):
-        aim = measure_aim(geom, config, estimate, n, state.right_hinged)
+        aim = measure_aim(geom, config, estimate, n, right_hinged)
         q_from, reason2, found2, state2 = look_and_locate(f"measure{j + 1}", aim, config.second_look_standoff_m,
                                                           q_from, config.relook_move_s)
         if found2 is None:  # lost at the centred look: keep the last estimate and its verdict

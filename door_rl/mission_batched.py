@@ -46,7 +46,7 @@ import time
 import numpy as np
 
 from door_rl.mission import (BASE_CAMERA, WRIST_CAMERA, MissionConfig, RobotGeometry, _plane_in_frame0, _wrap,
-                             ahead_on_plane, far_handle, load_detector, locate, look_pose, measure_aim)
+                             far_handle, load_detector, locate, look_pose, measure_aim, search_aim)
 from door_rl.robot.scene_model import APPROACH_MAX_DISTANCE_M
 from door_rl.validation import check_int, check_range
 
@@ -646,17 +646,11 @@ def _run_batch(programs, cams, detector, keys, geom, config: MissionConfig, bc: 
             out[i] = (reason, est, capture)
         return out
 
-    e_dirs = {}
-    for i in range(n):
-        if planes[i] is not None:
-            n_i = planes[i][0]
-            e = np.cross([0.0, 0.0, 1.0], n_i)
-            e_dirs[i] = (ahead_on_plane(geom, config, *planes[i]), e / np.linalg.norm(e))
     search_active = np.array([planes[i] is not None for i in range(n)])
     for j, shift in enumerate((0.0, config.search_shift_m, -config.search_shift_m)):
         if not search_active.any():
             break
-        aims = {i: e_dirs[i][0] + shift * e_dirs[i][1] for i in e_dirs}
+        aims = {i: search_aim(geom, config, *planes[i], bool(right[i]), shift) for i in range(n) if planes[i] is not None}
         res = look(f"search{j + 1}", aims, None, search_active)
         for i, (reason, est, cap) in res.items():
             looked[i] |= reason != "look_pose_unreachable"
@@ -839,13 +833,14 @@ def summarize(rows: list[dict], control_dt_s: float) -> dict:
 def run_batched(policy_dir="trained/door_open_ppo", detector_dir="trained/handle_detector", doors: int = 16,
                 seed: int = 0, perturbed: bool = False, config: MissionConfig = MissionConfig(),
                 batched: BatchedConfig = BatchedConfig(), log=lambda line: None, on_batch=None,
-                through: str = "open") -> dict:
+                through: str = "open", door_ids=None) -> dict:
     """The sequence over `doors` randomized doors (door k drawn from the key fold_in(seed, k), so a
     door is the same whatever the batch size), `batched.batch_worlds` at a time; returns the
     settings, the summary and one row per door (its draws, phases' numbers, estimate, outcome and
     failure's kind). `on_batch(result so far)`, if given, is called after each batch (a long run
     keeps what it has measured if it is stopped). `through` "locate" stops after the handle's
-    estimate (nothing parked or opened; a door that got that far has the outcome "located")."""
+    estimate (nothing parked or opened; a door that got that far has the outcome "located").
+    `door_ids`: run these doors (by their number k) instead of 0 .. doors - 1."""
     import jax
 
     from door_rl.deploy.runner import _jsonable  # NaN / Inf as null, numpy as lists
@@ -853,6 +848,10 @@ def run_batched(policy_dir="trained/door_open_ppo", detector_dir="trained/handle
     from door_rl.training.kept import policy_functions
 
     check_int("run_batched doors", doors, 1, 1_000_000)
+    all_ids = list(range(doors)) if door_ids is None else [int(k) for k in door_ids]
+    if not all_ids or min(all_ids) < 0:
+        raise ValueError(f"run_batched door_ids must be door numbers >= 0, got {door_ids!r}")
+    doors = len(all_ids)
     if through not in THROUGH:
         raise ValueError(f"run_batched through must be one of {THROUGH}, got {through!r}")
     if not isinstance(config, MissionConfig):
@@ -886,8 +885,9 @@ def run_batched(policy_dir="trained/door_open_ppo", detector_dir="trained/handle
     rows = []
     for start in range(0, doors, worlds):
         t0 = time.perf_counter()
-        ids = list(range(start, min(start + worlds, doors)))
-        padded = ids + [doors + j for j in range(worlds - len(ids))]  # a short last batch filled with spare doors
+        ids = all_ids[start:start + worlds]
+        spare = max(all_ids) + 1
+        padded = ids + [spare + j for j in range(worlds - len(ids))]  # a short last batch filled with spare doors
         keys = jax.vmap(lambda k: jax.random.fold_in(root, k))(np.asarray(padded, np.uint32))
         batch = _run_batch(programs, cams, detector, keys, geom, config, batched, perturbed, rng, through)
         wall = time.perf_counter() - t0

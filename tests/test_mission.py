@@ -73,25 +73,42 @@ def test_a_box_found_in_the_quarter_turned_image_is_turned_back():
 
 
 @pytest.mark.parametrize("right_hinged", [False, True])
-def test_the_measuring_look_puts_the_whole_lever_above_the_images_centre(right_hinged):
-    # The wrist camera's own image has the lever along its vertical and the gripper's palm at its
-    # bottom: aimed at the grasp point (the 3/4 point), a lever pointing up the image (a
-    # left-hinged door's) would have its pivot 9.75 cm below the centre, under the palm.
+def test_each_look_puts_the_whole_lever_above_the_palm_in_the_image(right_hinged):
+    # The wrist camera's own image has the lever along its vertical and the gripper's palm over
+    # its bottom two fifths: aimed at the grasp point (the 3/4 point), a lever pointing up the
+    # image (a left-hinged door's) would have its pivot 9.75 cm below the centre, under the palm.
+    import jax.numpy as jnp
+
+    from door_rl.expert.plan import grasp_orientation
+    from door_rl.perception.camera import CameraIntrinsics, project, world_to_camera
+    from door_rl.perception.robot_cameras import wrist_camera_mount
+
     driver = StandInDriver(StandInConfig.unperturbed(task="DoorOpen"), seed=0)
     geom = mission.RobotGeometry.from_model(driver.model)
     config = mission.MissionConfig()
-    for n in (np.array([1.0, 0.0, 0.0]), np.array([0.98, -0.2, 0.0]) / np.linalg.norm([0.98, -0.2, 0.0])):
+    intr = CameraIntrinsics.from_model(geom.mj_model, mission.WRIST_CAMERA, config.image_width, config.image_height)
+    _, mount_rot = wrist_camera_mount(geom.mj_model)
+    for n in (np.array([-1.0, 0.0, 0.0]), np.array([-0.98, 0.2, 0.0]) / np.linalg.norm([0.98, 0.2, 0.0])):
+        c = float(n @ np.array([0.6, 0.0, 0.0]))  # the door's face 0.6 m ahead
         down = mission.wrist_image_down(geom, n)
         np.testing.assert_allclose(down, mission.handle_depth.lever_axis(n, 1.0), atol=1e-6)
         tip = mission.handle_depth.lever_axis(n, 1.0 if right_hinged else -1.0)
-        grasp = np.array([0.5, 0.1, 0.2])
+        grasp = np.array([0.6, 0.05, 0.2]) + mission.LEVER_STANDOFF_M * n
+        grasp = grasp - (grasp @ n - c - mission.LEVER_STANDOFF_M) * n
         pivot = grasp - mission.GRASP_FRACTION * mission.LEVER_LENGTH_M * tip
-        end = pivot + mission.LEVER_LENGTH_M * tip
+        ends = np.stack([pivot, pivot + mission.LEVER_LENGTH_M * tip])
         est = mission.HandleEstimate(grasp_point_m=grasp, lever_length_m=0.13, standoff_m=0.06, height_m=1.0,
                                      box_px=np.zeros(4), score=1.0, points=100)
-        aim = mission.measure_aim(geom, config, est, n, right_hinged)
-        below = sorted(float((p - aim) @ down) for p in (pivot, end))  # how far down the image each end lies
-        np.testing.assert_allclose(below, [-0.065 - config.measure_lift_m, 0.065 - config.measure_lift_m], atol=1e-6)
+        for standoff, aim in ((config.second_look_standoff_m, mission.measure_aim(geom, config, est, n, right_hinged)),
+                              (config.look_standoff_m, mission.lever_view_aim(geom, config, grasp, n, right_hinged,
+                                                                              config.look_standoff_m))):
+            aim = aim - (aim @ n - c) * n  # look_pose's camera: on the aim's normal, `standoff` out
+            cam_rot = np.asarray(grasp_orientation(jnp.asarray(n, jnp.float32)), float) @ mount_rot
+            uvd = project(intr, world_to_camera(ends, aim + standoff * n, cam_rot))
+            rows = np.sort(uvd[:, 1])
+            assert rows[0] > 0.0 and rows[1] < 0.6 * config.image_height, (standoff, rows)
+            assert np.mean(rows) == pytest.approx(0.5 * config.image_height - config.look_lift_px, abs=1.0)
+            assert np.all(np.abs(uvd[:, 0] - 0.5 * config.image_width) < 1.0)  # the lever along the image's vertical
 
 
 def test_failures_are_named_by_the_first_cause_that_applies():
