@@ -84,9 +84,9 @@ class MissionConfig:
       look_standoff_m: the wrist camera's distance from the door plane when it looks [m].
       look_height_m: the wrist camera's height above the floor when it looks [m].
       second_look_standoff_m: the measuring look's standoff, centred on the handle the search found [m].
-      look_lift_px: each look puts the lever's middle (the expected one while searching) this
-        far above the centre of the camera's own (unturned) image, whose bottom two fifths the
-        gripper's palm fills in ray-traced views (`lever_view_aim`) [px at image_height].
+      look_lift_px: the measuring look puts the lever's middle this far above the centre of the
+        camera's own (unturned) image, whose bottom two fifths the gripper's palm fills in
+        ray-traced views (`lever_view_aim`) [px at image_height].
       search_shift_m: the search looks straight ahead, then this far to the left and to the right [m].
       look_move_s, relook_move_s, park_move_s: joint-space moves to the first look pose, from it
         to the second, and back to the parked pose [s].
@@ -460,12 +460,12 @@ def measure_aim(geom: RobotGeometry, config: MissionConfig, estimate: "HandleEst
     return lever_view_aim(geom, config, estimate.grasp_point_m, n, right_hinged, config.second_look_standoff_m)
 
 
-def search_aim(geom: RobotGeometry, config: MissionConfig, n, c, right_hinged: bool, shift_m: float) -> np.ndarray:
-    """A search look's aim: `lever_view_aim` of a grasp point presumed `shift_m` along the door
-    from the point straight ahead (`ahead_on_plane`), at `look_standoff_m`."""
-    e = handle_depth.lever_axis(n, 1.0)
-    return lever_view_aim(geom, config, ahead_on_plane(geom, config, n, c) + shift_m * e, n, right_hinged,
-                          config.look_standoff_m)
+def search_aim(geom: RobotGeometry, config: MissionConfig, n, c, shift_m: float) -> np.ndarray:
+    """A search look's aim: `shift_m` along the door from the point straight ahead
+    (`ahead_on_plane`), where the handle is presumed. Not lifted as the measuring look is: tried
+    so, the kept detector missed more levers, placed near the image's top edge at the search's
+    0.40 m (docs/mission.md, "Batched in MJX")."""
+    return ahead_on_plane(geom, config, n, c) + shift_m * handle_depth.lever_axis(n, 1.0)
 
 
 _LOOK_IK = []
@@ -502,7 +502,7 @@ def locate(detector, images_u8, depth_m, q_measured, geom: RobotGeometry, config
 
     model_config, params = detector
     upright = np.ascontiguousarray(np.rot90(images_u8, 1))
-    boxes, scores, _ = train_detector.detect(model_config, params, upright[None], score_threshold=0.05)[0]
+    boxes, scores, _ = train_detector.detect(model_config, params, upright[None], score_threshold=min(0.05, config.score_threshold))[0]
     keep = np.nonzero(scores >= config.score_threshold)[0]
     record = {"candidates": int(len(keep)), "best_score": float(scores.max()) if len(scores) else 0.0}
     if not len(keep):
@@ -761,7 +761,7 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
     right_hinged = first.right_hinged
     q_from, found, looked = q_park, None, False
     for i, shift in enumerate((0.0, config.search_shift_m, -config.search_shift_m)):
-        aim = search_aim(geom, config, n, c, right_hinged, shift)
+        aim = search_aim(geom, config, n, c, shift)
         q_from, reason, found, state = look_and_locate(
             f"search{i + 1}", aim, None, q_from, config.look_move_s if not looked else config.relook_move_s)
         looked |= reason != "look_pose_unreachable"

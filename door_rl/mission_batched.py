@@ -650,7 +650,7 @@ def _run_batch(programs, cams, detector, keys, geom, config: MissionConfig, bc: 
     for j, shift in enumerate((0.0, config.search_shift_m, -config.search_shift_m)):
         if not search_active.any():
             break
-        aims = {i: search_aim(geom, config, *planes[i], bool(right[i]), shift) for i in range(n) if planes[i] is not None}
+        aims = {i: search_aim(geom, config, *planes[i], shift) for i in range(n) if planes[i] is not None}
         res = look(f"search{j + 1}", aims, None, search_active)
         for i, (reason, est, cap) in res.items():
             looked[i] |= reason != "look_pose_unreachable"
