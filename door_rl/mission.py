@@ -441,12 +441,12 @@ def wrist_image_down(geom: RobotGeometry, n) -> np.ndarray:
 
 def lever_view_aim(geom: RobotGeometry, config: MissionConfig, grasp_m, n, right_hinged: bool,
                    standoff_m: float) -> np.ndarray:
-    """Where a look `standoff_m` from the plane (n, c) aims (a frame-0 point) for a lever whose
-    grasp point (its 3/4 point) is `grasp_m`: its middle, moved toward the bottom of the camera's
-    own image so that the middle sits `look_lift_px` above the image's centre. The lever lies
-    along that image's vertical, and the gripper's palm fills its bottom two fifths in ray-traced
-    views: aimed at the grasp point itself, a lever pointing up the image (a left-hinged door's)
-    hides its pivot there and is measured short, or not found at all."""
+    """Where a look `standoff_m` from the door plane (normal n) aims (a frame-0 point) for a lever
+    whose grasp point (its 3/4 point) is `grasp_m`: its middle, moved toward the bottom of the
+    camera's own image so that the middle sits `look_lift_px` above the image's centre. The lever
+    lies along that image's vertical, and the gripper's palm fills its bottom two fifths in
+    ray-traced views: aimed at the grasp point itself, a lever pointing up the image (a
+    left-hinged door's) hides its pivot there and is measured short."""
     tip_dir = handle_depth.lever_axis(n, 1.0 if right_hinged else -1.0)
     middle = np.asarray(grasp_m, float) - (GRASP_FRACTION - 0.5) * LEVER_LENGTH_M * tip_dir
     intr = CameraIntrinsics.from_model(geom.mj_model, WRIST_CAMERA, config.image_width, config.image_height)
@@ -502,7 +502,8 @@ def locate(detector, images_u8, depth_m, q_measured, geom: RobotGeometry, config
 
     model_config, params = detector
     upright = np.ascontiguousarray(np.rot90(images_u8, 1))
-    boxes, scores, _ = train_detector.detect(model_config, params, upright[None], score_threshold=min(0.05, config.score_threshold))[0]
+    boxes, scores, _ = train_detector.detect(model_config, params, upright[None],
+                                             score_threshold=min(0.05, config.score_threshold))[0]
     keep = np.nonzero(scores >= config.score_threshold)[0]
     record = {"candidates": int(len(keep)), "best_score": float(scores.max()) if len(scores) else 0.0}
     if not len(keep):
