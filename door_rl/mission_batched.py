@@ -52,8 +52,9 @@ from door_rl.validation import check_int, check_range
 
 # A world's failure, the first cause in this order that applies (mission.FAILURES' order, with
 # the grasp's loss apart from a latch that was never released).
-FAILURES = ("handle_not_seen", "not_reached", "no_door_in_view", "not_aligned", "look_pose_unreachable", "handle_not_found", "implausible_detection",
-            "collision", "position_error", "grasp_slip", "latch_not_released", "overspeed", "time_out")
+FAILURES = ("handle_not_seen", "not_reached", "no_door_in_view", "not_aligned", "look_pose_unreachable",
+            "handle_not_found", "implausible_detection", "collision", "position_error", "grasp_slip",
+            "latch_not_released", "overspeed", "time_out")
 THROUGH = ("locate", "open")  # where run_batched stops
 # The env's observation perturbations that "perturbations on" sets, from the stand-in robot's
 # defaults (door_rl.sim.standin.StandInConfig): observation_latency_steps, target_noise_std_m,
