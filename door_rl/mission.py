@@ -341,6 +341,7 @@ def approach(robot, geom: RobotGeometry, config: MissionConfig, period_s: float,
     t0 = robot.clock()
     goal = None  # (x, y, heading) of frame 0 at the goal, in the odometry's (the door's) frame
     looks, last_look, backing = [], -math.inf, None  # backing: the base velocity while it backs away
+    grasp_height = None  # the last far look's grasp point above the floor [m]
     while True:
         now = robot.clock()
         if now - t0 > config.approach_timeout_s:
@@ -366,6 +367,7 @@ def approach(robot, geom: RobotGeometry, config: MissionConfig, period_s: float,
                     looks.append({"time_s": now - t0, "distance_m": distance, "points": count,
                                   "yaw_error_rad": plane.yaw_error_rad})
                     if grasp is not None:
+                        grasp_height = float(grasp[2]) + geom.frame0_height_m
                         on_plane = grasp - (float(grasp @ n) - c) * n
                         g = on_plane + config.approach_standoff_m * n
                         door_xy = _frame0_to_door(np.array([g[0], g[1], 0.0]), pose, geom.frame0_height_m)[:2]
@@ -397,7 +399,8 @@ def approach(robot, geom: RobotGeometry, config: MissionConfig, period_s: float,
                                 base_velocity=np.array([v[0], v[1], rate])))
     _hold(robot, q_hold, period_s, period_s)
     return {"ok": True, "reason": None, "time_s": robot.clock() - t0, "looks": looks,
-            "goal_in_door": goal.tolist(), "final_error_m": dist, "final_heading_error_rad": heading_err}
+            "goal_in_door": goal.tolist(), "final_error_m": dist, "final_heading_error_rad": heading_err,
+            "grasp_height_m": grasp_height}
 
 
 def ahead_on_plane(geom: RobotGeometry, config: MissionConfig, n, c) -> np.ndarray:
@@ -460,12 +463,21 @@ def measure_aim(geom: RobotGeometry, config: MissionConfig, estimate: "HandleEst
     return lever_view_aim(geom, config, estimate.grasp_point_m, n, right_hinged, config.second_look_standoff_m)
 
 
-def search_aim(geom: RobotGeometry, config: MissionConfig, n, c, shift_m: float) -> np.ndarray:
+def search_aim(geom: RobotGeometry, config: MissionConfig, n, c, shift_m: float, right_hinged: bool | None = None,
+               grasp_height_m: float | None = None) -> np.ndarray:
     """A search look's aim: `shift_m` along the door from the point straight ahead
-    (`ahead_on_plane`), where the handle is presumed. Not lifted as the measuring look is: tried
-    so, the kept detector missed more levers, placed near the image's top edge at the search's
-    0.40 m (docs/mission.md, "Batched in MJX")."""
-    return ahead_on_plane(geom, config, n, c) + shift_m * handle_depth.lever_axis(n, 1.0)
+    (`ahead_on_plane`), where the handle is presumed. After an approach (`grasp_height_m`, the
+    far looks' grasp height above the floor, and the hinge side given) the grasp point is known
+    to lie straight ahead at that height, and the look is aimed as the measuring look is
+    (`lever_view_aim`). Without that, not lifted: tried so, with the handle's height and offset
+    unknown, the kept detector missed more levers, placed near the image's top edge at the
+    search's 0.40 m (docs/mission.md, "Batched in MJX")."""
+    ahead = ahead_on_plane(geom, config, n, c) + shift_m * handle_depth.lever_axis(n, 1.0)
+    if grasp_height_m is None or right_hinged is None:
+        return ahead
+    z = grasp_height_m - geom.frame0_height_m
+    grasp = ahead + (z - ahead[2]) / max(1.0 - n[2] ** 2, 1e-9) * (np.array([0.0, 0.0, 1.0]) - n[2] * np.asarray(n))
+    return lever_view_aim(geom, config, grasp, n, right_hinged, config.look_standoff_m)
 
 
 _LOOK_IK = []
@@ -760,9 +772,10 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
     # handle's points behind it is seen (its measure may still be off: a lever cut by the image's
     # edge looks short). Then a second look, centred on it and nearer, measures it.
     right_hinged = first.right_hinged
+    known_height = phases["approach"].get("grasp_height_m") if approach_first else None
     q_from, found, looked = q_park, None, False
     for i, shift in enumerate((0.0, config.search_shift_m, -config.search_shift_m)):
-        aim = search_aim(geom, config, n, c, shift)
+        aim = search_aim(geom, config, n, c, shift, right_hinged, known_height if i == 0 else None)
         q_from, reason, found, state = look_and_locate(
             f"search{i + 1}", aim, None, q_from, config.look_move_s if not looked else config.relook_move_s)
         looked |= reason != "look_pose_unreachable"

@@ -486,6 +486,7 @@ def _approach(programs, far_cams, state, geom, config: MissionConfig, rows: list
             grasp, count = far_handle(depth[i], intr, geom, config, nrm, c, bool(right[i]))
             looks[i].append({"time_s": steps * dt, "distance_m": distance, "points": count})
             if grasp is not None:
+                rows[i]["approach_grasp_height_m"] = float(grasp[2]) + geom.frame0_height_m
                 on_plane = grasp - (float(grasp @ nrm) - c) * nrm
                 g = on_plane + config.approach_standoff_m * nrm
                 goal[i, :2] = (p0[i] + r0[i] @ np.array([g[0], g[1], 0.0]))[:2]
@@ -651,7 +652,9 @@ def _run_batch(programs, cams, detector, keys, geom, config: MissionConfig, bc: 
     for j, shift in enumerate((0.0, config.search_shift_m, -config.search_shift_m)):
         if not search_active.any():
             break
-        aims = {i: search_aim(geom, config, *planes[i], shift) for i in range(n) if planes[i] is not None}
+        aims = {i: search_aim(geom, config, *planes[i], shift, bool(right[i]),
+                              rows[i].get("approach_grasp_height_m") if j == 0 else None)
+                for i in range(n) if planes[i] is not None}
         res = look(f"search{j + 1}", aims, None, search_active)
         for i, (reason, est, cap) in res.items():
             looked[i] |= reason != "look_pose_unreachable"
