@@ -45,8 +45,8 @@ def table(results: dict) -> str:
                                                                         "estimate_error_max_mm"))
         v = " / ".join("-" if s[k] is None else f"{s[k]:.2f}" for k in ("peak_door_vel_rad_s_median", "peak_door_vel_rad_s_max"))
         t = " / ".join("-" if s[k] is None else f"{s[k]:.2f}" for k in ("time_to_target_s_median", "time_to_target_s_max"))
-        lines.append(f"| {setting} | {s['doors']} | {s['success_rate']:.3f} | {pc.get('approached', '—')} | {pc['aligned']} | {pc['handle_seen']} | "
-                     f"{pc['located']} | {pc['door_reached_target']} | {f} | {e} | {s['contact_episodes']} "
+        lines.append(f"| {setting} | {s['doors']} | {s['success_rate']:.3f} | {pc.get('approached', '—')} | "
+                     f"{pc['aligned']} | {pc['handle_seen']} | {pc['located']} | {pc['door_reached_target']} | {f} | {e} | {s['contact_episodes']} "
                      f"({s['contact_before_open']}) | {v} | {t} | {r['wall_s'] / s['doors']:.2f} |")
     return "\n".join(lines) + "\n"
 
