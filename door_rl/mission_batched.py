@@ -47,7 +47,7 @@ import numpy as np
 
 from door_rl.mission import (BASE_CAMERA, WRIST_CAMERA, MissionConfig, RobotGeometry, _plane_in_frame0, _wrap,
                              far_handle, load_detector, locate, look_pose, measure_aim, search_aim)
-from door_rl.robot.scene_model import APPROACH_MAX_DISTANCE_M
+from door_rl.envs.config import RANDOMIZATION_LIMITS
 from door_rl.validation import check_int, check_range
 
 # A world's failure, the first cause in this order that applies (mission.FAILURES' order, with
@@ -117,7 +117,8 @@ class BatchedConfig:
         for name, hi in (("calibration_offset_std_rad", 0.1), ("joint_noise_std_rad", 0.1),
                          ("localisation_noise_m", 0.05), ("localisation_noise_rad", 0.1)):
             check_range(f"BatchedConfig.{name}", getattr(self, name), 0.0, hi)
-        for name, lo_lim, hi_lim in (("approach_from_m", 1.0, APPROACH_MAX_DISTANCE_M),
+        far = RANDOMIZATION_LIMITS["platform_distance_m"][1]  # scene_model.APPROACH_MAX_DISTANCE_M
+        for name, lo_lim, hi_lim in (("approach_from_m", 1.0, far),
                                      ("approach_lateral_m", -0.4, 0.4)):
             v = getattr(self, name)
             if v is None and name == "approach_from_m":
