@@ -45,9 +45,9 @@ import time
 
 import numpy as np
 
+from door_rl.envs.config import RANDOMIZATION_LIMITS
 from door_rl.mission import (BASE_CAMERA, WRIST_CAMERA, MissionConfig, RobotGeometry, _plane_in_frame0, _wrap,
                              far_handle, load_detector, locate, look_pose, measure_aim, search_aim)
-from door_rl.envs.config import RANDOMIZATION_LIMITS
 from door_rl.validation import check_int, check_range
 
 # A world's failure, the first cause in this order that applies (mission.FAILURES' order, with
@@ -218,7 +218,6 @@ class _Programs:
 
         self.env = env
         js = jnp.asarray(env.config.joint_step_rad)
-        vmax = float(env.config.base_speed[2])
         arm = env.arm_qpos
         signals = jax.vmap(env.eval_signals)
         step = jax.vmap(env.step)
