@@ -98,6 +98,24 @@ def parse_keep(items: list[str]) -> list[tuple[str, str, str]]:
     return keeps
 
 
+def restore(state: Path, archives: list[Path]) -> None:
+    """Unpacks each archive's sweep folder into `state` unless that folder is there already (a warm
+    machine still has it, and it is newer than any archive brought back)."""
+    import tarfile
+
+    for archive in archives:
+        with tarfile.open(archive) as tar:
+            tops = {m.name.split("/", 1)[0] for m in tar.getmembers()}
+            if len(tops) != 1:
+                raise SystemExit(f"--restore {archive}: want one sweep folder at its top, found {sorted(tops)}")
+            top = tops.pop()
+            if (state / top).exists():
+                print(f"--restore {archive}: {state / top} is there already, kept", flush=True)
+                continue
+            tar.extractall(state, filter="data")
+            print(f"--restore {archive}: unpacked into {state / top}", flush=True)
+
+
 def run_concurrent(s, sdir: Path, a, t0: float, stopped_for_time: list) -> None:
     """Runs a sweep's unfinished points `a.concurrent` at a time, each in its own process on the
     same device: for points too small to fill it (a few worlds per seed), whose time goes to
@@ -185,6 +203,12 @@ def main(argv=None) -> int:
                    help="with --concurrent: how long a point interrupted at the deadline may take to save")
     p.add_argument("--concurrent", type=int, default=1,
                    help="run this many points at once, each in its own process (for small points)")
+    p.add_argument("--with-checkpoints", action="store_true",
+                   help="pack the sweep folders with their checkpoints, so that a later call on a fresh machine "
+                        "can resume an unfinished point from them (--restore)")
+    p.add_argument("--restore", action="append", default=[], metavar="TAR",
+                   help="a SWEEPNAME.tar.gz of an earlier call, unpacked into --state where that sweep's folder "
+                        "is missing (the machine went back between calls); repeatable")
     a = p.parse_args(argv)
     t0 = time.perf_counter()
     command = "python experiments/gpu_sweeps.py " + " ".join(argv)
@@ -200,6 +224,7 @@ def main(argv=None) -> int:
     device = device_name()
     keeps = parse_keep(a.keep)
     sweeps = [sweep_mod.load_sweep(f) for f in a.sweeps]  # every file checked before anything runs
+    restore(state, [Path(t) for t in a.restore])
     stopped_for_time = []
 
     def write_outputs():
@@ -208,7 +233,7 @@ def main(argv=None) -> int:
             sdir = state / s.name
             if not sdir.is_dir():
                 continue
-            pack(out / f"{s.name}.tar.gz", sdir, skip="checkpoints")
+            pack(out / f"{s.name}.tar.gz", sdir, skip=None if a.with_checkpoints else "checkpoints")
             for pt in s.points:
                 if (pt.run_dir(sdir) / "summary.json").is_file():
                     try:
