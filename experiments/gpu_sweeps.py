@@ -148,9 +148,9 @@ def run_concurrent(s, sdir: Path, a, t0: float, stopped_for_time: list) -> None:
                 del running[name]
                 print(f"finished {s.name}:{name} (exit {proc.returncode}) at {time.perf_counter() - t0:.0f} s", flush=True)
         if left <= 0:
-            # SIGINT, not SIGKILL: the training loop saves the last finished chunk on
-            # KeyboardInterrupt, so the next call resumes the point instead of starting it over
-            # (a point checkpoints only every few chunks). Killed only if it does not stop in time.
+            # SIGINT, not SIGKILL: on it the training loop lets the running chunk end, saves it
+            # and stops, so the next call resumes the point instead of starting it over (a point
+            # checkpoints only every few chunks). Killed only if it does not stop in time.
             for proc, _ in running.values():
                 proc.send_signal(signal.SIGINT)
             for name, (proc, log) in running.items():
@@ -179,7 +179,10 @@ def run_point(pt, sdir) -> None:
 def one_point(sweep_file: str, name: str, sdir: str) -> int:
     from door_rl.training import sweep as sweep_mod
 
-    run_point(next(p for p in sweep_mod.load_sweep(sweep_file).points if p.name == name), sdir)
+    try:
+        run_point(next(p for p in sweep_mod.load_sweep(sweep_file).points if p.name == name), sdir)
+    except KeyboardInterrupt:  # the parent's deadline: the loop saved the last chunk before raising
+        print(f"{name}: stopped at the deadline, saved", flush=True)
     return 0
 
 

@@ -162,11 +162,32 @@ def test_train_writes_config_logs_tensorboard_checkpoints(uninterrupted):
     assert summary["first_chunk_s"] > 0 and summary["later_chunk_median_s"] > 0
 
 
+INTERRUPTED_IN_SECOND_CHUNK = textwrap.dedent("""
+    import os, signal, sys
+    from door_rl import cli, training
+
+    chunk_fn, calls = training.Trainer.chunk_fn, []
+
+    def interrupted(self, ts, n):  # Ctrl-C arrives while the second chunk is being computed
+        fn = chunk_fn(self, ts, n)
+        calls.append(n)
+        if len(calls) == 2:
+            os.kill(os.getpid(), signal.SIGINT)
+        return fn
+
+    training.Trainer.chunk_fn = interrupted
+    cli.main(["train", *sys.argv[2:], "--out", sys.argv[1]])
+""")
+
+
 def test_resume_in_a_new_process_equals_the_uninterrupted_run(uninterrupted, tmp_path):
     full, _ = uninterrupted
     out = tmp_path / "split"
-    first = _cli("train", *TRAIN, "--out", str(out), "--stop-after-chunks", "2")
-    assert first.returncode == 0 and "continue with resume" in first.stdout, first.stderr[-3000:]
+    # Ctrl-C during a chunk: that chunk ends, is saved, and the run stops with KeyboardInterrupt.
+    first = _python("-c", INTERRUPTED_IN_SECOND_CHUNK, str(out), *TRAIN)
+    assert first.returncode != 0 and "KeyboardInterrupt" in first.stderr, first.stderr[-3000:]
+    assert "continue with resume" in first.stdout, first.stdout[-3000:]
+    assert checkpoint.list_steps(out / "checkpoints")[-1] == 6 < checkpoint.list_steps(full / "checkpoints")[-1]
     second = _cli("train", "--resume", str(out))
     assert second.returncode == 0 and "resumed from" in second.stdout, second.stderr[-3000:]
     assert _rows(out / "metrics.csv") == _rows(full / "metrics.csv")

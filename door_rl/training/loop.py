@@ -23,6 +23,8 @@ import json
 import math
 import os
 import platform
+import signal
+import threading
 import time
 from pathlib import Path
 from typing import Callable
@@ -390,6 +392,37 @@ def _progress(done: int, total: int, rows: list, sps: float, width: int = 24) ->
             f"kl {mean(kl):.4f}")
 
 
+class _Interrupts:
+    """Ctrl-C (SIGINT) while training: the first lets the running chunk finish, then the loop saves
+    it and raises KeyboardInterrupt; a second raises at once. Not at once the first time because a
+    chunk runs inside compiled code that MuJoCo Warp calls back into Python from: an exception
+    raised in that callback is dropped, and the process then crashed without saving (seen on a
+    GPU). Outside the main thread signals cannot be caught and nothing changes."""
+
+    def __init__(self, log: Callable[[str], None]):
+        self.log = log
+        self.requested = False
+        self._installed = False
+        self._previous = None
+
+    def _handle(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        self.log("interrupt: saving once the running chunk ends (Ctrl-C again to stop at once)")
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+            self._installed = True
+        return self
+
+    def __exit__(self, *exc):
+        if self._installed:  # None: the previous handler was not set from Python (the default's)
+            signal.signal(signal.SIGINT, signal.SIG_DFL if self._previous is None else self._previous)
+        return False
+
+
 def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = False,
         log: Callable[[str], None] = print, trainer: Trainer | None = None, stop_after_chunks: int | None = None,
         devices="all") -> dict:
@@ -473,40 +506,47 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
         runlog.write(pending)
         pending.clear()
 
-    try:
-        while iteration < total:
-            if stop_after_chunks is not None and chunks_this_call >= stop_after_chunks:
-                break
-            n = min(trainer.chunk, total - iteration)
-            fn = trainer.chunk_fn(ts, n)
-            t0 = time.perf_counter()
-            ts, m = fn(parallel.shard_state(ts, trainer.mesh))
-            m = jax.device_get(m)
-            dt = time.perf_counter() - t0
-            wall_train += dt
-            chunk_times.append(dt)
-            if to_first_chunk_s is None:
-                to_first_chunk_s = time.perf_counter() - t_start
-            iteration += n
-            chunk_index += 1
-            chunks_this_call += 1
-            sps = run_config.seeds * n * config.batch_size / dt
-            rows = _chunk_rows(m, config, chunk_index, iteration, time.perf_counter() - t_start, sps)
-            if run_config.eval_every and chunk_index % run_config.eval_every == 0 and iteration < total:
-                evals = trainer.evaluate(ts)
-                for r, e in zip(rows, evals):
-                    r.update(e)
-                keep_if_best(evals)
-            pending.extend(rows)
-            log(_progress(iteration, total, rows, sps))
-            stopping = stop_after_chunks is not None and chunks_this_call >= stop_after_chunks
-            if chunk_index % run_config.checkpoint_every == 0 or iteration >= total or stopping:
-                save()
-    except KeyboardInterrupt:
-        log("interrupted: saving a checkpoint of the last finished chunk before stopping")
-        save()
+    with _Interrupts(log) as interrupts:
+        try:
+            while iteration < total:
+                if stop_after_chunks is not None and chunks_this_call >= stop_after_chunks:
+                    break
+                n = min(trainer.chunk, total - iteration)
+                fn = trainer.chunk_fn(ts, n)
+                t0 = time.perf_counter()
+                ts, m = fn(parallel.shard_state(ts, trainer.mesh))
+                m = jax.device_get(m)
+                dt = time.perf_counter() - t0
+                wall_train += dt
+                chunk_times.append(dt)
+                if to_first_chunk_s is None:
+                    to_first_chunk_s = time.perf_counter() - t_start
+                iteration += n
+                chunk_index += 1
+                chunks_this_call += 1
+                sps = run_config.seeds * n * config.batch_size / dt
+                rows = _chunk_rows(m, config, chunk_index, iteration, time.perf_counter() - t_start, sps)
+                if run_config.eval_every and chunk_index % run_config.eval_every == 0 and iteration < total:
+                    evals = trainer.evaluate(ts)
+                    for r, e in zip(rows, evals):
+                        r.update(e)
+                    keep_if_best(evals)
+                pending.extend(rows)
+                log(_progress(iteration, total, rows, sps))
+                stopping = interrupts.requested or (stop_after_chunks is not None and chunks_this_call >= stop_after_chunks)
+                if chunk_index % run_config.checkpoint_every == 0 or iteration >= total or stopping:
+                    save()
+                if interrupts.requested:
+                    break
+        except KeyboardInterrupt:  # a second Ctrl-C, or one outside the handler's reach
+            log("interrupted: saving a checkpoint of the last finished chunk before stopping")
+            save()
+            runlog.close()
+            raise
+    if interrupts.requested:
         runlog.close()
-        raise
+        log(f"interrupted: saved at iteration {iteration} of {total}; continue with resume")
+        raise KeyboardInterrupt
 
     if iteration < total:
         runlog.close()
