@@ -13,6 +13,14 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
+# XLA's CPU backend at LLVM optimisation level 0 for the tests (and the subprocesses and notebook
+# kernels they start, which inherit it): most of this suite's time is compiling small programs
+# that then run briefly. Measured on this workplace's 2-core CPU, 2026-12-24: test_ppo.py 41 -> 33 s,
+# test_strict_success.py with test_chunks.py 100 -> 72 s. Every comparison the suite makes is
+# between programs compiled at the same level; the level changes rounding, not what is computed.
+if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+
 import pytest  # noqa: E402
 
 from door_rl.sim import DoorScene  # noqa: E402

@@ -67,7 +67,8 @@ SCRIPT = textwrap.dedent("""
 
 
 def test_four_devices_equal_one_device_and_checkpoints_move_between_them(tmp_path):
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
+    env = {**os.environ, "JAX_PLATFORMS": "cpu",
+           "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4").strip()}
     proc = subprocess.run([sys.executable, "-c", SCRIPT, str(tmp_path)], capture_output=True, text=True, env=env,
                           timeout=900)
     assert proc.returncode == 0, proc.stderr[-4000:]
@@ -134,7 +135,8 @@ def test_the_command_line_trains_and_checkpoints_on_four_devices(tmp_path):
     # Three chunks of DoorReach on four devices from the command line, each checkpointed. Resuming
     # on four devices is covered on PointReach above (the same restore path, without a second
     # DoorReach compile: in a new process a resumed run compiles its chunk again).
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
+    env = {**os.environ, "JAX_PLATFORMS": "cpu",
+           "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4").strip()}
     proc = subprocess.run([sys.executable, "-c", CLI_SCRIPT, str(tmp_path / "run")], capture_output=True,
                           text=True, env=env, timeout=900)
     assert proc.returncode == 0, proc.stderr[-4000:] + proc.stdout[-2000:]
