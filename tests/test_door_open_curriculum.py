@@ -7,6 +7,7 @@ recompiling, and takes effect at the next refresh of the starts (`EnvConfig.rese
 "iteration", the default; a learner refreshes once per iteration).
 """
 
+import functools
 import math
 import types
 
@@ -102,7 +103,15 @@ def test_probability_one_starts_on_the_expert_path(cur, placed):
     assert np.all(base_moved[:3] < 1e-6) and base_moved[3] > 0.05
 
 
-def test_probability_zero_is_the_normal_reset_exactly_and_needs_no_recompile(cur, placed, monkeypatch):
+def _same_values(a, b, rtol, atol, err_msg=""):
+    a, b = np.asarray(a), np.asarray(b)
+    if np.issubdtype(a.dtype, np.floating):
+        np.testing.assert_allclose(a, b, rtol=rtol, atol=atol, err_msg=err_msg)
+    else:
+        np.testing.assert_array_equal(a, b, err_msg=err_msg)
+
+
+def test_probability_zero_is_the_normal_reset_and_needs_no_recompile(cur, placed, monkeypatch):
     env = cur.env
     # The `placed` fixture ran the jitted refresh and step with probability 1; with 0 they must be
     # those compiled programs again. They call env.step and env.reset_with only while jax traces
@@ -131,12 +140,14 @@ def test_probability_zero_is_the_normal_reset_exactly_and_needs_no_recompile(cur
     assert traced == [] and events == [], (traced, events)
     normal = cur.normal_reset(fresh_keys(placed))
     np.testing.assert_array_equal(np.asarray(s.info["expert_start"]), 0.0)
-    np.testing.assert_array_equal(np.asarray(s.obs), np.asarray(normal.obs))
+    # Two compiled programs: the same values to float32 rounding (a few ulp; which digits round
+    # which way depends on XLA's optimisation level, level 0 in this suite), integers exactly.
+    same = functools.partial(_same_values, rtol=5e-7, atol=1e-7)
+    same(s.obs, normal.obs)
     for field in env.physics_checkpoint(normal.pipeline_state):
-        np.testing.assert_array_equal(np.asarray(getattr(s.pipeline_state, field)),
-                                      np.asarray(getattr(normal.pipeline_state, field)), err_msg=field)
+        same(getattr(s.pipeline_state, field), getattr(normal.pipeline_state, field), err_msg=field)
     for key in normal.info:  # the wrapper's own keys (steps, truncation, ...) aside
-        jax.tree_util.tree_map(np.testing.assert_array_equal, s.info[key], normal.info[key])
+        jax.tree_util.tree_map(same, s.info[key], normal.info[key])
     assert "expert_start" not in normal.info
     # A normal start is parked far from the handle with the gripper open.
     assert np.all(np.asarray(normal.metrics["reward/distance"]) > 0.1)

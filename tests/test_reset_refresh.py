@@ -86,7 +86,10 @@ def test_step_refresh_is_the_old_auto_reset_bit_for_bit(point_step):
             np.testing.assert_array_equal(np.asarray(s.info["reset_rng"]), np.asarray(fresh.info["reset_rng"]))
     np.testing.assert_array_equal(np.asarray(s.obs), np.asarray(RECORDED_OBS, np.float32))
     np.testing.assert_array_equal(np.asarray(s.info["reset_rng"]), np.asarray(RECORDED_RESET_RNG, np.uint32))
-    np.testing.assert_array_equal(np.asarray(s.metrics["episode_return"]), np.asarray(RECORDED_RETURN, np.float32))
+    # A sum over the episode's steps: its last bit depends on XLA's optimisation level (recorded at
+    # the default; this suite compiles at level 0), so to float32 rounding.
+    np.testing.assert_allclose(np.asarray(s.metrics["episode_return"]), np.asarray(RECORDED_RETURN, np.float32),
+                               rtol=5e-7, atol=0)
 
 
 def test_iteration_refresh_reuses_one_start_within_an_unroll_and_redraws_it(point_iteration):
