@@ -533,7 +533,8 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
                     keep_if_best(evals)
                 pending.extend(rows)
                 log(_progress(iteration, total, rows, sps))
-                stopping = interrupts.requested or (stop_after_chunks is not None and chunks_this_call >= stop_after_chunks)
+                stopping = interrupts.requested or (stop_after_chunks is not None
+                                                    and chunks_this_call >= stop_after_chunks)
                 if chunk_index % run_config.checkpoint_every == 0 or iteration >= total or stopping:
                     save()
                 if interrupts.requested:
