@@ -38,6 +38,8 @@ def main(argv=None) -> int:
     p.add_argument("--open-with", nargs="+", default=["policy", "scripted"], choices=("policy", "scripted"))
     p.add_argument("--target", choices=("estimated", "true"), default="estimated",
                    help="true: open on the true grasp point (a diagnostic; files named ..._true_target)")
+    p.add_argument("--score-threshold", type=float, default=None,
+                   help="the detector's score a box needs (MissionConfig.score_threshold; default its 0.5)")
     p.add_argument("--approach", action="store_true",
                    help="start 1.5-3 m away, up to 0.4 m off-axis, and drive in first (files named ..._approach)")
     a = p.parse_args(argv)
@@ -51,7 +53,10 @@ def main(argv=None) -> int:
     results = {}
     for opener, setting in [(o, s) for o in a.open_with for s in ([a.only] if a.only else ["off", "on"])]:
         t0 = time.perf_counter()
+        config = mission.MissionConfig() if a.score_threshold is None else \
+            mission.MissionConfig(score_threshold=a.score_threshold)
         r = mission.standin_trials(exported, doors=a.doors, seed=a.seed, perturbed=setting == "on", open_with=opener,
+                                   config=config,
                                    target=a.target, detector_dir=ROOT / "trained" / "handle_detector", log=print,
                                    approach_from_m=(1.5, 3.0) if a.approach else None,
                                    lateral_offset_m=(-0.4, 0.4) if a.approach else None)
