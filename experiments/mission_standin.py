@@ -50,11 +50,11 @@ def main(argv=None) -> int:
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     exported = export.export_policy(a.policy, Path(tempfile.mkdtemp(prefix="door_rl_mission_")) / "policy", onnx=False)
+    config = mission.MissionConfig() if a.score_threshold is None else \
+        mission.MissionConfig(score_threshold=a.score_threshold)
     results = {}
     for opener, setting in [(o, s) for o in a.open_with for s in ([a.only] if a.only else ["off", "on"])]:
         t0 = time.perf_counter()
-        config = mission.MissionConfig() if a.score_threshold is None else \
-            mission.MissionConfig(score_threshold=a.score_threshold)
         r = mission.standin_trials(exported, doors=a.doors, seed=a.seed, perturbed=setting == "on", open_with=opener,
                                    config=config,
                                    target=a.target, detector_dir=ROOT / "trained" / "handle_detector", log=print,

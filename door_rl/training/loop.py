@@ -537,7 +537,7 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
                                                     and chunks_this_call >= stop_after_chunks)
                 if chunk_index % run_config.checkpoint_every == 0 or iteration >= total or stopping:
                     save()
-                if interrupts.requested:
+                if stopping:
                     break
         except KeyboardInterrupt:  # a second Ctrl-C, or one outside the handler's reach
             log("interrupted: saving a checkpoint of the last finished chunk before stopping")
