@@ -80,6 +80,7 @@ def summarize_profile(data) -> dict:
     """A `jax.profiler.ProfileData`'s GPU planes: launches, busy time (the union of the kernels'
     and copies' intervals over every stream), and the kernels by total time and by family."""
     kernels = collections.defaultdict(lambda: [0, 0])  # name -> [count, total ns]
+    copies = collections.defaultdict(lambda: [0, 0, 0])  # (copy, the op that issued it) -> [count, ns, bytes]
     intervals, lines_seen = [], []
     planes = [p for p in data.planes if p.name.startswith("/device:GPU")]
     for plane in planes:
@@ -92,6 +93,11 @@ def summarize_profile(data) -> dict:
                 k[0] += 1
                 k[1] += int(ev.duration_ns)
                 intervals.append((int(ev.start_ns), int(ev.end_ns)))
+                if kernel_group(ev.name) == "copy":
+                    c = copies[_copy_source(ev)]
+                    c[0] += 1
+                    c[1] += int(ev.duration_ns)
+                    c[2] += _copy_bytes(ev)
     if not planes:
         return {"device_planes": 0}
     span = (max(e for _, e in intervals) - min(s for s, _ in intervals)) if intervals else 0
@@ -105,7 +111,34 @@ def summarize_profile(data) -> dict:
             "distinct_kernels": len(kernels), "kernel_ns_sum": sum(ns for _, ns in kernels.values()),
             "busy_ns": _union_ns(intervals), "first_to_last_ns": span,
             "groups": {g: {"launches": c, "ns": ns} for g, (c, ns) in sorted(groups.items(), key=lambda kv: -kv[1][1])},
-            "top_kernels": [{"name": n[:160], "group": kernel_group(n), "launches": c, "ns": ns} for n, (c, ns) in top]}
+            "top_kernels": [{"name": n[:160], "group": kernel_group(n), "launches": c, "ns": ns} for n, (c, ns) in top],
+            "copies": [{"copy": n, "op": op, "count": c, "ns": ns, "bytes": b}
+                       for (n, op), (c, ns, b) in sorted(copies.items(), key=lambda kv: -kv[1][1])[:30]]}
+
+
+def _stats(ev) -> dict:
+    try:
+        return dict(ev.stats)
+    except Exception:  # an event without readable stats
+        return {}
+
+
+def _copy_source(ev) -> tuple[str, str]:
+    """A copy's name and the op that issued it, as the trace's stats name it (XLA's HLO op, or
+    the framework op), so that the copies can be told apart: which buffer, copied by whom."""
+    st = _stats(ev)
+    op = st.get("hlo_op") or st.get("tf_op") or st.get("long_name") or "(not named)"
+    return ev.name, str(op)[:120]
+
+
+def _copy_bytes(ev) -> int:
+    """Bytes a copy moved: the trace's `memcpy_details` ("... size:N ...") or a bytes stat."""
+    st = _stats(ev)
+    for key in ("bytes_transferred", "bytes", "size"):
+        if isinstance(st.get(key), (int, float)):
+            return int(st[key])
+    m = re.search(r"size:(\d+)", str(st.get("memcpy_details", "")))
+    return int(m.group(1)) if m else 0
 
 
 def main(argv=None) -> int:
@@ -148,6 +181,11 @@ def main(argv=None) -> int:
     traced_s = time.perf_counter() - t0
     jax.profiler.stop_trace()
     trace = read_trace(trace_dir)
+    if trace.get("copies"):
+        hlo = run.as_text() or ""
+        for c in trace["copies"]:  # each copy's HLO instruction: its shape says which buffer it is
+            m = re.search(rf"^\s*(?:ROOT )?%?{re.escape(c['op'])} = (.*)$", hlo, flags=re.M)
+            c["hlo"] = m.group(1)[:300] if m else None
     env_steps = a.iterations * a.unroll_length  # sequential steps of every world
     record = {"command": "python benchmarks/profile_iteration.py " + " ".join(argv if argv is not None else sys.argv[1:]),
               "date": time.strftime("%Y-%m-%d"), "host": platform.node(), "device": jax.devices()[0].device_kind,
@@ -175,6 +213,14 @@ def main(argv=None) -> int:
         for k in trace["top_kernels"][:20]:
             lines.append(f"| `{k['name'][:70]}` | {k['group']} | {k['launches']} | {k['ns'] / 1e6:.2f} | "
                          f"{k['ns'] / total:.1%} |")
+        if trace["copies"]:
+            lines += ["", "Copies by the op that issued them (bytes as the trace records them; 0 where it does not):",
+                      "", "| copy | op | per env step | µs each | bytes each |", "|---|---|---|---|---|"]
+            for c in trace["copies"][:20]:
+                lines.append(f"| `{c['copy']}` | `{c['op']}` | {c['count'] / env_steps:.1f} | "
+                             f"{c['ns'] / max(c['count'], 1) / 1e3:.1f} | {c['bytes'] / max(c['count'], 1):,.0f} |")
+            lines += ["", "Their HLO instructions:", ""]
+            lines += [f"- `{c['op']}`: `{(c.get('hlo') or '(not found)')[:200]}`" for c in trace["copies"][:20]]
     else:
         lines += ["", "(no device plane in the trace: a CPU run)"]
     Path(a.out).with_suffix(".md").write_text("\n".join(lines) + "\n")

@@ -26,7 +26,9 @@ planes {
   lines { id: 1 name: "Stream #13(compute)" timestamp_ns: 1000
     events { metadata_id: 1 offset_ps: 0 duration_ps: 2000000 }
     events { metadata_id: 2 offset_ps: 1000000 duration_ps: 2000000 }
-    events { metadata_id: 3 offset_ps: 10000000 duration_ps: 1000000 }
+    events { metadata_id: 3 offset_ps: 10000000 duration_ps: 1000000
+      stats { metadata_id: 10 str_value: "kind_src:device kind_dst:device size:4096 dest:0 async:1" }
+      stats { metadata_id: 11 str_value: "copy.12" } }
   }
   lines { id: 2 name: "XLA Ops" timestamp_ns: 1000
     events { metadata_id: 1 offset_ps: 0 duration_ps: 5000000 }
@@ -34,6 +36,8 @@ planes {
   event_metadata { key: 1 value { id: 1 name: "loop_add_fusion" } }
   event_metadata { key: 2 value { id: 2 name: "_smooth__locals__kernel_ab12" } }
   event_metadata { key: 3 value { id: 3 name: "Memcpy DtoD" } }
+  stat_metadata { key: 10 value { id: 10 name: "memcpy_details" } }
+  stat_metadata { key: 11 value { id: 11 name: "hlo_op" } }
 }
 """
 
@@ -46,6 +50,8 @@ def test_the_profile_counts_stream_kernels_once_and_busy_time_as_their_union():
     assert t["first_to_last_ns"] == 11000
     assert {g: v["ns"] for g, v in t["groups"].items()} == {"xla": 2000, "warp_physics": 2000, "copy": 1000}
     assert prof.kernel_group("sm90_xmma_gemm_f32f32") == "matmul"
+    # Each copy with the op that issued it and the bytes it moved: what the copies are is readable.
+    assert t["copies"] == [{"copy": "Memcpy DtoD", "op": "copy.12", "count": 1, "ns": 1000, "bytes": 4096}]
 
 
 def test_profile_and_env_throughput_run_in_their_small_mode(tmp_path):
