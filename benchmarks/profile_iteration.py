@@ -35,7 +35,7 @@ import jax
 
 from door_rl.algos import registry
 from door_rl.envs.config import WARP_GRAPH_MODES
-from door_rl.training import env_spec, loop
+from door_rl.training import env_spec
 
 # Derived lines of a device plane that repeat the kernels' time under other names.
 _DERIVED_LINES = ("XLA Modules", "XLA Ops", "Steps", "Source code", "XLA TraceMe", "Framework")
@@ -163,7 +163,7 @@ def main(argv=None) -> int:
     env = env_spec.make_env(config, num_seeds=a.seeds)
     learner = env_spec.make_learner(config, env)
     keys = jax.random.split(jax.random.PRNGKey(0), a.seeds)
-    ts = loop.init_over_seeds(learner.init)(keys)
+    ts = jax.jit(jax.vmap(learner.init))(keys)
     t0 = time.perf_counter()
     run = jax.jit(jax.vmap(lambda s: learner.iterate(s, a.iterations))).lower(ts).compile()
     compile_s = time.perf_counter() - t0

@@ -1,7 +1,7 @@
 """Several seeds initialised at once on the CPU: no deadlock, and each seed's values those of
 that seed alone. Under `jax.vmap`, the default 256-wide networks' orthogonal initialisation
 becomes batched QRs, which jaxlib 0.10 spreads over the thread pool that runs them and waits
-for: on a 2-core machine two at once never finish (`loop.init_over_seeds`). Run in a
+for: on a 2-core machine two at once never finish (`networks.one_at_a_time_under_vmap`). Run in a
 subprocess so that a hang fails the test instead of stopping the suite."""
 
 import subprocess

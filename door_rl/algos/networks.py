@@ -21,6 +21,30 @@ import jax.numpy as jnp
 ACTIVATIONS = {"tanh": nn.tanh, "relu": nn.relu, "silu": nn.silu, "elu": nn.elu}
 
 
+def one_at_a_time_under_vmap(init_one):
+    """`init_one(key) -> params`, which under `jax.vmap` runs key after key (`lax.map`) instead
+    of batched, with the same values.
+
+    The orthogonal initialisation is a QR per layer, and vmapped over seeds a batched QR. On the
+    CPU jaxlib 0.10 spreads a batched LAPACK call over the thread pool that runs it and waits
+    for the parts, so two at once on a 2-core machine wait for each other for ever (8 seeds of
+    the default 256-wide networks hung every time). One key at a time, no call has a batch.
+    Initialisation runs once a run; the loop costs nothing.
+    """
+    fn = jax.custom_batching.custom_vmap(init_one)
+
+    @fn.def_vmap
+    def _batched(axis_size, in_batched, key):
+        del axis_size
+        if not in_batched[0]:
+            out = fn(key)
+            return out, jax.tree.map(lambda _: False, out)
+        out = jax.lax.map(fn, key)
+        return out, jax.tree.map(lambda _: True, out)
+
+    return fn
+
+
 class MLP(nn.Module):
     """Dense layers with orthogonal initialisation; the last layer is linear."""
 
@@ -72,9 +96,12 @@ class ActorCritic:
     value: ValueNet
 
     def init(self, key: jax.Array, observation_size: int) -> dict:
-        k_pi, k_v = jax.random.split(key)
-        dummy = jnp.zeros((1, observation_size))
-        return {"policy": self.policy.init(k_pi, dummy)["params"], "value": self.value.init(k_v, dummy)["params"]}
+        def init_one(k):
+            k_pi, k_v = jax.random.split(k)
+            dummy = jnp.zeros((1, observation_size))
+            return {"policy": self.policy.init(k_pi, dummy)["params"], "value": self.value.init(k_v, dummy)["params"]}
+
+        return one_at_a_time_under_vmap(init_one)(key)
 
     def distribution(self, params: dict, obs):
         return self.policy.apply({"params": params["policy"]}, obs)

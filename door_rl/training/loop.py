@@ -272,18 +272,6 @@ def _mean_over_seeds(per_seed: list[dict]) -> dict:
     return {k: float(np.mean([e[k] for e in per_seed])) for k in per_seed[0]}
 
 
-def init_over_seeds(init_one: Callable) -> Callable:
-    """jit of `init_one` over a [seeds] batch of keys, one seed after another.
-
-    The values are those of `jax.vmap(init_one)`; the point is that no LAPACK call gets a batch
-    axis. Under vmap, the networks' orthogonal initialisation becomes batched QRs, and on the CPU
-    jaxlib 0.10 spreads a batched LAPACK call over the same thread pool that runs it and waits:
-    two at once on a 2-core machine wait for each other for ever (8 seeds of the default
-    256-wide networks hung every time). Initialisation runs once per run, so the loop costs nothing.
-    """
-    return jax.jit(lambda keys: jax.lax.map(init_one, keys))
-
-
 class Trainer:
     """Compiled pieces of one run, reusable across chunks (and across runs with the same config).
 
@@ -301,7 +289,7 @@ class Trainer:
         self.learner = env_spec.make_learner(config, self.env, axis_name=parallel.AXIS, num_shards=len(self.devices))
         self.num_iterations = config.num_iterations
         self.chunk = run_config.chunk_size(self.num_iterations)
-        self.init = init_over_seeds(self.learner.init)
+        self.init = jax.jit(jax.vmap(self.learner.init))
         self._chunks: dict[int, Callable] = {}
         self.evaluator = make_evaluator(self.env, self.learner.policy, run_config.eval_episodes)
         self.compile_s = 0.0
