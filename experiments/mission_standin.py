@@ -40,6 +40,9 @@ def main(argv=None) -> int:
                    help="true: open on the true grasp point (a diagnostic; files named ..._true_target)")
     p.add_argument("--score-threshold", type=float, default=None,
                    help="the detector's score a box needs (MissionConfig.score_threshold; default its 0.5)")
+    p.add_argument("--detector", default=str(ROOT / "trained" / "handle_detector"),
+                   help="the handle detector (default the kept one; trained/handle_detector_2026_12_13 is the one "
+                        "docs/mission.md's tables before 2026-12-24 used)")
     p.add_argument("--approach", action="store_true",
                    help="start 1.5-3 m away, up to 0.4 m off-axis, and drive in first (files named ..._approach)")
     a = p.parse_args(argv)
@@ -57,7 +60,7 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         r = mission.standin_trials(exported, doors=a.doors, seed=a.seed, perturbed=setting == "on", open_with=opener,
                                    config=config,
-                                   target=a.target, detector_dir=ROOT / "trained" / "handle_detector", log=print,
+                                   target=a.target, detector_dir=Path(a.detector), log=print,
                                    approach_from_m=(1.5, 3.0) if a.approach else None,
                                    lateral_offset_m=(-0.4, 0.4) if a.approach else None)
         r.update(policy=os.path.relpath(a.policy, ROOT), wall_s=time.perf_counter() - t0,
