@@ -108,6 +108,7 @@ def test_results_dir_of_a_kept_model_is_outside_it(tmp_path, monkeypatch):
 
 KEPT_REACH = ROOT / "trained" / "door_reach_ppo"
 KEPT_DETECTOR = ROOT / "trained" / "handle_detector"
+KEPT_DETECTOR_2026_12_13 = ROOT / "trained" / "handle_detector_2026_12_13"  # kept by an older keep(): "params_only"
 
 
 def test_kept_models_of_every_version_are_recognised(tmp_path):
@@ -116,8 +117,9 @@ def test_kept_models_of_every_version_are_recognised(tmp_path):
     from door_rl.training import checkpoint
 
     assert checkpoint.latest_meta(KEPT_REACH / "checkpoints").get("policy_only")
-    assert checkpoint.latest_meta(KEPT_DETECTOR / "checkpoints").get("params_only")
-    for kept in (KEPT_OPEN, KEPT_REACH, KEPT_DETECTOR):
+    assert checkpoint.latest_meta(KEPT_DETECTOR_2026_12_13 / "checkpoints").get("params_only")
+    assert checkpoint.latest_meta(KEPT_DETECTOR / "checkpoints").get("kept")
+    for kept in (KEPT_OPEN, KEPT_REACH, KEPT_DETECTOR, KEPT_DETECTOR_2026_12_13):
         assert checkpoint.is_kept(checkpoint.latest_meta(kept / checkpoint.CHECKPOINTS_DIR)), kept
         assert cli._results_dir(kept, None) == Path("runs") / "eval" / kept.name
     for meta, kept in (({"kept": True}, True), ({"policy_only": True}, True), ({"params_only": True}, True),
