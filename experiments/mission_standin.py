@@ -63,7 +63,8 @@ def main(argv=None) -> int:
                                    target=a.target, detector_dir=Path(a.detector), log=print,
                                    approach_from_m=(1.5, 3.0) if a.approach else None,
                                    lateral_offset_m=(-0.4, 0.4) if a.approach else None)
-        r.update(policy=os.path.relpath(a.policy, ROOT), wall_s=time.perf_counter() - t0,
+        r.update(policy=os.path.relpath(a.policy, ROOT), detector=os.path.relpath(a.detector, ROOT),
+                 wall_s=time.perf_counter() - t0,
                  machine=f"{platform.machine()}, {os.cpu_count()} CPUs", date=time.strftime("%Y-%m-%d"),
                  command=" ".join(["python", "experiments/mission_standin.py"] + (argv or sys.argv[1:])))
         suffix = ("_true_target" if a.target == "true" else "") + ("_approach" if a.approach else "")
