@@ -94,10 +94,11 @@ def summarize_profile(data) -> dict:
                 k[1] += int(ev.duration_ns)
                 intervals.append((int(ev.start_ns), int(ev.end_ns)))
                 if kernel_group(ev.name) == "copy":
-                    c = copies[_copy_source(ev)]
+                    st = _stats(ev)
+                    c = copies[(ev.name, _copy_op(st))]
                     c[0] += 1
                     c[1] += int(ev.duration_ns)
-                    c[2] += _copy_bytes(ev)
+                    c[2] += _copy_bytes(st)
     if not planes:
         return {"device_planes": 0}
     span = (max(e for _, e in intervals) - min(s for s, _ in intervals)) if intervals else 0
@@ -123,17 +124,14 @@ def _stats(ev) -> dict:
         return {}
 
 
-def _copy_source(ev) -> tuple[str, str]:
-    """A copy's name and the op that issued it, as the trace's stats name it (XLA's HLO op, or
-    the framework op), so that the copies can be told apart: which buffer, copied by whom."""
-    st = _stats(ev)
-    op = st.get("hlo_op") or st.get("tf_op") or st.get("long_name") or "(not named)"
-    return ev.name, str(op)[:120]
+def _copy_op(st: dict) -> str:
+    """The op that issued a copy, as its trace stats name it (XLA's HLO op, or the framework op),
+    so that the copies can be told apart: which buffer, copied by whom."""
+    return str(st.get("hlo_op") or st.get("tf_op") or st.get("long_name") or "(not named)")[:120]
 
 
-def _copy_bytes(ev) -> int:
-    """Bytes a copy moved: the trace's `memcpy_details` ("... size:N ...") or a bytes stat."""
-    st = _stats(ev)
+def _copy_bytes(st: dict) -> int:
+    """Bytes a copy moved, from its trace stats: `memcpy_details` ("... size:N ...") or a bytes stat."""
     for key in ("bytes_transferred", "bytes", "size"):
         if isinstance(st.get(key), (int, float)):
             return int(st[key])
