@@ -9,6 +9,11 @@
 #                                            # iteration (TRPO at the paper's shape, PPO at 4,096),
 #                                            # training at the paper's shape, DoorOpen at 32,768-65,536
 #                                            # worlds, the PPO compile with XLA's autotuning off
+#   bash benchmarks/gpu_speed.sh copies OUT  # the paper's shape (TRPO, 8 seeds x 16 worlds) profiled
+#                                            # four ways, to tell what its one slow copy per env step
+#                                            # is: as is (with the optimised HLO), without XLA's
+#                                            # command buffers, with Warp's staged graph, with
+#                                            # 16-step unrolls
 #
 # SRC (default: this checkout) is the source tree on PYTHONPATH. Each step has its own time limit,
 # so one that hangs leaves the others their time; every step writes its JSON as it goes.
@@ -55,6 +60,19 @@ case "$part" in
     tar czf "$out/raw.tgz" -C "$raw" .
     quiet "$log" | grep -v "^{" | tail -45
     ;;
-  *) echo "unknown part $part (fresh or train)"; exit 2 ;;
+  copies)
+    export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warpcache}
+    raw="$out/raw"; log="$out/copies.log"; mkdir -p "$raw"
+    prof() {
+      timeout 150 python "$src/benchmarks/profile_iteration.py" --algo trpo --num-envs 16 --seeds 8 "$@" >> "$log" 2>&1
+    }
+    prof --out "$raw/profile_trpo_16x8.json" --hlo-out "$raw/profile_trpo_16x8.hlo.txt.gz"
+    XLA_FLAGS=--xla_gpu_enable_command_buffer= prof --out "$raw/profile_trpo_16x8_no_command_buffers.json"
+    prof --graph-mode warp_staged --out "$raw/profile_trpo_16x8_warp_staged.json"
+    prof --unroll-length 16 --out "$raw/profile_trpo_16x8_unroll16.json"
+    tar czf "$out/raw.tgz" -C "$raw" .
+    for f in "$raw"/*.md; do echo "== $f"; head -3 "$f" | tail -1; grep -A4 "^| copy | op" "$f"; done
+    ;;
+  *) echo "unknown part $part (fresh, train or copies)"; exit 2 ;;
 esac
 ls -la "$out"

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import collections
 import glob
+import gzip
 import json
 import platform
 import re
@@ -81,6 +82,10 @@ def summarize_profile(data) -> dict:
     and copies' intervals over every stream), and the kernels by total time and by family."""
     kernels = collections.defaultdict(lambda: [0, 0])  # name -> [count, total ns]
     copies = collections.defaultdict(lambda: [0, 0, 0])  # (copy, the op that issued it) -> [count, ns, bytes]
+    # Per copy: its trace stats the first time it is seen (memcpy_details names the memory kinds), and
+    # what ran just before it on the same stream, with the gap: a copy far slower than its bytes
+    # could be waiting, and on what shows here.
+    details, before = {}, collections.defaultdict(collections.Counter)
     intervals, lines_seen = [], []
     planes = [p for p in data.planes if p.name.startswith("/device:GPU")]
     for plane in planes:
@@ -88,7 +93,8 @@ def summarize_profile(data) -> dict:
             lines_seen.append(f"{plane.name}: {line.name}")
             if any(line.name.startswith(d) for d in _DERIVED_LINES):
                 continue
-            for ev in line.events:
+            prev = None
+            for ev in sorted(line.events, key=lambda e: int(e.start_ns)):
                 k = kernels[ev.name]
                 k[0] += 1
                 k[1] += int(ev.duration_ns)
@@ -99,8 +105,25 @@ def summarize_profile(data) -> dict:
                     c[0] += 1
                     c[1] += int(ev.duration_ns)
                     c[2] += _copy_bytes(st)
+                    key = (ev.name, _copy_op(st))
+                    details.setdefault(key, {k: str(v)[:200] for k, v in st.items()})
+                    if prev is not None:
+                        before[key][prev.name[:80]] += 1
+                        before[key]["_gap_ns"] += max(int(ev.start_ns) - int(prev.end_ns), 0)
+                prev = ev
+    # The host's side: where its threads spend the call (launching thunks, MuJoCo Warp's FFI
+    # handlers, Python). A GPU whose kernels leave gaps waits on this.
+    host = collections.defaultdict(lambda: [0, 0])
+    for plane in data.planes:
+        if plane.name.startswith("/host:"):
+            for line in plane.lines:
+                for ev in line.events:
+                    h = host[ev.name[:100]]
+                    h[0] += 1
+                    h[1] += int(ev.duration_ns)
+    host_top = [{"name": n, "count": c, "ns": ns} for n, (c, ns) in sorted(host.items(), key=lambda kv: -kv[1][1])[:25]]
     if not planes:
-        return {"device_planes": 0}
+        return {"device_planes": 0, "host_top": host_top}
     span = (max(e for _, e in intervals) - min(s for s, _ in intervals)) if intervals else 0
     groups = collections.defaultdict(lambda: [0, 0])
     for name, (count, ns) in kernels.items():
@@ -110,11 +133,31 @@ def summarize_profile(data) -> dict:
     top = sorted(kernels.items(), key=lambda kv: -kv[1][1])[:40]
     return {"device_planes": len(planes), "lines": lines_seen, "kernel_launches": sum(c for c, _ in kernels.values()),
             "distinct_kernels": len(kernels), "kernel_ns_sum": sum(ns for _, ns in kernels.values()),
-            "busy_ns": _union_ns(intervals), "first_to_last_ns": span,
+            "busy_ns": _union_ns(intervals), "first_to_last_ns": span, "host_top": host_top,
             "groups": {g: {"launches": c, "ns": ns} for g, (c, ns) in sorted(groups.items(), key=lambda kv: -kv[1][1])},
             "top_kernels": [{"name": n[:160], "group": kernel_group(n), "launches": c, "ns": ns} for n, (c, ns) in top],
-            "copies": [{"copy": n, "op": op, "count": c, "ns": ns, "bytes": b}
+            "copies": [{"copy": n, "op": op, "count": c, "ns": ns, "bytes": b, "stats": details.get((n, op), {}),
+                        "gap_before_ns": before[(n, op)].pop("_gap_ns", 0),
+                        "after": before[(n, op)].most_common(3)}
                        for (n, op), (c, ns, b) in sorted(copies.items(), key=lambda kv: -kv[1][1])[:30]]}
+
+
+def hlo_instruction(hlo: str, op: str) -> str | None:
+    """The HLO line that defines `op` (a fusion's line followed by its fused computation's root), or
+    the first line that mentions it, or None. Names in a trace can differ from the text's by a `%`
+    or sit inside a called computation, so the exact definition is tried first, then any mention."""
+    name = re.escape(op)
+    m = re.search(rf"^\s*(?:ROOT )?%?{name} = (.*)$", hlo, flags=re.M)
+    if m:
+        line = m.group(1)
+        called = re.search(r"calls=%?([\w.\-]+)", line)
+        if called:  # the fused computation's root says what the fusion writes
+            body = re.search(rf"^%?{re.escape(called.group(1))} .*?^\s*ROOT (.*?)$", hlo, flags=re.M | re.S)
+            if body:
+                line += "  /* root: " + body.group(1)[:200] + " */"
+        return line[:500]
+    m = re.search(rf"^.*%?\b{name}\b.*$", hlo, flags=re.M)
+    return ("(mentioned) " + m.group(0).strip())[:500] if m else None
 
 
 def _stats(ev) -> dict:
@@ -149,6 +192,7 @@ def main(argv=None) -> int:
     p.add_argument("--unroll-length", type=int, default=32)
     p.add_argument("--iterations", type=int, default=2, help="iterations per traced call")
     p.add_argument("--graph-mode", default="auto", choices=WARP_GRAPH_MODES)
+    p.add_argument("--hlo-out", help="write the compiled program's optimised HLO here (gzip text)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="learner config fields (JSON values), e.g. --set num_minibatches=4")
     a = p.parse_args(argv)
@@ -179,11 +223,12 @@ def main(argv=None) -> int:
     traced_s = time.perf_counter() - t0
     jax.profiler.stop_trace()
     trace = read_trace(trace_dir)
-    if trace.get("copies"):
-        hlo = run.as_text() or ""
-        for c in trace["copies"]:  # each copy's HLO instruction: its shape says which buffer it is
-            m = re.search(rf"^\s*(?:ROOT )?%?{re.escape(c['op'])} = (.*)$", hlo, flags=re.M)
-            c["hlo"] = m.group(1)[:300] if m else None
+    hlo = run.as_text() or ""
+    if a.hlo_out:  # the whole optimised program, to read a copy's neighbours by hand
+        with gzip.open(a.hlo_out, "wt") as f:
+            f.write(hlo)
+    for c in trace.get("copies", []):  # each copy's HLO instruction: its shape says which buffer it is
+        c["hlo"] = hlo_instruction(hlo, c["op"])
     env_steps = a.iterations * a.unroll_length  # sequential steps of every world
     record = {"command": "python benchmarks/profile_iteration.py " + " ".join(argv if argv is not None else sys.argv[1:]),
               "date": time.strftime("%Y-%m-%d"), "host": platform.node(), "device": jax.devices()[0].device_kind,
@@ -218,9 +263,19 @@ def main(argv=None) -> int:
                 lines.append(f"| `{c['copy']}` | `{c['op']}` | {c['count'] / env_steps:.1f} | "
                              f"{c['ns'] / max(c['count'], 1) / 1e3:.1f} | {c['bytes'] / max(c['count'], 1):,.0f} |")
             lines += ["", "Their HLO instructions:", ""]
-            lines += [f"- `{c['op']}`: `{(c.get('hlo') or '(not found)')[:200]}`" for c in trace["copies"][:20]]
+            lines += [f"- `{c['op']}`: `{(c.get('hlo') or '(not found)')[:300]}`" for c in trace["copies"][:20]]
+            lines += ["", "The slowest copies' stats, and what ran before them on their stream (gap in µs per copy):",
+                      ""]
+            for c in trace["copies"][:3]:
+                gap = c["gap_before_ns"] / max(c["count"], 1) / 1e3
+                lines.append(f"- `{c['op']}`: after {c['after']}, gap {gap:.1f} µs; stats {c['stats']}")
     else:
         lines += ["", "(no device plane in the trace: a CPU run)"]
+    if trace.get("host_top"):
+        lines += ["", "Host events by total time (nested events each count; ms per env step):", "",
+                  "| event | per env step | ms per env step |", "|---|---|---|"]
+        lines += [f"| `{h['name'][:80]}` | {h['count'] / env_steps:.1f} | {h['ns'] / env_steps / 1e6:.3f} |"
+                  for h in trace["host_top"][:15]]
     Path(a.out).with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

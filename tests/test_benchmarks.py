@@ -51,17 +51,44 @@ def test_the_profile_counts_stream_kernels_once_and_busy_time_as_their_union():
     assert {g: v["ns"] for g, v in t["groups"].items()} == {"xla": 2000, "warp_physics": 2000, "copy": 1000}
     assert prof.kernel_group("sm90_xmma_gemm_f32f32") == "matmul"
     # Each copy with the op that issued it and the bytes it moved: what the copies are is readable.
-    assert t["copies"] == [{"copy": "Memcpy DtoD", "op": "copy.12", "count": 1, "ns": 1000, "bytes": 4096}]
+    (c,) = t["copies"]
+    assert {k: c[k] for k in ("copy", "op", "count", "ns", "bytes")} == {
+        "copy": "Memcpy DtoD", "op": "copy.12", "count": 1, "ns": 1000, "bytes": 4096}
+    # ...with the memory kinds from its stats, and what it waited behind on its stream (7 us idle).
+    assert "kind_src:device" in c["stats"]["memcpy_details"]
+    assert c["after"] == [("_smooth__locals__kernel_ab12", 1)] and c["gap_before_ns"] == 7000
+
+
+def test_the_profile_finds_a_copys_hlo_instruction_and_what_its_fusion_writes():
+    prof = _load("profile_iteration")
+    hlo = """HloModule m
+%fused_dus.3 (p0: f32[32,128], p1: f32[128]) -> f32[32,128] {
+  %p0 = f32[32,128]{1,0} parameter(0)
+  ROOT %dynamic-update-slice.9 = f32[32,128]{1,0} dynamic-update-slice(%p0, %b, %i, %z)
+}
+ENTRY %main {
+  %loop_dynamic_update_slice_fusion.47 = f32[32,128]{1,0} fusion(%a, %b), kind=kLoop, calls=%fused_dus.3
+  ROOT %t = (f32[32,128]{1,0}) tuple(%loop_dynamic_update_slice_fusion.47)
+}
+"""
+    line = prof.hlo_instruction(hlo, "loop_dynamic_update_slice_fusion.47")
+    assert line.startswith("f32[32,128]{1,0} fusion(") and "root: %dynamic-update-slice.9" in line
+    assert prof.hlo_instruction(hlo, "t").startswith("(f32[32,128]{1,0}) tuple(")
+    assert prof.hlo_instruction(hlo, "command_buffer_7") is None
 
 
 def test_profile_and_env_throughput_run_in_their_small_mode(tmp_path):
     prof = _load("profile_iteration")
     out = tmp_path / "profile.json"
     assert prof.main(["--out", str(out), "--env", "PointReach", "--num-envs", "4", "--unroll-length", "4",
-                      "--iterations", "1", "--set", "num_minibatches=2", "--set", "update_epochs=1"]) == 0
+                      "--iterations", "1", "--set", "num_minibatches=2", "--set", "update_epochs=1",
+                      "--hlo-out", str(tmp_path / "hlo.txt.gz")]) == 0
+    import gzip
+    assert "ENTRY" in gzip.open(tmp_path / "hlo.txt.gz", "rt").read()
     record = json.loads(out.read_text())
     assert record["ms_per_env_step"] > 0 and record["env_steps_per_s"] > 0 and record["compile_s"] > 0
     assert "ms per env step" in out.with_suffix(".md").read_text()
+    assert record["trace"]["host_top"] and record["trace"]["host_top"][0]["ns"] > 0  # the host's side, on a CPU too
     row = _load("env_throughput").measure("PointReach", "warp", 4, 2, 1, graph_mode="jax")
     assert row["graph_mode"] == "jax" and row["env_steps_per_s"] > 0
     with pytest.raises(ValueError, match="EnvConfig.warp_graph_mode"):
