@@ -66,11 +66,13 @@ case "$part" in
     prof() {
       timeout 150 python "$src/benchmarks/profile_iteration.py" --algo trpo --num-envs 16 --seeds 8 "$@" >> "$log" 2>&1
     }
+    python "$src/benchmarks/ffi_callback_overhead.py" --out "$raw/ffi_callback_overhead.json" >> "$log" 2>&1
     prof --out "$raw/profile_trpo_16x8.json" --hlo-out "$raw/profile_trpo_16x8.hlo.txt.gz"
     XLA_FLAGS=--xla_gpu_enable_command_buffer= prof --out "$raw/profile_trpo_16x8_no_command_buffers.json"
     prof --graph-mode warp_staged --out "$raw/profile_trpo_16x8_warp_staged.json"
     prof --unroll-length 16 --out "$raw/profile_trpo_16x8_unroll16.json"
     tar czf "$out/raw.tgz" -C "$raw" .
+    grep "per env step at" "$log"
     for f in "$raw"/*.md; do echo "== $f"; head -3 "$f" | tail -1; grep -A4 "^| copy | op" "$f"; done
     ;;
   *) echo "unknown part $part (fresh, train or copies)"; exit 2 ;;

@@ -93,3 +93,14 @@ def test_profile_and_env_throughput_run_in_their_small_mode(tmp_path):
     assert row["graph_mode"] == "jax" and row["env_steps_per_s"] > 0
     with pytest.raises(ValueError, match="EnvConfig.warp_graph_mode"):
         _load("env_throughput").measure("PointReach", "warp", 4, 2, 1, graph_mode="fast")
+
+
+def test_the_ffi_callback_overhead_is_timed_and_bad_counts_are_refused(tmp_path, capsys):
+    ffi = _load("ffi_callback_overhead")
+    out = tmp_path / "ffi.json"
+    assert ffi.main(["--inputs", "20", "--outputs", "4", "--calls", "5", "--out", str(out)]) == 0
+    record = json.loads(out.read_text())
+    assert record["us_per_call"] > 0 and record["ms_per_env_step"] == pytest.approx(record["us_per_call"] * 6e-3)
+    with pytest.raises(SystemExit):
+        ffi.main(["--calls-per-step", "0"])
+    assert "--calls-per-step must be at least 1" in capsys.readouterr().err
