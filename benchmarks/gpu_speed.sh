@@ -9,11 +9,11 @@
 #                                            # iteration (TRPO at the paper's shape, PPO at 4,096),
 #                                            # training at the paper's shape, DoorOpen at 32,768-65,536
 #                                            # worlds, the PPO compile with XLA's autotuning off
-#   bash benchmarks/gpu_speed.sh copies OUT  # the paper's shape (TRPO, 8 seeds x 16 worlds) profiled
-#                                            # four ways, to tell what its one slow copy per env step
-#                                            # is: as is (with the optimised HLO), without XLA's
-#                                            # command buffers, with Warp's staged graph, with
-#                                            # 16-step unrolls
+#   bash benchmarks/gpu_speed.sh copies OUT  # first: the one-call substeps' physics test on the GPU;
+#                                            # then the paper's shape (TRPO, 8 seeds x 16 worlds)
+#                                            # profiled with the substeps in one call and one call
+#                                            # each, without XLA's command buffers, with Warp's staged
+#                                            # graph, with 16-step unrolls; PPO at 4,096 both ways
 #
 # SRC (default: this checkout) is the source tree on PYTHONPATH. Each step has its own time limit,
 # so one that hangs leaves the others their time; every step writes its JSON as it goes.
@@ -66,14 +66,22 @@ case "$part" in
     prof() {
       timeout 150 python "$src/benchmarks/profile_iteration.py" --algo trpo --num-envs 16 --seeds 8 "$@" >> "$log" 2>&1
     }
+    (cd "$src" && timeout 150 python -m pytest -q -o addopts="" -p no:cacheprovider tests/test_warp_substeps.py) >> "$log" 2>&1
+    tail -1 "$log"
     python "$src/benchmarks/ffi_callback_overhead.py" --out "$raw/ffi_callback_overhead.json" >> "$log" 2>&1
     prof --out "$raw/profile_trpo_16x8.json" --hlo-out "$raw/profile_trpo_16x8.hlo.txt.gz"
+    prof --fused-substeps off --out "$raw/profile_trpo_16x8_substep_calls.json"
     XLA_FLAGS=--xla_gpu_enable_command_buffer= prof --out "$raw/profile_trpo_16x8_no_command_buffers.json"
     prof --graph-mode warp_staged --out "$raw/profile_trpo_16x8_warp_staged.json"
     prof --unroll-length 16 --out "$raw/profile_trpo_16x8_unroll16.json"
+    for f in on off; do
+      timeout 150 python "$src/benchmarks/profile_iteration.py" --algo ppo --num-envs 4096 --set num_minibatches=32 \
+        --fused-substeps $f --out "$raw/profile_ppo_4096_fused_$f.json" >> "$log" 2>&1
+    done
     tar czf "$out/raw.tgz" -C "$raw" .
     grep "per env step at" "$log"
     for f in "$raw"/*.md; do echo "== $f"; head -3 "$f" | tail -1; grep -A4 "^| copy | op" "$f"; done
+    grep -h "ms per env step" "$raw"/*.md
     ;;
   *) echo "unknown part $part (fresh, train or copies)"; exit 2 ;;
 esac

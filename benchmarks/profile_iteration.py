@@ -106,7 +106,7 @@ def summarize_profile(data) -> dict:
                     c[1] += int(ev.duration_ns)
                     c[2] += _copy_bytes(st)
                     key = (ev.name, _copy_op(st))
-                    details.setdefault(key, {k: str(v)[:200] for k, v in st.items()})
+                    details.setdefault(key, {stat: str(value)[:200] for stat, value in st.items()})
                     if prev is not None:
                         before[key][prev.name[:80]] += 1
                         before[key]["_gap_ns"] += max(int(ev.start_ns) - int(prev.end_ns), 0)
@@ -192,12 +192,14 @@ def main(argv=None) -> int:
     p.add_argument("--unroll-length", type=int, default=32)
     p.add_argument("--iterations", type=int, default=2, help="iterations per traced call")
     p.add_argument("--graph-mode", default="auto", choices=WARP_GRAPH_MODES)
+    p.add_argument("--fused-substeps", default="on", choices=("on", "off"),
+                   help="EnvConfig.warp_fused_substeps: the substeps in one MuJoCo Warp call (on) or one each (off)")
     p.add_argument("--hlo-out", help="write the compiled program's optimised HLO here (gzip text)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="learner config fields (JSON values), e.g. --set num_minibatches=4")
     a = p.parse_args(argv)
     fields = {"env_name": a.env, "num_envs": a.num_envs, "unroll_length": a.unroll_length,
-              "env_overrides": (("warp_graph_mode", a.graph_mode),)}
+              "env_overrides": (("warp_graph_mode", a.graph_mode), ("warp_fused_substeps", a.fused_substeps == "on"))}
     for item in a.set:
         name, _, value = item.partition("=")
         fields[name] = json.loads(value)
@@ -233,14 +235,16 @@ def main(argv=None) -> int:
     record = {"command": "python benchmarks/profile_iteration.py " + " ".join(argv if argv is not None else sys.argv[1:]),
               "date": time.strftime("%Y-%m-%d"), "host": platform.node(), "device": jax.devices()[0].device_kind,
               "algo": a.algo, "env": a.env, "num_envs": a.num_envs, "seeds": a.seeds, "unroll_length": a.unroll_length,
-              "iterations": a.iterations, "graph_mode": a.graph_mode, "compile_s": compile_s,
+              "iterations": a.iterations, "graph_mode": a.graph_mode, "fused_substeps": a.fused_substeps == "on",
+              "compile_s": compile_s,
               "wall_s": untraced_s, "traced_wall_s": traced_s,
               "ms_per_iteration": 1e3 * untraced_s / a.iterations, "ms_per_env_step": 1e3 * untraced_s / env_steps,
               "env_steps_per_s": a.num_envs * a.seeds * env_steps / untraced_s, "trace": trace}
     Path(a.out).write_text(json.dumps(record, indent=2))
     lines = [f"{record['device']}, {record['date']}: `{record['command']}`", "",
              f"{a.algo}, {a.env}, {a.seeds} seed(s) x {a.num_envs} worlds, {a.unroll_length}-step unroll, "
-             f"graph mode {a.graph_mode}: {record['ms_per_iteration']:.1f} ms per iteration, "
+             f"graph mode {a.graph_mode}, substeps fused {a.fused_substeps}: "
+             f"{record['ms_per_iteration']:.1f} ms per iteration, "
              f"{record['ms_per_env_step']:.2f} ms per env step, {record['env_steps_per_s']:,.0f} env steps/s "
              f"(compile {compile_s:.1f} s; traced call {traced_s:.3f} s against {untraced_s:.3f} s untraced)"]
     if trace.get("device_planes"):

@@ -20,6 +20,7 @@ Layer: envs (the MJX tasks; may import door_rl.robot, door_rl.expert, door_rl.va
 from __future__ import annotations
 
 import functools
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -34,7 +35,7 @@ from door_rl.envs import curriculum as start_states
 from door_rl.envs import observation, rewards, symmetry
 from door_rl.envs.config import EnvConfig, Randomization, RewardScales, StartCurriculum, check_randomization
 from door_rl.robot.kinematics import ARM_DH, normalize_joint_angles
-from door_rl.envs import warp_kernels
+from door_rl.envs import warp_kernels, warp_substeps
 from door_rl.robot.scene_model import BASE_JOINTS, Q_HOME, SceneIds, door_root_pose, planar_from_world, planar_to_world
 
 # The fields of mjx.Data that make up the physics state (everything else is derived by forward).
@@ -81,6 +82,14 @@ class DoorEnv(Env):
         else:
             self.mjx_model = mjx.put_model(m, impl="jax")
         self._ids(m)
+        self._fused_step = None
+        if config.impl == "warp" and config.warp_fused_substeps:
+            if warp_substeps.available():
+                self._fused_step = warp_substeps.make_step(config.n_substeps, int(self.door_qpos), int(self.door_dof),
+                                                           int(self.handle_qpos), self.latch)
+            else:
+                warnings.warn("this mujoco-mjx's Warp step cannot take the substeps in one call; stepping them one "
+                              "call each (EnvConfig.warp_fused_substeps)", stacklevel=2)
         # A template physics state, made once outside any trace: MuJoCo Warp's data constructor
         # caches device buffers, which must not be created under jit / vmap.
         if config.impl == "warp":
@@ -276,14 +285,7 @@ class DoorEnv(Env):
             yaw = data.qpos[self.base_qpos[2]]
             v = applied[7:10] * jnp.asarray(self.config.base_speed)
             ctrl = ctrl.at[self.base_act].set(planar_to_world(v, yaw, xp=jnp))
-        data = data.replace(ctrl=ctrl)
-
-        def physics_step(_, d):
-            tau = door.latch_torque(d.qpos[self.door_qpos], d.qvel[self.door_dof], d.qpos[self.handle_qpos], self.latch)
-            d = d.replace(qfrc_applied=d.qfrc_applied.at[self.door_dof].set(tau))
-            return mjx.step(model, d)
-
-        data = jax.lax.fori_loop(0, self.config.n_substeps, physics_step, data)
+        data = self._substeps(model, data.replace(ctrl=ctrl))
 
         # A non-finite physics state ends this world's episode and never reaches the observation.
         finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
@@ -306,6 +308,22 @@ class DoorEnv(Env):
         # Keys that wrappers added to the metrics (Brax's EvalWrapper does) are carried through.
         metrics = {**state.metrics, **self._metrics(terms, 1.0 - finite, bad_action.astype(jnp.float32))}
         return state.replace(pipeline_state=data, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
+
+    def _substeps_loop(self, model, data):
+        """One control period's physics: `n_substeps` steps, the latch torque set before each."""
+
+        def physics_step(_, d):
+            tau = door.latch_torque(d.qpos[self.door_qpos], d.qvel[self.door_dof], d.qpos[self.handle_qpos], self.latch)
+            d = d.replace(qfrc_applied=d.qfrc_applied.at[self.door_dof].set(tau))
+            return mjx.step(model, d)
+
+        return jax.lax.fori_loop(0, self.config.n_substeps, physics_step, data)
+
+    def _substeps(self, model, data):
+        """`_substeps_loop`, as one MuJoCo Warp call where `EnvConfig.warp_fused_substeps` allows it."""
+        if self._fused_step is None:
+            return self._substeps_loop(model, data)
+        return self._fused_step(model, data)
 
     def select_physics(self, use_first, first, second, info):
         """Physics state `first` where `use_first` else `second` (one world), derived fields recomputed.
