@@ -5,9 +5,9 @@ host time of its own: warp-lang's handler reads the device pointer of each of th
 buffers (every field of the model and the data) and hashes them to find its CUDA graph, before
 it launches that graph (`benchmarks/ffi_callback_overhead.py`: 0.17-0.39 ms per call on a
 2-core CPU). Stepping the `n_substeps` physics steps of one control period as `n_substeps` such
-calls, with the latch torque computed in JAX between them, made six calls per env step, and at
-the paper's small batches the GPU waited on the host for about 1 ms of every 4.7 ms env step
-(docs/benchmarks.md). Here the latch is a Warp kernel and the whole control period is one call:
+calls, with the latch torque computed in JAX between them, made six calls per env step; at the
+paper's small batches the GPU's kernels fill only about 3.6 ms of each 4.7 ms env step, and the
+host's work is the likeliest thing it waits on (docs/benchmarks.md). Here the latch is a Warp kernel and the whole control period is one call:
 the same MuJoCo Warp step, launched `n_substeps` times inside the call, each after the latch's
 torque is written for the state it starts from, as the JAX loop did.
 
