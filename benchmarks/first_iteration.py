@@ -10,6 +10,11 @@ with the Warp cache the previous one left: JAX's compilation cache off, and warm
 same run as the command line makes it, door_rl/training/compile_cache.py).
 
     python benchmarks/first_iteration.py --out first_iteration.json [--env DoorReach] [--num-envs 2048]
+        [--seed-cache DIR]
+
+--seed-cache DIR fills the first run's otherwise empty Warp cache with DIR's contents first: a
+cache built ahead of time for this GPU's architecture on another machine
+(`benchmarks/warp_cache_aot.py`), as a user would carry it to a new GPU box.
 
 Small mode for a CPU (a few minutes on two cores): --num-envs 16 --unroll-length 8.
 """
@@ -20,6 +25,7 @@ import argparse
 import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -66,6 +72,8 @@ def main(argv=None) -> int:
     p.add_argument("--chunk-iterations", type=int, default=4)
     p.add_argument("--chunks", type=int, default=3)
     p.add_argument("--workers", type=int, default=None, help="prebuild threads (default: door_rl's)")
+    p.add_argument("--seed-cache", help="a Warp kernel cache (warp_cache_aot.py's --cache-dir) copied into the "
+                                        "first run's cache before it starts")
     p.add_argument("--skip-no-prebuild", action="store_true",
                    help="skip the row without the parallel prebuild (its ~2 minutes on a GPU machine)")
     a = p.parse_args(argv)
@@ -73,9 +81,12 @@ def main(argv=None) -> int:
     args = (a.env, a.num_envs, a.unroll_length, a.chunk_iterations, a.chunks)
     # The prebuild (what `door-rl train` does) first: on a fresh machine the first row is the
     # machine's very first run, whatever caches outside WARP_CACHE_PATH / CUDA_CACHE_PATH hold.
-    for prebuild in ((True,) if a.skip_no_prebuild else (True, False)):
+    for i, prebuild in enumerate((True,) if a.skip_no_prebuild else (True, False)):
         cache = tempfile.mkdtemp(prefix="door_rl_warpcache_")
-        rows.append(one(*args, prebuild=prebuild, cache=cache, workers=a.workers))
+        seeded = bool(a.seed_cache) and i == 0
+        if seeded:
+            shutil.copytree(a.seed_cache, cache, dirs_exist_ok=True)
+        rows.append({**one(*args, prebuild=prebuild, cache=cache, workers=a.workers), "seeded_cache": seeded})
         print(json.dumps(rows[-1]), flush=True)
     rows.append({**one(*args, prebuild=True, cache=cache, workers=a.workers), "warm_cache": True})
     print(json.dumps(rows[-1]), flush=True)
@@ -95,7 +106,8 @@ def main(argv=None) -> int:
     for r in rows:
         pre = f"{r['prebuild_s']:.1f} ({r['prebuild_modules']}, {r['prebuild_workers']})" if r["prebuild_s"] is not None else "—"
         later = f"{r['later_chunk_median_s']:.2f}" if r["later_chunk_median_s"] is not None else "—"
-        lines.append(f"| {'warm' if r['warm_cache'] else 'empty'} | {'warm' if r['jax_cache'] else 'off'} | "
+        state = "warm" if r["warm_cache"] else ("carried" if r.get("seeded_cache") else "empty")
+        lines.append(f"| {state} | {'warm' if r['jax_cache'] else 'off'} | "
                      f"{'on' if r['prebuild'] else 'off'} | {pre} | {r['to_first_chunk_s']:.1f} | {r['compile_s']:.1f} | "
                      f"{r['first_chunk_s']:.1f} | {later} | {r['process_wall_s']:.1f} |")
     Path(a.out).with_suffix(".md").write_text("\n".join(lines) + "\n")

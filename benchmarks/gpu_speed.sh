@@ -9,6 +9,10 @@
 #                                            # iteration (TRPO at the paper's shape, PPO at 4,096),
 #                                            # training at the paper's shape, DoorOpen at 32,768-65,536
 #                                            # worlds, the PPO compile with XLA's autotuning off
+#   bash benchmarks/gpu_speed.sh carried OUT CACHE.tgz
+#                                            # first on a fresh machine: time to the first iteration
+#                                            # with a Warp kernel cache built elsewhere for this GPU
+#                                            # (benchmarks/warp_cache_aot.py, tarred), then reruns
 #   bash benchmarks/gpu_speed.sh copies OUT  # first: the one-call substeps' physics test on the GPU;
 #                                            # then the paper's shape (TRPO, 8 seeds x 16 worlds)
 #                                            # profiled with the substeps in one call and one call
@@ -18,7 +22,7 @@
 # SRC (default: this checkout) is the source tree on PYTHONPATH. Each step has its own time limit,
 # so one that hangs leaves the others their time; every step writes its JSON as it goes.
 set -u
-part=${1:?fresh or train}
+part=${1:?fresh, carried, train or copies}
 out=${2:?output folder}
 mode=${3:-auto}
 src=${SRC:-$(pwd)}
@@ -60,6 +64,14 @@ case "$part" in
     tar czf "$out/raw.tgz" -C "$raw" .
     quiet "$log" | grep -v "^{" | tail -45
     ;;
+  carried)
+    tgz=${3:?the carried cache: a .tgz of the --cache-dir of warp_cache_aot.py}
+    nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$out/gpu.txt"
+    seed=$(mktemp -d) && tar xzf "$tgz" -C "$seed"
+    timeout 250 python "$src/benchmarks/first_iteration.py" --skip-no-prebuild --seed-cache "$seed" \
+      --out "$out/first_iteration_carried.json" > "$out/first_iteration_carried.log" 2>&1
+    cat "$out/gpu.txt" "$out/first_iteration_carried.md"
+    ;;
   copies)
     export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warpcache}
     raw="$out/raw"; log="$out/copies.log"; mkdir -p "$raw"
@@ -83,6 +95,6 @@ case "$part" in
     for f in "$raw"/*.md; do echo "== $f"; head -3 "$f" | tail -1; grep -A4 "^| copy | op" "$f"; done
     grep -h "ms per env step" "$raw"/*.md
     ;;
-  *) echo "unknown part $part (fresh, train or copies)"; exit 2 ;;
+  *) echo "unknown part $part (fresh, carried, train or copies)"; exit 2 ;;
 esac
 ls -la "$out"

@@ -3,6 +3,7 @@ profile's reading of a device trace, one profiled training iteration, one env th
 
 import importlib.util
 import json
+import os
 from pathlib import Path
 
 import jax
@@ -104,3 +105,30 @@ def test_the_ffi_callback_overhead_is_timed_and_bad_counts_are_refused(tmp_path,
     with pytest.raises(SystemExit):
         ffi.main(["--calls-per-step", "0"])
     assert "--calls-per-step must be at least 1" in capsys.readouterr().err
+
+
+def test_warp_kernels_compile_for_a_gpu_architecture_without_a_gpu(tmp_path, capsys):
+    """The ahead-of-time cache builder compiles a module for sm_90 with NVRTC on this CPU machine
+    (the latch kernel of the one-call substeps: small, so quick), into Warp's cache layout."""
+    import warp as wp
+    from warp._src import build as warp_build  # where warp-lang 1.20 keeps its kernel-cache switch
+
+    from door_rl.envs import warp_substeps
+
+    aot = _load("warp_cache_aot")
+    if not warp_substeps.available():
+        pytest.skip("this mujoco-mjx's Warp step cannot be rebuilt")
+    warp_substeps.make_step(5, 0, 0, 1)
+    module = wp.get_module("door_rl.envs.warp_substeps")
+    wp.init()
+    saved = wp.config.kernel_cache_dir  # the cache this process uses, put back afterwards
+    try:
+        warp_build.init_kernel_cache(str(tmp_path))
+        aot.compile_module(module, None, 90)
+    finally:
+        warp_build.init_kernel_cache(os.path.dirname(saved))  # it appends the version itself
+    assert wp.config.kernel_cache_dir == saved
+    assert list(tmp_path.rglob("wp_door_rl.envs.warp_substeps_*/*.sm90.cubin"))
+    with pytest.raises(SystemExit):
+        aot.main(["--cache-dir", str(tmp_path), "--arch", "7"])
+    assert "--arch must be a compute capability x10 between 50 and 200, got 7" in capsys.readouterr().err
