@@ -74,9 +74,13 @@ case "$part" in
     ;;
   copies)
     export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warpcache}
-    raw="$out/raw"; log="$out/copies.log"; mkdir -p "$raw"
+    # The results gather outside OUT and are packed into OUT/raw.tgz after every step, so a call
+    # cut short at its limit still brings back what finished (a call returns at most eight files).
+    raw=$(mktemp -d); log="$out/copies.log"
+    pack() { tar czf "$out/raw.tgz" -C "$raw" .; }
     prof() {
       timeout 150 python "$src/benchmarks/profile_iteration.py" --algo trpo --num-envs 16 --seeds 8 "$@" >> "$log" 2>&1
+      pack
     }
     (cd "$src" && timeout 150 python -m pytest -q -o addopts="" -p no:cacheprovider tests/test_warp_substeps.py) >> "$log" 2>&1
     tail -1 "$log"
@@ -89,8 +93,8 @@ case "$part" in
     for f in on off; do
       timeout 150 python "$src/benchmarks/profile_iteration.py" --algo ppo --num-envs 4096 --set num_minibatches=32 \
         --fused-substeps $f --out "$raw/profile_ppo_4096_fused_$f.json" >> "$log" 2>&1
+      pack
     done
-    tar czf "$out/raw.tgz" -C "$raw" .
     grep "per env step at" "$log"
     for f in "$raw"/*.md; do echo "== $f"; head -3 "$f" | tail -1; grep -A4 "^| copy | op" "$f"; done
     grep -h "ms per env step" "$raw"/*.md

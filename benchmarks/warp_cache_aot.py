@@ -65,7 +65,11 @@ def _modules(task: str) -> dict:
 
 def compile_module(module, block_dim, arch: int) -> float:
     """Seconds to compile `module` (its `block_dim` variant; None: the module's default) for `arch`
-    into the kernel cache, as a launch on such a GPU would name it (0 when it was there)."""
+    into the kernel cache, named as a launch on such a GPU looks it up (about 0 when it is there).
+
+    `wp.compile_aot_module` takes no block_dim, and MuJoCo Warp launches some modules with their
+    own, which is part of the module's hash: so the variant is compiled through warp-lang 1.20's
+    `Module._compile` with the options that launch resolves (`Module.resolve_options`)."""
     import warp as wp
 
     bd = module.options["block_dim"] if block_dim is None else block_dim
