@@ -27,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+import sys
 import threading
 import time
 import warnings
@@ -145,6 +146,12 @@ def _prebuild(mj_model, impl_options, naconmax, njmax, workers: int) -> Prebuild
     import mujoco.mjx.warp.ffi  # noqa: F401 (MJX's own kernels around the step, compiled with the rest)
 
     launches[("mujoco.mjx.warp.ffi", None)] = wp.get_module("mujoco.mjx.warp.ffi")
+    # The one-call substeps' latch kernel (door_rl/envs/warp_substeps.py), defined when the env
+    # was made, launched inside the step's call: built here too rather than during the capture.
+    if "door_rl.envs.warp_substeps" in sys.modules:
+        latch = wp.get_module("door_rl.envs.warp_substeps")
+        if latch.kernels:
+            launches[("door_rl.envs.warp_substeps", None)] = latch
     by_block_dim: dict[int | None, list] = {}
     for (_, block_dim), module in launches.items():
         by_block_dim.setdefault(block_dim, []).append(module)
