@@ -101,11 +101,11 @@ def summarize_profile(data) -> dict:
                 intervals.append((int(ev.start_ns), int(ev.end_ns)))
                 if kernel_group(ev.name) == "copy":
                     st = _stats(ev)
-                    c = copies[(ev.name, _copy_op(st))]
+                    key = (ev.name, _copy_op(st))
+                    c = copies[key]
                     c[0] += 1
                     c[1] += int(ev.duration_ns)
                     c[2] += _copy_bytes(st)
-                    key = (ev.name, _copy_op(st))
                     details.setdefault(key, {stat: str(value)[:200] for stat, value in st.items()})
                     if prev is not None:
                         before[key][prev.name[:80]] += 1

@@ -31,36 +31,12 @@ from pathlib import Path
 
 
 def _modules(task: str) -> dict:
-    """{(module name, block_dim): module} that `task`'s MuJoCo Warp step and forward launch."""
-    import dataclasses
-
-    from mujoco.mjx.third_party import mujoco_warp as mjwarp
-
+    """{(module name, block_dim): module} that `task`'s env step launches, as the prebuild finds them."""
     from door_rl import envs
     from door_rl.envs import warp_kernels
 
-    env = envs.make(task, impl="warp", max_worlds=1)
-    m = mjwarp.put_model(env.mj_model)
-    opts = env.mjx_model.opt._impl
-    names = {f.name for f in dataclasses.fields(m.opt)}
-    for f in dataclasses.fields(opts):
-        if f.name in names:
-            setattr(m.opt, f.name, getattr(opts, f.name))
-    d = mjwarp.make_data(env.mj_model, nworld=1, naconmax=env.config.naconmax, njmax=env.config.njmax)
-    with warp_kernels._recorded_launches() as launches:
-        mjwarp.step(m, d)
-        mjwarp.forward(m, d)
-    import warp as wp
-
-    import mujoco.mjx.warp.ffi  # noqa: F401 (MJX's own kernels around the step)
-    from door_rl.envs import warp_substeps  # noqa: F401 (the latch kernel of the one-call substeps)
-
-    launches[("mujoco.mjx.warp.ffi", None)] = wp.get_module("mujoco.mjx.warp.ffi")
-    if warp_substeps.available():
-        warp_substeps.make_step(env.config.n_substeps, int(env.door_qpos), int(env.door_dof), int(env.handle_qpos),
-                                env.latch)
-        launches[("door_rl.envs.warp_substeps", None)] = wp.get_module("door_rl.envs.warp_substeps")
-    return launches
+    env = envs.make(task, impl="warp", max_worlds=1)  # defines the one-call substeps' latch kernel too
+    return warp_kernels.step_modules(env.mj_model, env.mjx_model.opt._impl, env.config.naconmax, env.config.njmax)
 
 
 def compile_module(module, block_dim, arch: int) -> float:

@@ -127,11 +127,13 @@ def prebuild(mj_model, impl_options=None, naconmax: int | None = None, njmax: in
     return report
 
 
-def _prebuild(mj_model, impl_options, naconmax, njmax, workers: int) -> PrebuildReport:
+def step_modules(mj_model, impl_options=None, naconmax: int | None = None, njmax: int | None = None) -> dict:
+    """{(module name, block_dim): module} of the kernels an env step launches for `mj_model`:
+    MuJoCo Warp's step and forward (recorded on a one-world copy, arguments as for `prebuild`),
+    MJX's own kernels around them, and the one-call substeps' latch kernel where an env defined it."""
     import warp as wp
     from mujoco.mjx.third_party import mujoco_warp as mjwarp
 
-    t0 = time.perf_counter()
     m = mjwarp.put_model(mj_model)
     if impl_options is not None:
         names = {f.name for f in dataclasses.fields(m.opt)}
@@ -142,7 +144,6 @@ def _prebuild(mj_model, impl_options, naconmax, njmax, workers: int) -> Prebuild
     with _recorded_launches() as launches:
         mjwarp.step(m, d)
         mjwarp.forward(m, d)
-    t1 = time.perf_counter()
     import mujoco.mjx.warp.ffi  # noqa: F401 (MJX's own kernels around the step, compiled with the rest)
 
     launches[("mujoco.mjx.warp.ffi", None)] = wp.get_module("mujoco.mjx.warp.ffi")
@@ -152,6 +153,15 @@ def _prebuild(mj_model, impl_options, naconmax, njmax, workers: int) -> Prebuild
         latch = wp.get_module("door_rl.envs.warp_substeps")
         if latch.kernels:
             launches[("door_rl.envs.warp_substeps", None)] = latch
+    return launches
+
+
+def _prebuild(mj_model, impl_options, naconmax, njmax, workers: int) -> PrebuildReport:
+    import warp as wp
+
+    t0 = time.perf_counter()
+    launches = step_modules(mj_model, impl_options, naconmax, njmax)
+    t1 = time.perf_counter()
     by_block_dim: dict[int | None, list] = {}
     for (_, block_dim), module in launches.items():
         by_block_dim.setdefault(block_dim, []).append(module)
