@@ -85,7 +85,7 @@ case "$part" in
     (cd "$src" && timeout 150 python -m pytest -q -o addopts="" -p no:cacheprovider tests/test_warp_substeps.py) >> "$log" 2>&1
     tail -1 "$log"
     python "$src/benchmarks/ffi_callback_overhead.py" --out "$raw/ffi_callback_overhead.json" >> "$log" 2>&1
-    prof --out "$raw/profile_trpo_16x8.json" --hlo-out "$raw/profile_trpo_16x8.hlo.txt.gz"
+    prof --fused-substeps on --out "$raw/profile_trpo_16x8.json" --hlo-out "$raw/profile_trpo_16x8.hlo.txt.gz"
     prof --fused-substeps off --out "$raw/profile_trpo_16x8_substep_calls.json"
     XLA_FLAGS=--xla_gpu_enable_command_buffer= prof --out "$raw/profile_trpo_16x8_no_command_buffers.json"
     prof --graph-mode warp_staged --out "$raw/profile_trpo_16x8_warp_staged.json"

@@ -38,6 +38,8 @@ from door_rl.algos import registry
 from door_rl.envs.config import WARP_GRAPH_MODES
 from door_rl.training import env_spec
 
+FUSED = {"on": True, "off": False, "auto": "auto"}  # --fused-substeps to EnvConfig.warp_fused_substeps
+
 # Derived lines of a device plane that repeat the kernels' time under other names.
 _DERIVED_LINES = ("XLA Modules", "XLA Ops", "Steps", "Source code", "XLA TraceMe", "Framework")
 
@@ -192,14 +194,15 @@ def main(argv=None) -> int:
     p.add_argument("--unroll-length", type=int, default=32)
     p.add_argument("--iterations", type=int, default=2, help="iterations per traced call")
     p.add_argument("--graph-mode", default="auto", choices=WARP_GRAPH_MODES)
-    p.add_argument("--fused-substeps", default="on", choices=("on", "off"),
-                   help="EnvConfig.warp_fused_substeps: the substeps in one MuJoCo Warp call (on) or one each (off)")
+    p.add_argument("--fused-substeps", default="auto", choices=("on", "off", "auto"),
+                   help="EnvConfig.warp_fused_substeps: the substeps in one MuJoCo Warp call (on), one each (off) "
+                        "or the faster for the backend (auto: on for a CPU, off for a GPU)")
     p.add_argument("--hlo-out", help="write the compiled program's optimised HLO here (gzip text)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="learner config fields (JSON values), e.g. --set num_minibatches=4")
     a = p.parse_args(argv)
     fields = {"env_name": a.env, "num_envs": a.num_envs, "unroll_length": a.unroll_length,
-              "env_overrides": (("warp_graph_mode", a.graph_mode), ("warp_fused_substeps", a.fused_substeps == "on"))}
+              "env_overrides": (("warp_graph_mode", a.graph_mode), ("warp_fused_substeps", FUSED[a.fused_substeps]))}
     for item in a.set:
         name, _, value = item.partition("=")
         fields[name] = json.loads(value)
@@ -235,7 +238,7 @@ def main(argv=None) -> int:
     record = {"command": "python benchmarks/profile_iteration.py " + " ".join(argv if argv is not None else sys.argv[1:]),
               "date": time.strftime("%Y-%m-%d"), "host": platform.node(), "device": jax.devices()[0].device_kind,
               "algo": a.algo, "env": a.env, "num_envs": a.num_envs, "seeds": a.seeds, "unroll_length": a.unroll_length,
-              "iterations": a.iterations, "graph_mode": a.graph_mode, "fused_substeps": a.fused_substeps == "on",
+              "iterations": a.iterations, "graph_mode": a.graph_mode, "fused_substeps": FUSED[a.fused_substeps],
               "compile_s": compile_s,
               "wall_s": untraced_s, "traced_wall_s": traced_s,
               "ms_per_iteration": 1e3 * untraced_s / a.iterations, "ms_per_env_step": 1e3 * untraced_s / env_steps,

@@ -18,7 +18,7 @@ pytestmark = pytest.mark.skipif(not warp_substeps.available(), reason="this mujo
 
 @pytest.fixture(scope="module")
 def env():
-    return envs.make("DoorOpen", impl="warp", max_worlds=3)
+    return envs.make("DoorOpen", impl="warp", max_worlds=3, warp_fused_substeps=True)
 
 
 def _states(env):
@@ -37,7 +37,7 @@ def _states(env):
 
 
 def test_one_call_per_env_step_steps_as_the_loop_does(env):
-    assert env._fused_step is not None  # the default takes the substeps in one call
+    assert env._fused_step is not None
     data, info = _states(env)
     models = jax.vmap(env._world_model)(info["door"])
     loop = jax.jit(jax.vmap(env._substeps_loop))
@@ -59,7 +59,12 @@ def test_one_call_per_env_step_steps_as_the_loop_does(env):
 
 def test_the_loop_stays_available_and_bad_values_are_refused():
     assert dataclasses.replace(EnvConfig(), warp_fused_substeps=False).warp_fused_substeps is False
-    with pytest.raises(ValueError, match="EnvConfig.warp_fused_substeps must be true or false"):
+    with pytest.raises(ValueError, match="EnvConfig.warp_fused_substeps must be true, false or \"auto\""):
         EnvConfig(warp_fused_substeps="yes")
+    # "auto", the default, takes the one call where it is the faster: on the CPU, not on a GPU.
+    auto = envs.make("DoorReach", impl="warp", max_worlds=1)
+    assert EnvConfig().warp_fused_substeps == "auto"
+    assert (auto._fused_step is not None) == (jax.default_backend() == "cpu")
+    assert envs.make("DoorReach", impl="warp", max_worlds=1, warp_fused_substeps=False)._fused_step is None
     with pytest.raises(ValueError, match="n_substeps must be at least 1"):
         warp_substeps.make_step(0, 0, 0, 0)

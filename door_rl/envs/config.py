@@ -107,7 +107,9 @@ class EnvConfig:
       warp_fused_substeps: impl="warp": a control period's `n_substeps` physics steps and the
         latch torque before each run as one MuJoCo Warp call (`door_rl/envs/warp_substeps.py`)
         instead of one call per substep with the latch computed in JAX between them. Same
-        physics; one host round trip per env step instead of `n_substeps`. False: the loop.
+        physics, different speed: True (one call) is the faster on a CPU (0.64-0.84x the
+        loop's time), False (the loop) on a GPU (the one call 1.10x slower on an H100 at 128
+        and at 4,096 worlds; docs/benchmarks.md). "auto" (the default) picks by JAX's backend.
       expert_start_probability: DoorOpen only: the share of *training* episodes (those the
         auto-reset wrapper starts) that begin part-way along the scripted expert's plan, with the
         gripper at the handle, the handle turned or the door partly open (a start-state
@@ -181,7 +183,7 @@ class EnvConfig:
     max_worlds: int = 1024
     njmax: int = 96
     warp_graph_mode: str = "auto"
-    warp_fused_substeps: bool = True
+    warp_fused_substeps: bool | str = "auto"
     expert_start_probability: float = 0.0
     expert_start_time_s: tuple[float, float] = (3.0, 7.6)
     stages_done_when_door_open: bool = False
@@ -212,8 +214,9 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.success_rule must be one of {SUCCESS_RULES}, got {self.success_rule!r}")
         if self.warp_graph_mode not in WARP_GRAPH_MODES:
             raise ValueError(f"EnvConfig.warp_graph_mode must be one of {WARP_GRAPH_MODES}, got {self.warp_graph_mode!r}")
-        if not isinstance(self.warp_fused_substeps, bool):
-            raise ValueError(f"EnvConfig.warp_fused_substeps must be true or false, got {self.warp_fused_substeps!r}")
+        if not (isinstance(self.warp_fused_substeps, bool) or self.warp_fused_substeps == "auto"):
+            raise ValueError(f"EnvConfig.warp_fused_substeps must be true, false or \"auto\", "
+                             f"got {self.warp_fused_substeps!r}")
         if self.reset_refresh not in RESET_REFRESHES:
             raise ValueError(f"EnvConfig.reset_refresh must be one of {RESET_REFRESHES}, got {self.reset_refresh!r}")
         check_range("EnvConfig.success_max_door_vel_rad_s", self.success_max_door_vel_rad_s, 1e-3, 100.0)

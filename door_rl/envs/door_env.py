@@ -83,7 +83,10 @@ class DoorEnv(Env):
             self.mjx_model = mjx.put_model(m, impl="jax")
         self._ids(m)
         self._fused_step = None
-        if config.impl == "warp" and config.warp_fused_substeps:
+        fused = config.warp_fused_substeps
+        if fused == "auto":  # measured: the one call wins on a CPU and loses on a GPU (EnvConfig)
+            fused = jax.default_backend() == "cpu"
+        if config.impl == "warp" and fused:
             if warp_substeps.available():
                 self._fused_step = warp_substeps.make_step(config.n_substeps, int(self.door_qpos), int(self.door_dof),
                                                            int(self.handle_qpos), self.latch)
