@@ -75,6 +75,9 @@ def test_a_share_of_zero_is_ppo_itself():
     alg = improved_ppo.algorithm(config)
     assert alg.extend_batch is None and not alg.extra_fields
     assert registry.name_of(config) == "improved_ppo"
+    # The defaults are the long-run setting (docs/paper_comparison.md), not PPO's dual clip of 0.
+    d = ImprovedPPOConfig()
+    assert (d.relabel_share, d.correction, d.dual_clip) == (0.25, "per_decision", 3.0) and PPOConfig().dual_clip == 0.0
     with pytest.raises(ValueError, match="relabel_strategy"):
         ImprovedPPOConfig(relabel_strategy="past")
     with pytest.raises(ValueError, match="correction"):
@@ -112,7 +115,7 @@ def test_share_zero_trains_bit_for_bit_like_ppo():
 
     steps = 16 * 16 * 3
     ppo_cfg = PPOConfig(**{**TINY, "num_envs": 16}, total_env_steps=steps)
-    imp_cfg = ImprovedPPOConfig(**{**TINY, "num_envs": 16}, total_env_steps=steps, relabel_share=0.0)
+    imp_cfg = ImprovedPPOConfig(**{**TINY, "num_envs": 16}, total_env_steps=steps, relabel_share=0.0, dual_clip=0.0)
     key = jax.random.PRNGKey(5)
     a, _ = jax.jit(training.make_train(ppo_cfg))(key)
     b, _ = jax.jit(training.make_train(imp_cfg))(key)
@@ -126,7 +129,7 @@ def test_tiny_improved_ppo_run_learns_to_reach():
 
     # Sparse reward (the paper's setting: success only), where relabelling is what helps.
     config = ImprovedPPOConfig(**TINY, total_env_steps=64 * 16 * 50, relabel_share=0.5, relabel_k=2,
-                               env_overrides={"sparse_reward": True})
+                               correction="none", dual_clip=0.0, env_overrides={"sparse_reward": True})
     learner = training.make_learner(config)
     ts0 = jax.jit(learner.init)(jax.random.PRNGKey(0))
     ts, metrics = jax.jit(lambda t: learner.iterate(t, config.num_iterations))(ts0)

@@ -272,13 +272,22 @@ class ImprovedPPOConfig(PPOConfig):
         under the substitute goal, the paper's apparent practice), "per_decision" (truncated
         per-decision importance weights) or "weighted" (the same, self-normalised per step).
       importance_clip: per-decision importance weights are truncated at this value.
+      dual_clip: as PPO's, but on by default here: a relabelled sample's ratio can run away.
+
+    The defaults are the setting measured to hold over a long run: a quarter of the worlds
+    relabelled, the per-decision correction and the dual clip held evaluation success 1.000 on
+    8 seeds x 2048 worlds of DoorReach for 30 M env steps each, where the same without the
+    correction ("none", the paper's reading) peaked near 0.97 at 12 M steps and fell to 0.40
+    (NVIDIA H100, 2026-12-24; docs/paper_comparison.md). With relabel_share = 0 and dual_clip = 0
+    the learner is PPO exactly.
     """
 
-    relabel_share: float = 0.5
+    relabel_share: float = 0.25
     relabel_k: int = 4
     relabel_strategy: str = "future"
-    correction: str = "none"
+    correction: str = "per_decision"
     importance_clip: float = 1.0
+    dual_clip: float = 3.0
 
     ALGO = "improved_ppo"
 
