@@ -132,3 +132,21 @@ def test_warp_kernels_compile_for_a_gpu_architecture_without_a_gpu(tmp_path, cap
     with pytest.raises(SystemExit):
         aot.main(["--cache-dir", str(tmp_path), "--arch", "7"])
     assert "--arch must be a compute capability x10 between 50 and 200, got 7" in capsys.readouterr().err
+
+
+def test_time_to_success_refuses_chunks_shorter_than_an_episode(tmp_path):
+    # Each world starts at step 0 and a success ends an episode early, so a chunk shorter than an
+    # episode reads only successes among the episodes it sees finish: refused before any run.
+    t95 = _load("time_to_success")
+    with pytest.raises(SystemExit, match="episode length \\(200 steps\\)"):
+        t95.main(["--out", str(tmp_path / "t.json"), "--env", "DoorReach", "--chunk-iterations", "4"])
+    with pytest.raises(SystemExit, match="--threshold must be in"):
+        t95.main(["--out", str(tmp_path / "t.json"), "--threshold", "1.5"])
+    assert not (tmp_path / "t.json").exists()
+    import argparse
+
+    cmd = t95.train_command(argparse.Namespace(
+        algo="improved_ppo", env="PointReach", num_envs=8, unroll_length=8, num_minibatches=2, update_epochs=1,
+        total_steps=64, seeds=1, chunk_iterations=7, eval_episodes=4, set=["learning_rate=1e-3"]), tmp_path / "run")
+    assert cmd[cmd.index("--algo") + 1] == "improved_ppo" and cmd[cmd.index("--chunk-iterations") + 1] == "7"
+    assert cmd[cmd.index("--learning-rate") + 1] == "1e-3"  # --set NAME=VALUE becomes the CLI's own option

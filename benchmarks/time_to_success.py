@@ -1,0 +1,130 @@
+"""Wall-clock time to a working policy: `door-rl train` in a fresh process, and the first chunk at
+which the mean training success over seeds reaches a threshold (95 % by default).
+
+Each row is its own process with JAX's persistent compilation cache in a new folder: the first
+row pays XLA's compile ("JAX cache empty", a user's first run of these shapes on a machine), the
+second reruns the same command on the cache the first filled (what every later run pays). MuJoCo
+Warp's kernel cache is whatever WARP_CACHE_PATH names (warm, or carried from
+`benchmarks/warp_cache_aot.py`); its prebuild time is reported. "Wall s to 95 %" is the run's own
+clock (`wall_s` in metrics.csv: from the start of `door_rl.training.run`, so env creation, kernel
+loading and compile included) at the end of that chunk; the process's imports come on top and
+are reported as the difference between the process's wall clock and the run's.
+
+    python benchmarks/time_to_success.py --out time_to_95.json [--algo improved_ppo] [--env DoorReach]
+        [--num-envs 2048] [--seeds 1] [--total-steps 6000000] [--chunk-iterations 8] [--threshold 0.95]
+        [--set NAME=VALUE ...]
+
+Small mode for a CPU (PointReach, a few seconds of training): --env PointReach --num-envs 64
+--unroll-length 16 --num-minibatches 4 --total-steps 20480 --chunk-iterations 7 --threshold 0.0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "experiments"))
+
+from learners_door_reach import rows_by_chunk, time_to  # noqa: E402
+
+
+def train_command(a, run_dir: Path) -> list[str]:
+    cmd = [sys.executable, "-m", "door_rl.cli", "train", "--algo", a.algo, "--env", a.env,
+           "--num-envs", str(a.num_envs), "--unroll-length", str(a.unroll_length),
+           "--num-minibatches", str(a.num_minibatches), "--update-epochs", str(a.update_epochs),
+           "--total-steps", str(a.total_steps), "--seeds", str(a.seeds), "--chunk-iterations", str(a.chunk_iterations),
+           "--eval-episodes", str(a.eval_episodes), "--tensorboard", "false", "--out", str(run_dir)]
+    for item in a.set:
+        name, _, value = item.partition("=")
+        cmd += [f"--{name.replace('_', '-')}", value]
+    return cmd
+
+
+def one(a, jax_cache: str, label: str) -> dict:
+    from door_rl.training.run_log import read_csv
+
+    run_dir = Path(tempfile.mkdtemp(prefix="door_rl_t95_")) / "run"
+    environ = dict(os.environ, JAX_COMPILATION_CACHE_DIR=jax_cache)
+    t0 = time.perf_counter()
+    done = subprocess.run(train_command(a, run_dir), env=environ, capture_output=True, text=True)
+    process_s = time.perf_counter() - t0
+    if done.returncode != 0:
+        raise SystemExit(f"door-rl train failed:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
+    summary = json.loads((run_dir / "summary.json").read_text())
+    steps, wall = time_to(rows_by_chunk(read_csv(run_dir / "metrics.csv")), a.threshold, a.seeds)
+    pre = summary.get("warp_prebuild") or {}
+    return {"run": label, "device": summary.get("device"), "env_steps_to_threshold": steps, "wall_s_to_threshold": wall,
+            "compile_s": summary["compile_s"], "to_first_chunk_s": summary.get("to_first_chunk_s"),
+            "prebuild_s": (pre["define_s"] + pre["build_s"]) if pre else None, "run_wall_s": summary["wall_s_total"],
+            "process_s": process_s, "eval_success": summary["eval"]["eval/success_rate"],
+            "env_steps_per_seed": summary["env_steps_per_seed"]}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--out", required=True)
+    p.add_argument("--algo", default="improved_ppo", choices=("ppo", "improved_ppo"))
+    p.add_argument("--env", default="DoorReach")
+    p.add_argument("--num-envs", type=int, default=2048)
+    p.add_argument("--unroll-length", type=int, default=32)
+    p.add_argument("--num-minibatches", type=int, default=32)
+    p.add_argument("--update-epochs", type=int, default=4)
+    p.add_argument("--seeds", type=int, default=1)
+    p.add_argument("--total-steps", type=int, default=6_000_000)
+    p.add_argument("--chunk-iterations", type=int, default=8,
+                   help="iterations per chunk; a chunk must span at least one episode (see below)")
+    p.add_argument("--eval-episodes", type=int, default=64)
+    p.add_argument("--threshold", type=float, default=0.95)
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="another `door-rl train` option, e.g. --set learning_rate=1e-3")
+    a = p.parse_args(argv)
+    if not 0.0 <= a.threshold <= 1.0:
+        raise SystemExit(f"--threshold must be in [0, 1], got {a.threshold}")
+    if a.seeds < 1 or a.num_envs < 1 or a.total_steps < a.num_envs * a.unroll_length:
+        raise SystemExit("--seeds and --num-envs must be at least 1 and --total-steps at least one iteration "
+                         f"(num_envs x unroll_length = {a.num_envs * a.unroll_length})")
+    # Every world starts at step 0, and a success ends an episode early: a chunk shorter than an
+    # episode sees only the early (successful) endings of the worlds' second episodes and reads a
+    # success rate near 1 long before the policy earns it (2026-12-24: 4 chunks of 32 steps on
+    # DoorReach read 95 % at 786 k env steps, where 12-iteration chunks read 0).
+    from door_rl import envs
+
+    episode = envs.default_config(a.env).episode_length
+    if a.chunk_iterations * a.unroll_length < episode:
+        raise SystemExit(f"--chunk-iterations x --unroll-length ({a.chunk_iterations * a.unroll_length} steps) must be at "
+                         f"least {a.env}'s episode length ({episode} steps), or early chunks read success falsely high")
+    jax_cache = tempfile.mkdtemp(prefix="door_rl_t95_jax_")
+    rows = []
+    for label in ("JAX cache empty", "JAX cache warm"):  # the second reuses what the first compiled
+        rows.append(one(a, jax_cache, label))
+        print(json.dumps(rows[-1]), flush=True)
+    command = "python benchmarks/time_to_success.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    record = {"command": command, "date": time.strftime("%Y-%m-%d"), "host": platform.node(), "cpus": os.cpu_count(),
+              "warp_cache": os.environ.get("WARP_CACHE_PATH", ""), "algo": a.algo, "env": a.env,
+              "num_envs": a.num_envs, "seeds": a.seeds, "threshold": a.threshold, "rows": rows}
+    Path(a.out).write_text(json.dumps(record, indent=2))
+    pct = f"{a.threshold:.0%}"
+    lines = [f"{rows[0]['device']}, {record['date']}: `{command}`", "",
+             f"| run | env steps to {pct} | wall s to {pct} (run clock) | compile s | Warp prebuild s | "
+             "s to first chunk | imports s | eval success |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        steps = f"{r['env_steps_to_threshold']:,}" if r["env_steps_to_threshold"] is not None else "not reached"
+        wall = f"{r['wall_s_to_threshold']:.1f}" if r["wall_s_to_threshold"] is not None else "—"
+        pre = f"{r['prebuild_s']:.1f}" if r["prebuild_s"] is not None else "—"
+        lines.append(f"| {r['run']} | {steps} | {wall} | {r['compile_s']:.1f} | {pre} | {r['to_first_chunk_s']:.1f} | "
+                     f"{r['process_s'] - r['run_wall_s']:.1f} | {r['eval_success']:.3f} |")
+    Path(a.out).with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
