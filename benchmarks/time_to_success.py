@@ -80,7 +80,8 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, default=1)
     p.add_argument("--total-steps", type=int, default=6_000_000)
     p.add_argument("--chunk-iterations", type=int, default=8,
-                   help="iterations per chunk; a chunk must span at least one episode (see below)")
+                   help="iterations per chunk: at least one episode's steps (shorter chunks read success "
+                        "falsely high early on, and are refused)")
     p.add_argument("--eval-episodes", type=int, default=64)
     p.add_argument("--threshold", type=float, default=0.95)
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",

@@ -1,6 +1,7 @@
 """The speed benchmarks in their small CPU mode (docs/benchmarks.md holds the GPU runs): the
 profile's reading of a device trace, one profiled training iteration, one env throughput row."""
 
+import argparse
 import importlib.util
 import json
 import os
@@ -143,8 +144,6 @@ def test_time_to_success_refuses_chunks_shorter_than_an_episode(tmp_path):
     with pytest.raises(SystemExit, match="--threshold must be in"):
         t95.main(["--out", str(tmp_path / "t.json"), "--threshold", "1.5"])
     assert not (tmp_path / "t.json").exists()
-    import argparse
-
     cmd = t95.train_command(argparse.Namespace(
         algo="improved_ppo", env="PointReach", num_envs=8, unroll_length=8, num_minibatches=2, update_epochs=1,
         total_steps=64, seeds=1, chunk_iterations=7, eval_episodes=4, set=["learning_rate=1e-3"]), tmp_path / "run")
