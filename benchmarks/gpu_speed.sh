@@ -13,6 +13,10 @@
 #                                            # first on a fresh machine: time to the first iteration
 #                                            # with a Warp kernel cache built elsewhere for this GPU
 #                                            # (benchmarks/warp_cache_aot.py, tarred), then reruns
+#   bash benchmarks/gpu_speed.sh targets OUT # the speed targets not re-measured since 2026-12-13/15: time
+#                                            # to 95 % (PPO, improved PPO; JAX cache empty, then warm),
+#                                            # DoorOpen env-only at 32,768-65,536 worlds, training vs
+#                                            # rollout-only vs Brax at 4,096 worlds (~9 minutes)
 #   bash benchmarks/gpu_speed.sh copies OUT  # first: the one-call substeps' physics test on the GPU;
 #                                            # then the paper's shape (TRPO, 8 seeds x 16 worlds)
 #                                            # profiled with the substeps in one call and one call
@@ -22,7 +26,7 @@
 # SRC (default: this checkout) is the source tree on PYTHONPATH. Each step has its own time limit,
 # so one that hangs leaves the others their time; every step writes its JSON as it goes.
 set -u
-part=${1:?fresh, carried, train or copies}
+part=${1:?fresh, carried, train, targets or copies}
 out=${2:?output folder}
 mode=${3:-auto}
 src=${SRC:-$(pwd)}
@@ -99,6 +103,23 @@ case "$part" in
     for f in "$raw"/*.md; do echo "== $f"; head -3 "$f" | tail -1; grep -A4 "^| copy | op" "$f"; done
     grep -h "ms per env step" "$raw"/*.md
     ;;
-  *) echo "unknown part $part (fresh, carried, train or copies)"; exit 2 ;;
+  targets)
+    export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warpcache}
+    raw=$(mktemp -d); log="$out/targets.log"
+    pack() { tar czf "$out/raw.tgz" -C "$raw" .; }
+    nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$raw/gpu.txt"
+    # Steps to 95 % with 8 seeds x 2,048 worlds (docs/paper_comparison.md): PPO 4.7 M, improved PPO
+    # (per-decision) 3.9 M per seed; the totals leave room for one seed's spread.
+    timeout 170 python "$src/benchmarks/time_to_success.py" --algo ppo --total-steps 8000000 \
+      --out "$raw/time_to_95_ppo.json" >> "$log" 2>&1; pack
+    timeout 150 python "$src/benchmarks/time_to_success.py" --algo improved_ppo --total-steps 6000000 \
+      --out "$raw/time_to_95_improved_ppo.json" >> "$log" 2>&1; pack
+    timeout 80 python "$src/benchmarks/env_throughput.py" --tasks DoorOpen --impls warp --batch-sizes 32768 65536 \
+      --out "$raw/env_door_open.json" >> "$log" 2>&1; pack
+    timeout 150 python "$src/benchmarks/train_throughput.py" --env DoorReach --num-envs 4096 --iterations 10 \
+      --out "$raw/train_throughput_DoorReach.json" >> "$log" 2>&1; pack
+    cat "$raw/gpu.txt" "$raw"/*.md 2>/dev/null; quiet "$log" | grep -v "^{" | tail -30
+    ;;
+  *) echo "unknown part $part (fresh, carried, train, targets or copies)"; exit 2 ;;
 esac
 ls -la "$out"
