@@ -7,6 +7,10 @@ memory. Prints a table and writes JSON.
 
     python benchmarks/env_throughput.py --batch-sizes 256 1024 4096 --out env_throughput.json
 
+`--profile` traces one more rollout per row with the JAX profiler and keeps the device's busy share
+and the kernels by family and by time (as `benchmarks/profile_iteration.py` reads a trace): what
+bounds the env step at that batch.
+
 `--graph-modes auto jax warp_staged none` repeats every impl="warp" row for each of MuJoCo Warp's
 CUDA graph capture modes (`EnvConfig.warp_graph_mode`): at small batches a step's cost is its
 kernel launches, which is what the capture mode changes.
@@ -17,7 +21,10 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import jax
 
@@ -29,7 +36,8 @@ from door_rl.envs.wrappers import make_batched
 UNROLL = 32  # steps between two refreshes of the auto-reset's next starts (a training unroll)
 
 
-def measure(task: str, impl: str, num_envs: int, steps: int, repeats: int, graph_mode: str = "auto") -> dict:
+def measure(task: str, impl: str, num_envs: int, steps: int, repeats: int, graph_mode: str = "auto",
+            profile: bool = False) -> dict:
     env = envs.make(task, impl=impl, max_worlds=num_envs, warp_graph_mode=graph_mode)
     batched = make_batched(env, num_envs)
     reset, step, refresh = batched.reset, batched.step, batched.refresh
@@ -65,6 +73,7 @@ def measure(task: str, impl: str, num_envs: int, steps: int, repeats: int, graph
         times.append(time.perf_counter() - t0)
     run_s = sum(times) / len(times)
     env_sps = num_envs * steps / run_s
+    traced = traced_rollout(rollout, state, steps, run_s) if profile else None
     mem = None
     stats = jax.devices()[0].memory_stats() if hasattr(jax.devices()[0], "memory_stats") else None
     if stats:
@@ -83,7 +92,33 @@ def measure(task: str, impl: str, num_envs: int, steps: int, repeats: int, graph
         "env_steps_per_s": env_sps,
         "physics_steps_per_s": env_sps * env.config.n_substeps,
         "peak_device_bytes": mem,
+        "profile": traced,
     }
+
+
+def traced_rollout(rollout, state, steps: int, run_s: float) -> dict:
+    """One more rollout under the JAX profiler: the device's busy share of it and its kernels."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from profile_iteration import read_trace
+
+    trace_dir = tempfile.mkdtemp(prefix="door_rl_env_trace_")
+    jax.profiler.start_trace(trace_dir)
+    t0 = time.perf_counter()
+    _, r = rollout(state, jax.random.PRNGKey(99))
+    jax.block_until_ready(r)
+    traced_s = time.perf_counter() - t0
+    jax.profiler.stop_trace()
+    trace = read_trace(trace_dir)
+    out = {"traced_s": traced_s, "untraced_s": run_s}
+    if not trace.get("device_planes"):
+        return out | {"device_planes": 0}
+    total = max(trace["kernel_ns_sum"], 1)
+    return out | {"busy_share": trace["busy_ns"] / 1e9 / traced_s,
+                  "launches_per_env_step": trace["kernel_launches"] / steps,
+                  "groups": {g: {"launches_per_env_step": v["launches"] / steps, "share": v["ns"] / total}
+                             for g, v in trace["groups"].items()},
+                  "top_kernels": [{"name": k["name"][:100], "launches_per_env_step": k["launches"] / steps,
+                                   "share": k["ns"] / total} for k in trace["top_kernels"][:15]]}
 
 
 def main() -> None:
@@ -95,6 +130,7 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--graph-modes", nargs="+", default=["auto"], choices=WARP_GRAPH_MODES,
                    help="MuJoCo Warp's CUDA graph modes to measure impl='warp' rows with (default: auto)")
+    p.add_argument("--profile", action="store_true", help="trace one more rollout per row (kernels by time)")
     p.add_argument("--out", default="env_throughput.json")
     args = p.parse_args()
     device = jax.devices()[0]
@@ -110,7 +146,7 @@ def main() -> None:
                 for n in args.batch_sizes:
                     head = f"{task:>9} {impl:>4} {mode:>11} {n:>7}"
                     try:
-                        row = measure(task, impl, n, args.steps, args.repeats, mode)
+                        row = measure(task, impl, n, args.steps, args.repeats, mode, args.profile)
                     except Exception as err:  # report and continue (e.g. out of memory at the largest batch)
                         row = {"task": task, "impl": impl, "graph_mode": mode, "num_envs": n,
                                "error": f"{type(err).__name__}: {err}"[:300]}

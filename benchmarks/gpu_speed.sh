@@ -13,10 +13,15 @@
 #                                            # first on a fresh machine: time to the first iteration
 #                                            # with a Warp kernel cache built elsewhere for this GPU
 #                                            # (benchmarks/warp_cache_aot.py, tarred), then reruns
-#   bash benchmarks/gpu_speed.sh targets OUT # the speed targets not re-measured since 2026-12-13/15: time
-#                                            # to 95 % (PPO, improved PPO; JAX cache empty, then warm),
+#   bash benchmarks/gpu_speed.sh targets OUT # time to 95 % (PPO, improved PPO; JAX cache empty, then
+#                                            # warm), with XLA's default options and with the ones the
+#                                            # `compile` part chose on this machine (~7 minutes)
+#   bash benchmarks/gpu_speed.sh throughput OUT
 #                                            # DoorOpen env-only at 32,768-65,536 worlds, training vs
-#                                            # rollout-only vs Brax at 4,096 worlds (~9 minutes)
+#                                            # rollout-only vs Brax at 4,096 worlds (~4 minutes)
+#   bash benchmarks/gpu_speed.sh compile OUT # XLA's compile options against compile time and speed
+#                                            # (PPO, then improved PPO and TRPO with the chosen one),
+#                                            # DoorOpen's env step profiled at 32,768 worlds (~8 min)
 #   bash benchmarks/gpu_speed.sh copies OUT  # first: the one-call substeps' physics test on the GPU;
 #                                            # then the paper's shape (TRPO, 8 seeds x 16 worlds)
 #                                            # profiled with the substeps in one call and one call
@@ -26,7 +31,7 @@
 # SRC (default: this checkout) is the source tree on PYTHONPATH. Each step has its own time limit,
 # so one that hangs leaves the others their time; every step writes its JSON as it goes.
 set -u
-part=${1:?fresh, carried, train, targets or copies}
+part=${1:?fresh, carried, train, targets, throughput, compile or copies}
 out=${2:?output folder}
 mode=${3:-auto}
 src=${SRC:-$(pwd)}
@@ -104,22 +109,60 @@ case "$part" in
     grep -h "ms per env step" "$raw"/*.md
     ;;
   targets)
+    # Time to 95 % (PPO, improved PPO; JAX cache empty, then warm) with XLA's default options and
+    # with the variant the `compile` part chose on this machine (/tmp/door_rl_xla_variant), if any.
     export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warpcache}
     raw=$(mktemp -d); log="$out/targets.log"
     pack() { tar czf "$out/raw.tgz" -C "$raw" .; }
     nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$raw/gpu.txt"
+    v=$(cat /tmp/door_rl_xla_variant 2>/dev/null || echo default)
+    flags=$(cd "$src/benchmarks" && python -c "from xla_flags import VARIANTS; print(VARIANTS['$v'])") || flags=""
+    echo "XLA variant: $v ($flags)" >> "$log"
     # Steps to 95 % with 8 seeds x 2,048 worlds (docs/paper_comparison.md): PPO 4.7 M, improved PPO
     # (per-decision) 3.9 M per seed; the totals leave room for one seed's spread.
     timeout 170 python "$src/benchmarks/time_to_success.py" --algo ppo --total-steps 8000000 \
       --out "$raw/time_to_95_ppo.json" >> "$log" 2>&1; pack
-    timeout 150 python "$src/benchmarks/time_to_success.py" --algo improved_ppo --total-steps 6000000 \
-      --out "$raw/time_to_95_improved_ppo.json" >> "$log" 2>&1; pack
+    if [ "$v" != default ]; then
+      XLA_FLAGS="$flags" timeout 150 python "$src/benchmarks/time_to_success.py" --algo ppo --total-steps 8000000 \
+        --out "$raw/time_to_95_ppo_$v.json" >> "$log" 2>&1; pack
+    fi
+    XLA_FLAGS="$flags" timeout 160 python "$src/benchmarks/time_to_success.py" --algo improved_ppo \
+      --total-steps 6000000 --out "$raw/time_to_95_improved_ppo_$v.json" >> "$log" 2>&1; pack
+    cat "$raw/gpu.txt" "$raw"/*.md 2>/dev/null; quiet "$log" | grep -v "^{" | tail -30
+    ;;
+  throughput)
+    # DoorOpen env-only at 32,768-65,536 worlds; training vs rollout-only vs Brax at 4,096 worlds.
+    export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warpcache}
+    raw=$(mktemp -d); log="$out/throughput.log"
+    pack() { tar czf "$out/raw.tgz" -C "$raw" .; }
+    nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$raw/gpu.txt"
     timeout 80 python "$src/benchmarks/env_throughput.py" --tasks DoorOpen --impls warp --batch-sizes 32768 65536 \
       --out "$raw/env_door_open.json" >> "$log" 2>&1; pack
     timeout 150 python "$src/benchmarks/train_throughput.py" --env DoorReach --num-envs 4096 --iterations 10 \
       --out "$raw/train_throughput_DoorReach.json" >> "$log" 2>&1; pack
     cat "$raw/gpu.txt" "$raw"/*.md 2>/dev/null; quiet "$log" | grep -v "^{" | tail -30
     ;;
-  *) echo "unknown part $part (fresh, carried, train, targets or copies)"; exit 2 ;;
+  compile)
+    # XLA's compile options at the time-to-95 shape (DoorReach, 1 seed x 2,048 worlds, 32
+    # minibatches x 4 epochs): PPO with each, improved PPO and TRPO with the default and PPO's
+    # choice; the choice is left in /tmp/door_rl_xla_variant for the `targets` part. Then
+    # DoorOpen's env step profiled at 32,768 worlds.
+    export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warpcache}
+    raw=$(mktemp -d); log="$out/compile.log"
+    pack() { tar czf "$out/raw.tgz" -C "$raw" .; }
+    nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$raw/gpu.txt"
+    xf() { timeout "$1" python "$src/benchmarks/xla_flags.py" --num-envs 2048 --choose "${@:2}" >> "$log" 2>&1; pack; }
+    xf 250 --algos ppo --variants default autotune1 cublas cublas_autotune0 --set num_minibatches=32 \
+      --out "$raw/xla_flags_ppo.json"
+    v=$(tail -1 "$log"); case "$v" in default|autotune1|cublas|cublas_autotune0) ;; *) v=default ;; esac
+    echo "$v" > /tmp/door_rl_xla_variant; echo "chosen for PPO: $v" >> "$log"
+    more=(default); [ "$v" != default ] && more+=("$v")
+    xf 120 --algos improved_ppo --variants "${more[@]}" --set num_minibatches=32 --out "$raw/xla_flags_improved_ppo.json"
+    xf 90 --algos trpo --variants "${more[@]}" --out "$raw/xla_flags_trpo.json"
+    timeout 60 python "$src/benchmarks/env_throughput.py" --tasks DoorOpen --impls warp --batch-sizes 32768 --profile \
+      --out "$raw/env_door_open_profile.json" >> "$log" 2>&1; pack
+    cat "$raw/gpu.txt" "$raw"/*.md 2>/dev/null; quiet "$log" | grep -v "^{" | tail -40
+    ;;
+  *) echo "unknown part $part (fresh, carried, train, targets, throughput, compile or copies)"; exit 2 ;;
 esac
 ls -la "$out"

@@ -91,8 +91,9 @@ def test_profile_and_env_throughput_run_in_their_small_mode(tmp_path):
     assert record["ms_per_env_step"] > 0 and record["env_steps_per_s"] > 0 and record["compile_s"] > 0
     assert "ms per env step" in out.with_suffix(".md").read_text()
     assert record["trace"]["host_top"] and record["trace"]["host_top"][0]["ns"] > 0  # the host's side, on a CPU too
-    row = _load("env_throughput").measure("PointReach", "warp", 4, 2, 1, graph_mode="jax")
+    row = _load("env_throughput").measure("PointReach", "warp", 4, 2, 1, graph_mode="jax", profile=True)
     assert row["graph_mode"] == "jax" and row["env_steps_per_s"] > 0
+    assert row["profile"]["traced_s"] > 0 and row["profile"]["device_planes"] == 0  # a CPU trace has no device plane
     with pytest.raises(ValueError, match="EnvConfig.warp_graph_mode"):
         _load("env_throughput").measure("PointReach", "warp", 4, 2, 1, graph_mode="fast")
 
@@ -149,3 +150,21 @@ def test_time_to_success_refuses_chunks_shorter_than_an_episode(tmp_path):
         total_steps=64, seeds=1, chunk_iterations=7, eval_episodes=4, set=["learning_rate=1e-3"]), tmp_path / "run")
     assert cmd[cmd.index("--algo") + 1] == "improved_ppo" and cmd[cmd.index("--chunk-iterations") + 1] == "7"
     assert cmd[cmd.index("--learning-rate") + 1] == "1e-3"  # --set NAME=VALUE becomes the CLI's own option
+
+
+def test_xla_flags_keeps_a_faster_compile_only_when_every_algorithm_runs_as_fast():
+    xf = _load("xla_flags")
+
+    def row(algo, variant, compile_s, ms):
+        return {"algo": algo, "variant": variant, "compile_s": compile_s, "ms_per_env_step": ms}
+
+    rows = [row("ppo", "default", 20.0, 5.0), row("trpo", "default", 10.0, 4.0),
+            row("ppo", "autotune0", 9.0, 5.8), row("trpo", "autotune0", 5.0, 4.0),  # ppo 16 % slower: out
+            row("ppo", "cublas", 12.0, 5.1), row("trpo", "cublas", 7.0, 4.1),  # within 3 %: in
+            row("ppo", "autotune1", 8.0, 5.0), {"algo": "trpo", "variant": "autotune1", "error": "killed"}]
+    chosen = xf.choose(rows, 0.03)
+    assert chosen["variant"] == "cublas" and chosen["flags"] == xf.VARIANTS["cublas"]
+    assert chosen["compile_s_sum"] == 19.0 and chosen["default_compile_s_sum"] == 30.0
+    assert xf.choose(rows[:2] + rows[2:4], 0.03)["variant"] == "default"  # nothing else runs as fast
+    with pytest.raises(ValueError, match="no default row"):
+        xf.choose(rows[2:], 0.03)
