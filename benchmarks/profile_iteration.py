@@ -115,17 +115,30 @@ def summarize_profile(data) -> dict:
                 prev = ev
     # The host's side: where its threads spend the call (launching thunks, MuJoCo Warp's FFI
     # handlers, Python). A GPU whose kernels leave gaps waits on this.
+    # On the GPU machines the host's events were not on a "/host:CPU" plane (that table came back
+    # empty there), so every plane that is not a device's counts, and the planes' and lines' names
+    # are kept with their event counts to show where a trace put them; per line too, so that the
+    # launching thread can be told from the rest.
     host = collections.defaultdict(lambda: [0, 0])
+    by_line = collections.defaultdict(lambda: [0, 0])
+    all_planes = []
     for plane in data.planes:
-        if plane.name.startswith("/host:"):
-            for line in plane.lines:
-                for ev in line.events:
-                    h = host[ev.name[:100]]
-                    h[0] += 1
-                    h[1] += int(ev.duration_ns)
+        lines = list(plane.lines)
+        all_planes.append({"plane": plane.name, "lines": [(ln.name, sum(1 for _ in ln.events)) for ln in lines][:40]})
+        if plane.name.startswith("/device:"):
+            continue
+        for line in lines:
+            for ev in line.events:
+                h = host[ev.name[:100]]
+                h[0] += 1
+                h[1] += int(ev.duration_ns)
+                b = by_line[f"{plane.name} / {line.name}"]
+                b[0] += 1
+                b[1] += int(ev.duration_ns)
     host_top = [{"name": n, "count": c, "ns": ns} for n, (c, ns) in sorted(host.items(), key=lambda kv: -kv[1][1])[:25]]
+    host_lines = [{"line": n, "count": c, "ns": ns} for n, (c, ns) in sorted(by_line.items(), key=lambda kv: -kv[1][1])[:15]]
     if not planes:
-        return {"device_planes": 0, "host_top": host_top}
+        return {"device_planes": 0, "host_top": host_top, "host_lines": host_lines, "planes": all_planes}
     span = (max(e for _, e in intervals) - min(s for s, _ in intervals)) if intervals else 0
     groups = collections.defaultdict(lambda: [0, 0])
     for name, (count, ns) in kernels.items():
@@ -136,6 +149,7 @@ def summarize_profile(data) -> dict:
     return {"device_planes": len(planes), "lines": lines_seen, "kernel_launches": sum(c for c, _ in kernels.values()),
             "distinct_kernels": len(kernels), "kernel_ns_sum": sum(ns for _, ns in kernels.values()),
             "busy_ns": _union_ns(intervals), "first_to_last_ns": span, "host_top": host_top,
+            "host_lines": host_lines, "planes": all_planes,
             "groups": {g: {"launches": c, "ns": ns} for g, (c, ns) in sorted(groups.items(), key=lambda kv: -kv[1][1])},
             "top_kernels": [{"name": n[:160], "group": kernel_group(n), "launches": c, "ns": ns} for n, (c, ns) in top],
             "copies": [{"copy": n, "op": op, "count": c, "ns": ns, "bytes": b, "stats": details.get((n, op), {}),
@@ -283,6 +297,11 @@ def main(argv=None) -> int:
                   "| event | per env step | ms per env step |", "|---|---|---|"]
         lines += [f"| `{h['name'][:80]}` | {h['count'] / env_steps:.1f} | {h['ns'] / env_steps / 1e6:.3f} |"
                   for h in trace["host_top"][:15]]
+    if trace.get("host_lines"):
+        lines += ["", "Host threads (trace lines) by their events' total time:", "",
+                  "| plane / line | events per env step | ms per env step |", "|---|---|---|"]
+        lines += [f"| `{h['line'][:80]}` | {h['count'] / env_steps:.1f} | {h['ns'] / env_steps / 1e6:.3f} |"
+                  for h in trace["host_lines"][:10]]
     Path(a.out).with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
