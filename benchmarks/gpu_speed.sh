@@ -14,8 +14,8 @@
 #                                            # with a Warp kernel cache built elsewhere for this GPU
 #                                            # (benchmarks/warp_cache_aot.py, tarred), then reruns
 #   bash benchmarks/gpu_speed.sh targets OUT # time to 95 % (PPO, improved PPO; JAX cache empty, then
-#                                            # warm), with XLA's default options and with the ones the
-#                                            # `compile` part chose on this machine (~7 minutes)
+#                                            # warm), with XLA's options as the `compile` part chose
+#                                            # them on this machine (~5 minutes)
 #   bash benchmarks/gpu_speed.sh throughput OUT
 #                                            # DoorOpen env-only at 32,768-65,536 worlds, training vs
 #                                            # rollout-only vs Brax at 4,096 worlds (~4 minutes)
@@ -109,8 +109,8 @@ case "$part" in
     grep -h "ms per env step" "$raw"/*.md
     ;;
   targets)
-    # Time to 95 % (PPO, improved PPO; JAX cache empty, then warm) with XLA's default options and
-    # with the variant the `compile` part chose on this machine (/tmp/door_rl_xla_variant), if any.
+    # Time to 95 % (PPO, improved PPO; JAX cache empty, then warm) with XLA's options as the
+    # `compile` part chose them on this machine (/tmp/door_rl_xla_variant; the default without it).
     export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warpcache}
     raw=$(mktemp -d); log="$out/targets.log"
     pack() { tar czf "$out/raw.tgz" -C "$raw" .; }
@@ -120,12 +120,8 @@ case "$part" in
     echo "XLA variant: $v ($flags)" >> "$log"
     # Steps to 95 % with 8 seeds x 2,048 worlds (docs/paper_comparison.md): PPO 4.7 M, improved PPO
     # (per-decision) 3.9 M per seed; the totals leave room for one seed's spread.
-    timeout 170 python "$src/benchmarks/time_to_success.py" --algo ppo --total-steps 8000000 \
-      --out "$raw/time_to_95_ppo.json" >> "$log" 2>&1; pack
-    if [ "$v" != default ]; then
-      XLA_FLAGS="$flags" timeout 150 python "$src/benchmarks/time_to_success.py" --algo ppo --total-steps 8000000 \
-        --out "$raw/time_to_95_ppo_$v.json" >> "$log" 2>&1; pack
-    fi
+    XLA_FLAGS="$flags" timeout 170 python "$src/benchmarks/time_to_success.py" --algo ppo --total-steps 8000000 \
+      --out "$raw/time_to_95_ppo_$v.json" >> "$log" 2>&1; pack
     XLA_FLAGS="$flags" timeout 160 python "$src/benchmarks/time_to_success.py" --algo improved_ppo \
       --total-steps 6000000 --out "$raw/time_to_95_improved_ppo_$v.json" >> "$log" 2>&1; pack
     cat "$raw/gpu.txt" "$raw"/*.md 2>/dev/null; quiet "$log" | grep -v "^{" | tail -30
@@ -158,9 +154,9 @@ case "$part" in
     echo "$v" > /tmp/door_rl_xla_variant; echo "chosen for PPO: $v" >> "$log"
     more=(default); [ "$v" != default ] && more+=("$v")
     xf 120 --algos improved_ppo --variants "${more[@]}" --set num_minibatches=32 --out "$raw/xla_flags_improved_ppo.json"
-    xf 90 --algos trpo --variants "${more[@]}" --out "$raw/xla_flags_trpo.json"
     timeout 60 python "$src/benchmarks/env_throughput.py" --tasks DoorOpen --impls warp --batch-sizes 32768 --profile \
       --out "$raw/env_door_open_profile.json" >> "$log" 2>&1; pack
+    xf 90 --algos trpo --variants "${more[@]}" --out "$raw/xla_flags_trpo.json"
     cat "$raw/gpu.txt" "$raw"/*.md 2>/dev/null; quiet "$log" | grep -v "^{" | tail -40
     ;;
   *) echo "unknown part $part (fresh, carried, train, targets, throughput, compile or copies)"; exit 2 ;;
