@@ -141,8 +141,8 @@ case "$part" in
   compile)
     # XLA's compile options at the time-to-95 shape (DoorReach, 1 seed x 2,048 worlds, 32
     # minibatches x 4 epochs): PPO with each, improved PPO and TRPO with the default and PPO's
-    # choice; the choice is left in /tmp/door_rl_xla_variant for the `targets` part. Then
-    # DoorOpen's env step profiled at 32,768 worlds.
+    # choice, and DoorOpen's env step profiled at 32,768 worlds; the variant that ran all three as
+    # fast is left in /tmp/door_rl_xla_variant for the `targets` part.
     export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warpcache}
     raw=$(mktemp -d); log="$out/compile.log"
     pack() { tar czf "$out/raw.tgz" -C "$raw" .; }
@@ -151,12 +151,17 @@ case "$part" in
     xf 250 --algos ppo --variants default autotune1 cublas cublas_autotune0 --set num_minibatches=32 \
       --out "$raw/xla_flags_ppo.json"
     v=$(tail -1 "$log"); case "$v" in default|autotune1|cublas|cublas_autotune0) ;; *) v=default ;; esac
-    echo "$v" > /tmp/door_rl_xla_variant; echo "chosen for PPO: $v" >> "$log"
+    echo "chosen for PPO: $v" >> "$log"
     more=(default); [ "$v" != default ] && more+=("$v")
     xf 120 --algos improved_ppo --variants "${more[@]}" --set num_minibatches=32 --out "$raw/xla_flags_improved_ppo.json"
     timeout 60 python "$src/benchmarks/env_throughput.py" --tasks DoorOpen --impls warp --batch-sizes 32768 --profile \
       --out "$raw/env_door_open_profile.json" >> "$log" 2>&1; pack
     xf 90 --algos trpo --variants "${more[@]}" --out "$raw/xla_flags_trpo.json"
+    # Kept only if it ran every algorithm as fast (a variant can fail at run time for one of them).
+    python "$src/benchmarks/xla_flags.py" --out "$raw/xla_flags_chosen.json" --choose-from \
+      "$raw/xla_flags_ppo.json" "$raw/xla_flags_improved_ppo.json" "$raw/xla_flags_trpo.json" \
+      > /tmp/door_rl_xla_variant 2>> "$log" || echo default > /tmp/door_rl_xla_variant
+    echo "chosen for all: $(cat /tmp/door_rl_xla_variant)" >> "$log"; pack
     cat "$raw/gpu.txt" "$raw"/*.md 2>/dev/null; quiet "$log" | grep -v "^{" | tail -40
     ;;
   *) echo "unknown part $part (fresh, carried, train, targets, throughput, compile or copies)"; exit 2 ;;

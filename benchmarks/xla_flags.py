@@ -11,6 +11,11 @@ the name of the fastest-compiling variant whose every algorithm's ms per env ste
 
     python benchmarks/xla_flags.py --out xla_flags.json [--algos ppo improved_ppo trpo]
         [--variants default cublas autotune0 ...] [--num-envs 2048] [--seeds 1] [--choose]
+    python benchmarks/xla_flags.py --choose-from a.json b.json   # the choice over several runs' rows
+
+A variant that failed for one algorithm, or was not measured for it, is not a candidate: on an
+H100 (2026-12-24) "cublas" compiled PPO 1.6x faster at its speed and then failed at run time for
+TRPO (cublasLt: "the requested functionality is not supported").
 
 Small mode for a CPU (the flags are accepted and change nothing there): --algos ppo --variants
 default cublas --num-envs 4 --unroll-length 4 --iterations 1 --set num_minibatches=2.
@@ -118,7 +123,15 @@ def main(argv=None) -> int:
     p.add_argument("--timeout-s", type=float, default=120.0, help="per process")
     p.add_argument("--tolerance", type=float, default=0.03, help="slowdown allowed against the default's speed")
     p.add_argument("--choose", action="store_true", help="print the chosen variant's name on the last line")
+    p.add_argument("--choose-from", nargs="+", metavar="JSON",
+                   help="measure nothing: print the variant chosen over these earlier outputs' rows together")
     a = p.parse_args(argv)
+    if a.choose_from:
+        rows = [r for f in a.choose_from for r in json.loads(Path(f).read_text())["rows"]]
+        chosen = choose(rows, a.tolerance)
+        Path(a.out).write_text(json.dumps({"choose_from": a.choose_from, "chosen": chosen}, indent=2))
+        print(chosen["variant"])
+        return 0
     if "default" not in a.variants:
         p.error("--variants: include 'default', the speed every other variant is compared with")
     rows = []

@@ -152,7 +152,7 @@ def test_time_to_success_refuses_chunks_shorter_than_an_episode(tmp_path):
     assert cmd[cmd.index("--learning-rate") + 1] == "1e-3"  # --set NAME=VALUE becomes the CLI's own option
 
 
-def test_xla_flags_keeps_a_faster_compile_only_when_every_algorithm_runs_as_fast():
+def test_xla_flags_keeps_a_faster_compile_only_when_every_algorithm_runs_as_fast(tmp_path, capsys):
     xf = _load("xla_flags")
 
     def row(algo, variant, compile_s, ms):
@@ -168,3 +168,13 @@ def test_xla_flags_keeps_a_faster_compile_only_when_every_algorithm_runs_as_fast
     assert xf.choose(rows[:2] + rows[2:4], 0.03)["variant"] == "default"  # nothing else runs as fast
     with pytest.raises(ValueError, match="no default row"):
         xf.choose(rows[2:], 0.03)
+    # Over several runs' outputs together: PPO's run alone would keep "cublas"; TRPO's run, where it
+    # failed, rules it out (as on the H100, 2026-12-24).
+    (tmp_path / "ppo.json").write_text(json.dumps({"rows": [rows[0], rows[4]]}))
+    (tmp_path / "trpo.json").write_text(json.dumps({"rows": [rows[1], {"algo": "trpo", "variant": "cublas",
+                                                                      "error": "cublasLt: not supported"}]}))
+    assert xf.main(["--out", str(tmp_path / "c.json"), "--choose-from", str(tmp_path / "ppo.json")]) == 0
+    assert capsys.readouterr().out.strip().splitlines()[-1] == "cublas"
+    assert xf.main(["--out", str(tmp_path / "c.json"), "--choose-from", str(tmp_path / "ppo.json"),
+                    str(tmp_path / "trpo.json")]) == 0
+    assert capsys.readouterr().out.strip().splitlines()[-1] == "default"
