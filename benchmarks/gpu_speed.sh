@@ -18,10 +18,12 @@
 #                                            # them on this machine (~5 minutes)
 #   bash benchmarks/gpu_speed.sh throughput OUT
 #                                            # DoorOpen env-only at 32,768-65,536 worlds, training vs
-#                                            # rollout-only vs Brax at 4,096 worlds (~4 minutes)
+#                                            # rollout-only vs Brax at 4,096 worlds (~7 minutes)
 #   bash benchmarks/gpu_speed.sh compile OUT # XLA's compile options against compile time and speed
 #                                            # (PPO, then improved PPO and TRPO with the chosen one),
 #                                            # DoorOpen's env step profiled at 32,768 worlds (~8 min)
+#   bash benchmarks/gpu_speed.sh jax OUT     # env-only impl="jax" at 8,192 and 32,768 worlds, both
+#                                            # tasks (~9 minutes)
 #   bash benchmarks/gpu_speed.sh copies OUT  # first: the one-call substeps' physics test on the GPU;
 #                                            # then the paper's shape (TRPO, 8 seeds x 16 worlds)
 #                                            # profiled with the substeps in one call and one call
@@ -31,7 +33,7 @@
 # SRC (default: this checkout) is the source tree on PYTHONPATH. Each step has its own time limit,
 # so one that hangs leaves the others their time; every step writes its JSON as it goes.
 set -u
-part=${1:?fresh, carried, train, targets, throughput, compile or copies}
+part=${1:?fresh, carried, train, targets, throughput, compile, jax or copies}
 out=${2:?output folder}
 mode=${3:-auto}
 src=${SRC:-$(pwd)}
@@ -134,7 +136,9 @@ case "$part" in
     nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$raw/gpu.txt"
     timeout 80 python "$src/benchmarks/env_throughput.py" --tasks DoorOpen --impls warp --batch-sizes 32768 65536 \
       --out "$raw/env_door_open.json" >> "$log" 2>&1; pack
-    timeout 150 python "$src/benchmarks/train_throughput.py" --env DoorReach --num-envs 4096 --iterations 10 \
+    # Brax's trainer builds MuJoCo Warp kernels of its own (its env is not ours batched; 2026-12-24's
+    # H100 call cut it at 150 s while it built them), hence the longer limit.
+    timeout 320 python "$src/benchmarks/train_throughput.py" --env DoorReach --num-envs 4096 --iterations 10 \
       --out "$raw/train_throughput_DoorReach.json" >> "$log" 2>&1; pack
     cat "$raw/gpu.txt" "$raw"/*.md 2>/dev/null; quiet "$log" | grep -v "^{" | tail -30
     ;;
@@ -164,6 +168,18 @@ case "$part" in
     echo "chosen for all: $(cat /tmp/door_rl_xla_variant)" >> "$log"; pack
     cat "$raw/gpu.txt" "$raw"/*.md 2>/dev/null; quiet "$log" | grep -v "^{" | tail -40
     ;;
-  *) echo "unknown part $part (fresh, carried, train, targets, throughput, compile or copies)"; exit 2 ;;
+  jax)
+    # impl="jax" rows still missing from the env table (2026-12-13: only 1,024 worlds fitted a call;
+    # each batch size compiles for about a minute), one process per task so each has its own limit.
+    raw=$(mktemp -d); log="$out/jax.log"
+    pack() { tar czf "$out/raw.tgz" -C "$raw" .; }
+    nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$raw/gpu.txt"
+    for task in DoorReach DoorOpen; do
+      timeout 270 python "$src/benchmarks/env_throughput.py" --tasks $task --impls jax --batch-sizes 8192 32768 \
+        --out "$raw/env_jax_$task.json" >> "$log" 2>&1; pack
+    done
+    cat "$raw/gpu.txt"; quiet "$log" | grep -v "^{" | tail -20
+    ;;
+  *) echo "unknown part $part (fresh, carried, train, targets, throughput, compile, jax or copies)"; exit 2 ;;
 esac
 ls -la "$out"

@@ -136,7 +136,8 @@ def summarize_profile(data) -> dict:
                 b[0] += 1
                 b[1] += int(ev.duration_ns)
     host_top = [{"name": n, "count": c, "ns": ns} for n, (c, ns) in sorted(host.items(), key=lambda kv: -kv[1][1])[:25]]
-    host_lines = [{"line": n, "count": c, "ns": ns} for n, (c, ns) in sorted(by_line.items(), key=lambda kv: -kv[1][1])[:15]]
+    host_lines = [{"line": n, "count": c, "ns": ns}
+                  for n, (c, ns) in sorted(by_line.items(), key=lambda kv: -kv[1][1])[:15]]
     if not planes:
         return {"device_planes": 0, "host_top": host_top, "host_lines": host_lines, "planes": all_planes}
     span = (max(e for _, e in intervals) - min(s for s, _ in intervals)) if intervals else 0

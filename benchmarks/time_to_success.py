@@ -59,13 +59,17 @@ def one(a, jax_cache: str, label: str) -> dict:
     if done.returncode != 0:
         raise SystemExit(f"door-rl train failed:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
     summary = json.loads((run_dir / "summary.json").read_text())
-    steps, wall = time_to(rows_by_chunk(read_csv(run_dir / "metrics.csv")), a.threshold, a.seeds)
+    by_chunk = rows_by_chunk(read_csv(run_dir / "metrics.csv"))
+    steps, wall = time_to(by_chunk, a.threshold, a.seeds)
+    # The learning curve against the run's clock, one point per chunk (mean over seeds).
+    curve = [{"env_steps": int(rs[0]["env_steps"]), "wall_s": float(rs[0]["wall_s"]),
+              "train_success": sum(r["train/success_rate"] for r in rs) / len(rs)} for rs in by_chunk.values()]
     pre = summary.get("warp_prebuild") or {}
     return {"run": label, "device": summary.get("device"), "env_steps_to_threshold": steps, "wall_s_to_threshold": wall,
             "compile_s": summary["compile_s"], "to_first_chunk_s": summary.get("to_first_chunk_s"),
             "prebuild_s": (pre["define_s"] + pre["build_s"]) if pre else None, "run_wall_s": summary["wall_s_total"],
             "process_s": process_s, "eval_success": summary["eval"]["eval/success_rate"],
-            "env_steps_per_seed": summary["env_steps_per_seed"]}
+            "env_steps_per_seed": summary["env_steps_per_seed"], "curve": curve}
 
 
 def main(argv=None) -> int:

@@ -64,8 +64,12 @@ def run_variant(a, algo: str, variant: str) -> dict:
         return {"algo": algo, "variant": variant, "flags": VARIANTS[variant], "error": f"over {a.timeout_s} s"}
     process_s = time.perf_counter() - t0
     if done.returncode != 0 or not out.exists():
-        return {"algo": algo, "variant": variant, "flags": VARIANTS[variant],
-                "error": (done.stderr or done.stdout)[-600:]}
+        # MuJoCo Warp logs every module it loads, and at exit too: without those lines the tail shows
+        # the cause (on the H100 the kept tail of one failure was only such lines).
+        lines = (done.stderr or done.stdout).splitlines()
+        text = "\n".join(ln for ln in lines if not ln.startswith(("Module ", "Warp ")))
+        return {"algo": algo, "variant": variant, "flags": VARIANTS[variant], "returncode": done.returncode,
+                "error": text[-1500:]}
     rec = json.loads(out.read_text())
     groups = rec["trace"].get("groups", {})
     total = sum(g["ns"] for g in groups.values()) or None
