@@ -20,8 +20,7 @@
 #                                            # DoorOpen env-only at 32,768-65,536 worlds, training vs
 #                                            # rollout-only vs Brax at 4,096 worlds (~7 minutes)
 #   bash benchmarks/gpu_speed.sh compile OUT # XLA's compile options against compile time and speed
-#                                            # (PPO, then improved PPO and TRPO with the chosen one),
-#                                            # DoorOpen's env step profiled at 32,768 worlds (~8 min)
+#                                            # (PPO, improved PPO, TRPO; ~7 minutes)
 #   bash benchmarks/gpu_speed.sh jax OUT     # env-only impl="jax" at 8,192 and 32,768 worlds, both
 #                                            # tasks (~9 minutes)
 #   bash benchmarks/gpu_speed.sh copies OUT  # first: the one-call substeps' physics test on the GPU;
@@ -144,23 +143,22 @@ case "$part" in
     ;;
   compile)
     # XLA's compile options at the time-to-95 shape (DoorReach, 1 seed x 2,048 worlds, 32
-    # minibatches x 4 epochs): PPO with each, improved PPO and TRPO with the default and PPO's
-    # choice, and DoorOpen's env step profiled at 32,768 worlds; the variant that ran all three as
-    # fast is left in /tmp/door_rl_xla_variant for the `targets` part.
+    # minibatches x 4 epochs): each learner with the default and the candidates below; the variant
+    # that ran all three as fast is left in /tmp/door_rl_xla_variant for the `targets` part.
+    # (DoorOpen's env step profiled: `env_throughput.py --tasks DoorOpen --impls warp --batch-sizes
+    # 32768 --profile`, run in this part on 2026-12-24.)
     export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warpcache}
     raw=$(mktemp -d); log="$out/compile.log"
     pack() { tar czf "$out/raw.tgz" -C "$raw" .; }
     nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$raw/gpu.txt"
     xf() { timeout "$1" python "$src/benchmarks/xla_flags.py" --num-envs 2048 --choose "${@:2}" >> "$log" 2>&1; pack; }
-    xf 250 --algos ppo --variants default autotune1 cublas cublas_autotune0 --set num_minibatches=32 \
-      --out "$raw/xla_flags_ppo.json"
-    v=$(tail -1 "$log"); case "$v" in default|autotune1|cublas|cublas_autotune0) ;; *) v=default ;; esac
-    echo "chosen for PPO: $v" >> "$log"
-    more=(default); [ "$v" != default ] && more+=("$v")
-    xf 120 --algos improved_ppo --variants "${more[@]}" --set num_minibatches=32 --out "$raw/xla_flags_improved_ppo.json"
-    timeout 60 python "$src/benchmarks/env_throughput.py" --tasks DoorOpen --impls warp --batch-sizes 32768 --profile \
-      --out "$raw/env_door_open_profile.json" >> "$log" 2>&1; pack
-    xf 90 --algos trpo --variants "${more[@]}" --out "$raw/xla_flags_trpo.json"
+    # (2026-12-24, H100: autotune1 saved 1 s, cublas_autotune0 ran 5 % slower, cublas failed for
+    # TRPO and improved PPO; so now cuBLAS without its Lt interface for all three, and cublas again
+    # for PPO, to compare.)
+    xf 200 --algos ppo --variants default cublas_legacy cublas --set num_minibatches=32 --out "$raw/xla_flags_ppo.json"
+    xf 120 --algos improved_ppo --variants default cublas_legacy --set num_minibatches=32 \
+      --out "$raw/xla_flags_improved_ppo.json"
+    xf 110 --algos trpo --variants default cublas_legacy --out "$raw/xla_flags_trpo.json"
     # Kept only if it ran every algorithm as fast (a variant can fail at run time for one of them).
     python "$src/benchmarks/xla_flags.py" --out "$raw/xla_flags_chosen.json" --choose-from \
       "$raw/xla_flags_ppo.json" "$raw/xla_flags_improved_ppo.json" "$raw/xla_flags_trpo.json" \

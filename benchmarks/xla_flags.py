@@ -42,6 +42,9 @@ VARIANTS = {
     # Matrix multiplies by cuBLAS only: no Triton tilings to generate and time.
     "cublas": "--xla_gpu_enable_triton_gemm=false",
     "cublas_autotune0": "--xla_gpu_enable_triton_gemm=false --xla_gpu_autotune_level=0",
+    # cuBLAS without its Lt interface: "cublas" failed at run time inside cublasLtMatmul for TRPO on
+    # an H100 (2026-12-24), so the plain cuBLAS path is the next candidate.
+    "cublas_legacy": "--xla_gpu_enable_triton_gemm=false --xla_gpu_enable_cublaslt=false",
     # No autotuning at all (measured 2026-12-24 on an H200: 16.3 -> 9.9 s, but 15 % slower).
     "autotune0": "--xla_gpu_autotune_level=0",
 }
