@@ -17,7 +17,7 @@
 #                                            # warm), with XLA's options as the `compile` part chose
 #                                            # them on this machine (~5 minutes)
 #   bash benchmarks/gpu_speed.sh throughput OUT
-#                                            # DoorOpen env-only at 32,768-65,536 worlds, training vs
+#                                            # DoorOpen env-only at 32,768-131,072 worlds, training vs
 #                                            # rollout-only vs Brax at 4,096 worlds (~7 minutes)
 #   bash benchmarks/gpu_speed.sh compile OUT # XLA's compile options against compile time and speed
 #                                            # (PPO, improved PPO, TRPO; ~7 minutes)
@@ -128,12 +128,12 @@ case "$part" in
     cat "$raw/gpu.txt" "$raw"/*.md 2>/dev/null; quiet "$log" | grep -v "^{" | tail -30
     ;;
   throughput)
-    # DoorOpen env-only at 32,768-65,536 worlds; training vs rollout-only vs Brax at 4,096 worlds.
+    # DoorOpen env-only at 32,768-131,072 worlds; training vs rollout-only vs Brax at 4,096 worlds.
     export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warpcache}
     raw=$(mktemp -d); log="$out/throughput.log"
     pack() { tar czf "$out/raw.tgz" -C "$raw" .; }
     nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$raw/gpu.txt"
-    timeout 80 python "$src/benchmarks/env_throughput.py" --tasks DoorOpen --impls warp --batch-sizes 32768 65536 \
+    timeout 130 python "$src/benchmarks/env_throughput.py" --tasks DoorOpen --impls warp --batch-sizes 32768 65536 131072 \
       --out "$raw/env_door_open.json" >> "$log" 2>&1; pack
     # Brax's trainer builds MuJoCo Warp kernels of its own (its env is not ours batched; 2026-12-24's
     # H100 call cut it at 150 s while it built them), hence the longer limit.
