@@ -123,8 +123,13 @@ case "$part" in
     # (per-decision) 3.9 M per seed; the totals leave room for one seed's spread.
     XLA_FLAGS="$flags" timeout 170 python "$src/benchmarks/time_to_success.py" --algo ppo --total-steps 8000000 \
       --out "$raw/time_to_95_ppo_$v.json" >> "$log" 2>&1; pack
+    # Improved PPO compiled for 28.8 s in its 6 M-step run on 2026-12-24 (H100) against 17.0 s as
+    # xla_flags.py's 2-iteration program; that run's 91 iterations were not a multiple of the
+    # 8-iteration chunk, so its chunk was the masked one (a `cond` per iteration). 96 iterations
+    # (6,291,456 steps) make it the plain scan: the same run but for that, to tell whether the
+    # masked chunk is what costs the 12 s.
     XLA_FLAGS="$flags" timeout 160 python "$src/benchmarks/time_to_success.py" --algo improved_ppo \
-      --total-steps 6000000 --out "$raw/time_to_95_improved_ppo_$v.json" >> "$log" 2>&1; pack
+      --total-steps 6291456 --out "$raw/time_to_95_improved_ppo_$v.json" >> "$log" 2>&1; pack
     cat "$raw/gpu.txt" "$raw"/*.md 2>/dev/null; quiet "$log" | grep -v "^{" | tail -30
     ;;
   throughput)
