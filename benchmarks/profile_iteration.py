@@ -114,11 +114,10 @@ def summarize_profile(data) -> dict:
                         before[key]["_gap_ns"] += max(int(ev.start_ns) - int(prev.end_ns), 0)
                 prev = ev
     # The host's side: where its threads spend the call (launching thunks, MuJoCo Warp's FFI
-    # handlers, Python). A GPU whose kernels leave gaps waits on this.
-    # On the GPU machines the host's events were not on a "/host:CPU" plane (that table came back
-    # empty there), so every plane that is not a device's counts, and the planes' and lines' names
-    # are kept with their event counts to show where a trace put them; per line too, so that the
-    # launching thread can be told from the rest.
+    # handlers, Python). A GPU whose kernels leave gaps waits on this. On the GPU machines these
+    # events were not on a "/host:CPU" plane (the table came back empty there), so every plane
+    # that is not a device's counts, totalled per trace line too (the launching thread apart from
+    # the rest), and every plane's line names are kept with their event counts.
     host = collections.defaultdict(lambda: [0, 0])
     by_line = collections.defaultdict(lambda: [0, 0])
     all_planes = []
