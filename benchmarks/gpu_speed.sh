@@ -13,9 +13,11 @@
 #                                            # first on a fresh machine: time to the first iteration
 #                                            # with a Warp kernel cache built elsewhere for this GPU
 #                                            # (benchmarks/warp_cache_aot.py, tarred), then reruns
-#   bash benchmarks/gpu_speed.sh targets OUT # time to 95 % (PPO, improved PPO; JAX cache empty, then
-#                                            # warm), with XLA's options as the `compile` part chose
-#                                            # them on this machine (~5 minutes)
+#   bash benchmarks/gpu_speed.sh targets OUT [JAX_CACHE.tgz]
+#                                            # time to 95 % (PPO, improved PPO; JAX cache empty, or
+#                                            # PPO's carried from an earlier machine, then warm), with
+#                                            # XLA's options as the `compile` part chose them on this
+#                                            # machine (~5 minutes); PPO's JAX cache comes back split
 #   bash benchmarks/gpu_speed.sh throughput OUT
 #                                            # DoorOpen env-only at 32,768-131,072 worlds, training vs
 #                                            # rollout-only vs Brax at 4,096 worlds (~7 minutes)
@@ -121,8 +123,17 @@ case "$part" in
     echo "XLA variant: $v ($flags)" >> "$log"
     # Steps to 95 % with 8 seeds x 2,048 worlds (docs/paper_comparison.md): PPO 4.7 M, improved PPO
     # (per-decision) 3.9 M per seed; the totals leave room for one seed's spread.
+    # PPO's JAX cache is kept: brought back (split, as the Warp cache) it can be carried to the
+    # next machine, where `targets OUT JAX_CACHE.tgz` measures the first run with it carried.
+    jc=$(mktemp -d)
+    if [ -n "${3:-}" ] && [ "$3" != auto ]; then tar xzf "$3" -C "$jc"; fi
     XLA_FLAGS="$flags" timeout 170 python "$src/benchmarks/time_to_success.py" --algo ppo --total-steps 8000000 \
-      --out "$raw/time_to_95_ppo_$v.json" >> "$log" 2>&1; pack
+      --jax-cache-dir "$jc" --out "$raw/time_to_95_ppo_$v.json" >> "$log" 2>&1; pack
+    du -sh "$jc" >> "$log"
+    # (a call brings back at most eight files of at most 16 MB: five parts at most, beside the rest)
+    tar czf /tmp/jax_cache_ppo.tgz -C "$jc" . && du -h /tmp/jax_cache_ppo.tgz >> "$log" \
+      && [ "$(stat -c %s /tmp/jax_cache_ppo.tgz)" -le 75000000 ] \
+      && split -b 15000000 -d /tmp/jax_cache_ppo.tgz "$out/jax_cache_ppo.tgz.part"
     # Improved PPO compiled for 28.8 s in its 6 M-step run on 2026-12-24 (H100) against 17.0 s as
     # xla_flags.py's 2-iteration program; that run's 91 iterations were not a multiple of the
     # 8-iteration chunk, so its chunk was the masked one (a `cond` per iteration). 96 iterations

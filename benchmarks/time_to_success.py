@@ -3,8 +3,10 @@ which the mean training success over seeds reaches a threshold (95 % by default)
 
 Each row is its own process with JAX's persistent compilation cache in a new folder: the first
 row pays XLA's compile ("JAX cache empty", a user's first run of these shapes on a machine), the
-second reruns the same command on the cache the first filled (what every later run pays). MuJoCo
-Warp's kernel cache is whatever WARP_CACHE_PATH names (warm, or carried from
+second reruns the same command on the cache the first filled (what every later run pays). With
+`--jax-cache-dir` holding a cache filled on another machine, the first row measures that cache
+carried; the JSON records the cache's size (`jax_cache_bytes`), to tell whether it is worth
+carrying. MuJoCo Warp's kernel cache is whatever WARP_CACHE_PATH names (warm, or carried from
 `benchmarks/warp_cache_aot.py`); its prebuild time is reported. "Wall s to 95 %" is the run's own
 clock (`wall_s` in metrics.csv: from the start of `door_rl.training.run`, so env creation, kernel
 loading and compile included) at the end of that chunk; the process's imports come on top and
@@ -12,7 +14,7 @@ are reported as the difference between the process's wall clock and the run's.
 
     python benchmarks/time_to_success.py --out time_to_95.json [--algo improved_ppo] [--env DoorReach]
         [--num-envs 2048] [--seeds 1] [--total-steps 6000000] [--chunk-iterations 8] [--threshold 0.95]
-        [--set NAME=VALUE ...]
+        [--set NAME=VALUE ...] [--jax-cache-dir DIR]
 
 Small mode for a CPU (PointReach, a few seconds of training): --env PointReach --num-envs 64
 --unroll-length 16 --num-minibatches 4 --total-steps 20480 --chunk-iterations 7 --threshold 0.0.
@@ -90,6 +92,8 @@ def main(argv=None) -> int:
     p.add_argument("--threshold", type=float, default=0.95)
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="another `door-rl train` option, e.g. --set learning_rate=1e-3")
+    p.add_argument("--jax-cache-dir", help="JAX's cache for both runs (default: a new empty folder); one that "
+                   "holds a cache filled elsewhere (same card, driver and versions) makes the first row 'carried'")
     a = p.parse_args(argv)
     if not 0.0 <= a.threshold <= 1.0:
         raise SystemExit(f"--threshold must be in [0, 1], got {a.threshold}")
@@ -106,15 +110,18 @@ def main(argv=None) -> int:
     if a.chunk_iterations * a.unroll_length < episode:
         raise SystemExit(f"--chunk-iterations x --unroll-length ({a.chunk_iterations * a.unroll_length} steps) must be at "
                          f"least {a.env}'s episode length ({episode} steps), or early chunks read success falsely high")
-    jax_cache = tempfile.mkdtemp(prefix="door_rl_t95_jax_")
+    jax_cache = a.jax_cache_dir or tempfile.mkdtemp(prefix="door_rl_t95_jax_")
+    Path(jax_cache).mkdir(parents=True, exist_ok=True)
+    first = "JAX cache carried" if any(Path(jax_cache).iterdir()) else "JAX cache empty"
     rows = []
-    for label in ("JAX cache empty", "JAX cache warm"):  # the second reuses what the first compiled
+    for label in (first, "JAX cache warm"):  # the second reuses what the first compiled
         rows.append(one(a, jax_cache, label))
         print(json.dumps(rows[-1]), flush=True)
     command = "python benchmarks/time_to_success.py " + " ".join(argv if argv is not None else sys.argv[1:])
     record = {"command": command, "date": time.strftime("%Y-%m-%d"), "host": platform.node(), "cpus": os.cpu_count(),
               "warp_cache": os.environ.get("WARP_CACHE_PATH", ""), "algo": a.algo, "env": a.env,
-              "num_envs": a.num_envs, "seeds": a.seeds, "threshold": a.threshold, "rows": rows}
+              "num_envs": a.num_envs, "seeds": a.seeds, "threshold": a.threshold, "rows": rows,
+              "jax_cache_bytes": sum(f.stat().st_size for f in Path(jax_cache).rglob("*") if f.is_file())}
     Path(a.out).write_text(json.dumps(record, indent=2))
     pct = f"{a.threshold:.0%}"
     lines = [f"{rows[0]['device']}, {record['date']}: `{command}`", "",
