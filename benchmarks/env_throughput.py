@@ -98,7 +98,9 @@ def measure(task: str, impl: str, num_envs: int, steps: int, repeats: int, graph
 
 def traced_rollout(rollout, state, steps: int, run_s: float) -> dict:
     """One more rollout under the JAX profiler: the device's busy share of it and its kernels."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    here = str(Path(__file__).resolve().parent)
+    if here not in sys.path:
+        sys.path.insert(0, here)
     from profile_iteration import read_trace
 
     trace_dir = tempfile.mkdtemp(prefix="door_rl_env_trace_")

@@ -41,6 +41,15 @@ src=${SRC:-$(pwd)}
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 quiet() { grep -v "^Module \|^Warp \|^   \|^     " "$@"; }
+# The measuring parts' set-up: results gather outside OUT and `pack` puts them into OUT/raw.tgz
+# after every step, so a call cut short at its limit still brings back what finished (a call
+# returns at most eight files); the log is OUT/NAME.log; the card is recorded with them.
+staged() {
+  export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warpcache}
+  raw=$(mktemp -d); log="$out/$1.log"
+  nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$raw/gpu.txt"
+}
+pack() { tar czf "$out/raw.tgz" -C "$raw" .; }
 case "$part" in
   fresh)
     nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$out/gpu.txt"
@@ -85,11 +94,7 @@ case "$part" in
     cat "$out/gpu.txt" "$out/first_iteration_carried.md"
     ;;
   copies)
-    export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warpcache}
-    # The results gather outside OUT and are packed into OUT/raw.tgz after every step, so a call
-    # cut short at its limit still brings back what finished (a call returns at most eight files).
-    raw=$(mktemp -d); log="$out/copies.log"
-    pack() { tar czf "$out/raw.tgz" -C "$raw" .; }
+    staged copies
     prof() {
       timeout 150 python "$src/benchmarks/profile_iteration.py" --algo trpo --num-envs 16 --seeds 8 "$@" >> "$log" 2>&1
       pack
@@ -114,10 +119,7 @@ case "$part" in
   targets)
     # Time to 95 % (PPO, improved PPO; JAX cache empty, then warm) with XLA's options as the
     # `compile` part chose them on this machine (/tmp/door_rl_xla_variant; the default without it).
-    export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warpcache}
-    raw=$(mktemp -d); log="$out/targets.log"
-    pack() { tar czf "$out/raw.tgz" -C "$raw" .; }
-    nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$raw/gpu.txt"
+    staged targets
     v=$(cat /tmp/door_rl_xla_variant 2>/dev/null || echo default)
     flags=$(cd "$src/benchmarks" && python -c "from xla_flags import VARIANTS; print(VARIANTS['$v'])") || flags=""
     echo "XLA variant: $v ($flags)" >> "$log"
@@ -145,10 +147,7 @@ case "$part" in
     ;;
   throughput)
     # DoorOpen env-only at 32,768-131,072 worlds; training vs rollout-only vs Brax at 4,096 worlds.
-    export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warpcache}
-    raw=$(mktemp -d); log="$out/throughput.log"
-    pack() { tar czf "$out/raw.tgz" -C "$raw" .; }
-    nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$raw/gpu.txt"
+    staged throughput
     timeout 130 python "$src/benchmarks/env_throughput.py" --tasks DoorOpen --impls warp --batch-sizes 32768 65536 131072 \
       --out "$raw/env_door_open.json" >> "$log" 2>&1; pack
     # Brax's trainer builds MuJoCo Warp kernels of its own (its env is not ours batched; 2026-12-24's
@@ -163,11 +162,8 @@ case "$part" in
     # that ran all three as fast is left in /tmp/door_rl_xla_variant for the `targets` part.
     # (DoorOpen's env step profiled: `env_throughput.py --tasks DoorOpen --impls warp --batch-sizes
     # 32768 --profile`, run in this part on 2026-12-24.)
-    export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warpcache}
-    raw=$(mktemp -d); log="$out/compile.log"
-    pack() { tar czf "$out/raw.tgz" -C "$raw" .; }
-    nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$raw/gpu.txt"
-    xf() { timeout "$1" python "$src/benchmarks/xla_flags.py" --num-envs 2048 --choose "${@:2}" >> "$log" 2>&1; pack; }
+    staged compile
+    xf() { timeout "$1" python "$src/benchmarks/xla_flags.py" --num-envs 2048 "${@:2}" >> "$log" 2>&1; pack; }
     # (2026-12-24, H100: autotune1 saved 1 s, cublas_autotune0 ran 5 % slower, cublas failed for
     # TRPO and improved PPO; so now cuBLAS without its Lt interface for all three, and cublas again
     # for PPO, to compare.)
@@ -185,9 +181,7 @@ case "$part" in
   jax)
     # impl="jax" rows still missing from the env table (2026-12-13: only 1,024 worlds fitted a call;
     # each batch size compiles for about a minute), one process per task so each has its own limit.
-    raw=$(mktemp -d); log="$out/jax.log"
-    pack() { tar czf "$out/raw.tgz" -C "$raw" .; }
-    nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$raw/gpu.txt"
+    staged jax
     for task in DoorReach DoorOpen; do
       timeout 270 python "$src/benchmarks/env_throughput.py" --tasks $task --impls jax --batch-sizes 8192 32768 \
         --out "$raw/env_jax_$task.json" >> "$log" 2>&1; pack

@@ -5,12 +5,12 @@ kernels for every matrix multiply (Triton tilings and cuBLAS algorithms) and che
 Each variant below is one `benchmarks/profile_iteration.py` process with that `XLA_FLAGS` (JAX's
 persistent cache off, so every compile is a cold one), which reports the compile time, the ms per
 env step of the compiled program, and its matrix multiplies' share of the kernel time. A variant
-is worth keeping only if it compiles faster and runs as fast: `--choose` prints, on the last line,
-the name of the fastest-compiling variant whose every algorithm's ms per env step is within
-`--tolerance` of the default's ("default" when none is).
+is worth keeping only if it compiles faster and runs as fast: the record's "chosen" is the
+fastest-compiling variant whose every algorithm's ms per env step is within `--tolerance` of the
+default's ("default" when none is); `--choose-from` prints that choice over several runs' rows.
 
     python benchmarks/xla_flags.py --out xla_flags.json [--algos ppo improved_ppo trpo]
-        [--variants default cublas autotune0 ...] [--num-envs 2048] [--seeds 1] [--choose]
+        [--variants default cublas autotune0 ...] [--num-envs 2048] [--seeds 1]
     python benchmarks/xla_flags.py --choose-from a.json b.json   # the choice over several runs' rows
 
 A variant that failed for one algorithm, or was not measured for it, is not a candidate: on an
@@ -129,7 +129,6 @@ def main(argv=None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="passed to profile_iteration.py")
     p.add_argument("--timeout-s", type=float, default=120.0, help="per process")
     p.add_argument("--tolerance", type=float, default=0.03, help="slowdown allowed against the default's speed")
-    p.add_argument("--choose", action="store_true", help="print the chosen variant's name on the last line")
     p.add_argument("--choose-from", nargs="+", metavar="JSON",
                    help="measure nothing: print the variant chosen over these earlier outputs' rows together")
     a = p.parse_args(argv)
@@ -161,8 +160,6 @@ def main(argv=None) -> int:
                       f"{c['tolerance']:.0%} of the default's speed"]
     Path(a.out).with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    if a.choose:
-        print(record.get("chosen", {}).get("variant", "default"))
     return 0 if rows and all("error" not in r for r in rows if r["variant"] == "default") else 1
 
 
