@@ -165,12 +165,13 @@ case "$part" in
     staged compile
     xf() { timeout "$1" python "$src/benchmarks/xla_flags.py" --num-envs 2048 "${@:2}" >> "$log" 2>&1; pack; }
     # (2026-12-24, H100: autotune1 saved 1 s, cublas_autotune0 ran 5 % slower, cublas failed for
-    # TRPO and improved PPO; so now cuBLAS without its Lt interface for all three, and cublas again
-    # for PPO, to compare.)
-    xf 200 --algos ppo --variants default cublas_legacy cublas --set num_minibatches=32 --out "$raw/xla_flags_ppo.json"
-    xf 120 --algos improved_ppo --variants default cublas_legacy --set num_minibatches=32 \
+    # TRPO and improved PPO; so now cuBLAS without its Lt interface and the back end's code
+    # generation on 16 threads, alone and together, for all three.)
+    xf 220 --algos ppo --variants default parallel cublas_legacy cublas_legacy_parallel --set num_minibatches=32 \
+      --out "$raw/xla_flags_ppo.json"
+    xf 170 --algos improved_ppo --variants default parallel cublas_legacy_parallel --set num_minibatches=32 \
       --out "$raw/xla_flags_improved_ppo.json"
-    xf 110 --algos trpo --variants default cublas_legacy --out "$raw/xla_flags_trpo.json"
+    xf 160 --algos trpo --variants default parallel cublas_legacy_parallel --out "$raw/xla_flags_trpo.json"
     # Kept only if it ran every algorithm as fast (a variant can fail at run time for one of them).
     python "$src/benchmarks/xla_flags.py" --out "$raw/xla_flags_chosen.json" --choose-from \
       "$raw/xla_flags_ppo.json" "$raw/xla_flags_improved_ppo.json" "$raw/xla_flags_trpo.json" \
