@@ -26,12 +26,14 @@ import platform
 import signal
 import threading
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import NamedSharding
 
 from door_rl.algos import on_policy, registry
 from door_rl.algos.config import OnPolicyConfig
@@ -298,19 +300,53 @@ class Trainer:
                                         jax.eval_shape(self.init, seed_keys(run_config)))
                             if run_config.init_from else None)
 
+    def _masked(self) -> bool:
+        return self.num_iterations % self.chunk != 0 and os.environ.get("DOOR_RL_MASKED_CHUNKS", "1") != "0"
+
+    def _compile_chunk(self, ts, length: int):
+        """`length` iterations compiled ahead of time; `ts` may be abstract (shapes and shardings)."""
+        masked = self._masked()
+        run = parallel.sharded_run(self.learner, self.mesh, length, ts, masked=masked)
+        return run.lower(ts, jnp.int32(length)).compile() if masked else run.lower(ts).compile()
+
+    def start_compiling(self) -> None:
+        """Starts compiling the run's chunk on a background thread, from the state's shapes alone,
+        so that XLA compiles it while this thread builds and runs `init` (or restores a checkpoint):
+        XLA lets go of the GIL while it compiles, so the two compiles overlap instead of queueing.
+        `chunk_fn` waits for it. DOOR_RL_OVERLAP_COMPILE=0 compiles on first use instead."""
+        if self.chunk in self._chunks or os.environ.get("DOOR_RL_OVERLAP_COMPILE", "1") == "0":
+            return
+        shapes = jax.eval_shape(self.init, seed_keys(self.run_config))
+        specs = parallel.state_specs(shapes)
+        abstract = jax.tree_util.tree_map(
+            lambda s, spec: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=NamedSharding(self.mesh, spec),
+                                                 weak_type=s.weak_type), shapes, specs)
+        def timed():
+            t0 = time.perf_counter()
+            compiled = self._compile_chunk(abstract, self.chunk)
+            return compiled, time.perf_counter() - t0
+
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="door_rl_compile")
+        self._chunks[self.chunk] = pool.submit(timed)
+        pool.shutdown(wait=False)
+
     def chunk_fn(self, ts, n: int) -> Callable:
         """The compiled chunk of `n` iterations (compiled ahead of time on first use, and timed).
         When the run's iterations are not a multiple of the chunk, every chunk runs through one
         masked function of the full chunk length (the last one with fewer iterations active), so
         the run compiles once instead of twice; its metrics are cut to the `n` that ran.
-        DOOR_RL_MASKED_CHUNKS=0 compiles the shorter last chunk on its own instead."""
-        masked = self.num_iterations % self.chunk != 0 and os.environ.get("DOOR_RL_MASKED_CHUNKS", "1") != "0"
+        DOOR_RL_MASKED_CHUNKS=0 compiles the shorter last chunk on its own instead.
+        `compile_s` counts a chunk compiled in the background from its start to its end (while
+        the main thread's work went on)."""
+        masked = self._masked()
         length = self.chunk if masked else n
         if length not in self._chunks:
             t0 = time.perf_counter()
-            run = parallel.sharded_run(self.learner, self.mesh, length, ts, masked=masked)
-            self._chunks[length] = run.lower(ts, jnp.int32(length)).compile() if masked else run.lower(ts).compile()
+            self._chunks[length] = self._compile_chunk(ts, length)
             self.compile_s += time.perf_counter() - t0
+        if isinstance(self._chunks[length], Future):  # compiling in the background (start_compiling)
+            self._chunks[length], seconds = self._chunks[length].result()
+            self.compile_s += seconds
         fn = self._chunks[length]
         if not masked:
             return fn
@@ -455,6 +491,7 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
     runlog = RunLog(out, run_config.seeds, tensorboard=run_config.tensorboard, enabled=lead)
     meta_common = {"config_hash": _config_hash(config, run_config)}
 
+    trainer.start_compiling()  # the chunk compiles while the state is built or restored
     iteration = 0
     ts = None
     if resume and checkpoint.list_steps(ck_dir):
@@ -469,6 +506,7 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
         ts = trainer.fresh_state()
         if run_config.init_from:
             log(f"starting from the policy, value function and normaliser of {run_config.init_from}")
+    to_state_s = time.perf_counter() - t_start  # env built, state initialised or restored (its compile included)
 
     total = trainer.num_iterations
     chunk_index = iteration // trainer.chunk
@@ -573,7 +611,7 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
         # Time to the first chunk's end (compile included), and that chunk's own time against the
         # median of the later ones: the difference is what running it the first time cost (on a
         # GPU machine MuJoCo Warp builds or loads its kernels there; its cache keeps them).
-        "to_first_chunk_s": to_first_chunk_s, "first_chunk_s": chunk_times[0] if chunk_times else None,
+        "to_state_s": to_state_s, "to_first_chunk_s": to_first_chunk_s, "first_chunk_s": chunk_times[0] if chunk_times else None,
         "later_chunk_median_s": float(np.median(chunk_times[1:])) if len(chunk_times) > 1 else None,
         "device": jax.devices()[0].device_kind,
         # This process's parallel MuJoCo Warp kernel build (envs/warp_kernels.py), null if none ran.
