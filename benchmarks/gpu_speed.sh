@@ -23,6 +23,8 @@
 #                                            # rollout-only vs Brax at 4,096 worlds (~7 minutes)
 #   bash benchmarks/gpu_speed.sh compile OUT # XLA's compile options against compile time and speed
 #                                            # (PPO, improved PPO, TRPO; ~7 minutes)
+#   bash benchmarks/gpu_speed.sh start OUT   # a first run's start-up: the chunk compiled in the
+#                                            # background, XLA's back end on 16 threads (~6 minutes)
 #   bash benchmarks/gpu_speed.sh jax OUT     # env-only impl="jax" at 8,192 and 32,768 worlds, both
 #                                            # tasks (~9 minutes)
 #   bash benchmarks/gpu_speed.sh copies OUT  # first: the one-call substeps' physics test on the GPU;
@@ -34,7 +36,7 @@
 # SRC (default: this checkout) is the source tree on PYTHONPATH. Each step has its own time limit,
 # so one that hangs leaves the others their time; every step writes its JSON as it goes.
 set -u
-part=${1:?fresh, carried, train, targets, throughput, compile, jax or copies}
+part=${1:?fresh, carried, train, targets, throughput, compile, start, jax or copies}
 out=${2:?output folder}
 mode=${3:-auto}
 src=${SRC:-$(pwd)}
@@ -50,6 +52,8 @@ staged() {
   nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$raw/gpu.txt"
 }
 pack() { tar czf "$out/raw.tgz" -C "$raw" .; }
+# One xla_flags.py process (limit $1 s) at the time-to-95 shape, packed after.
+xf() { timeout "$1" python "$src/benchmarks/xla_flags.py" --num-envs 2048 "${@:2}" >> "$log" 2>&1; pack; }
 case "$part" in
   fresh)
     nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$out/gpu.txt"
@@ -163,7 +167,6 @@ case "$part" in
     # (DoorOpen's env step profiled: `env_throughput.py --tasks DoorOpen --impls warp --batch-sizes
     # 32768 --profile`, run in this part on 2026-12-24.)
     staged compile
-    xf() { timeout "$1" python "$src/benchmarks/xla_flags.py" --num-envs 2048 "${@:2}" >> "$log" 2>&1; pack; }
     # (2026-12-24, H100: autotune1 saved 1 s, cublas_autotune0 ran 5 % slower, cublas failed for
     # TRPO and improved PPO; so now cuBLAS without its Lt interface and the back end's code
     # generation on 16 threads, alone and together, for all three.)
@@ -179,6 +182,22 @@ case "$part" in
     echo "chosen for all: $(cat /tmp/door_rl_xla_variant)" >> "$log"; pack
     cat "$raw/gpu.txt" "$raw"/*.md 2>/dev/null; quiet "$log" | grep -v "^{" | tail -40
     ;;
+  start)
+    # What a first run's start-up should lose (predicted before measuring, from 2026-12-24's H100
+    # runs): (1) the chunk now compiles on a background thread while the state is built
+    # (door_rl.training.loop), so a first PPO run's time to its first chunk should drop by about
+    # the 6 s that JAX's warm cache took off its non-chunk start-up (33.2 -> ~27 s; time to 95 %
+    # 49.2 -> ~43 s, give or take a seed's spread of env steps); (2) XLA's back end on 16 threads
+    # ("parallel") should cut PPO's compile from 18.6 s by part of the ~9 s that is not autotuning,
+    # at the same speed.
+    staged start
+    xf 130 --algos ppo --variants default parallel --set num_minibatches=32 --out "$raw/xla_flags_ppo_parallel.json"
+    timeout 110 python "$src/benchmarks/time_to_success.py" --algo ppo --total-steps 8000000 --first-only \
+      --out "$raw/time_to_95_ppo_overlap.json" >> "$log" 2>&1; pack
+    xf 80 --algos improved_ppo --variants parallel --set num_minibatches=32 --out "$raw/xla_flags_improved_ppo_parallel.json"
+    xf 80 --algos trpo --variants parallel --out "$raw/xla_flags_trpo_parallel.json"
+    cat "$raw/gpu.txt" "$raw"/*.md 2>/dev/null; quiet "$log" | grep -v "^{" | tail -30
+    ;;
   jax)
     # impl="jax" rows still missing from the env table (2026-12-13: only 1,024 worlds fitted a call;
     # each batch size compiles for about a minute), one process per task so each has its own limit.
@@ -189,6 +208,6 @@ case "$part" in
     done
     cat "$raw/gpu.txt"; quiet "$log" | grep -v "^{" | tail -20
     ;;
-  *) echo "unknown part $part (fresh, carried, train, targets, throughput, compile, jax or copies)"; exit 2 ;;
+  *) echo "unknown part $part (fresh, carried, train, targets, throughput, compile, start, jax or copies)"; exit 2 ;;
 esac
 ls -la "$out"

@@ -14,7 +14,7 @@ are reported as the difference between the process's wall clock and the run's.
 
     python benchmarks/time_to_success.py --out time_to_95.json [--algo improved_ppo] [--env DoorReach]
         [--num-envs 2048] [--seeds 1] [--total-steps 6000000] [--chunk-iterations 8] [--threshold 0.95]
-        [--set NAME=VALUE ...] [--jax-cache-dir DIR]
+        [--set NAME=VALUE ...] [--jax-cache-dir DIR] [--first-only]
 
 Small mode for a CPU (PointReach, a few seconds of training): --env PointReach --num-envs 64
 --unroll-length 16 --num-minibatches 4 --total-steps 20480 --chunk-iterations 7 --threshold 0.0.
@@ -95,6 +95,8 @@ def main(argv=None) -> int:
                    help="another `door-rl train` option, e.g. --set learning_rate=1e-3")
     p.add_argument("--jax-cache-dir", help="JAX's cache for both runs (default: a new empty folder); one that "
                    "holds a cache filled elsewhere (same card, driver and versions) makes the first row 'carried'")
+    p.add_argument("--first-only", action="store_true",
+                   help="only the first row (no rerun on the cache it filled)")
     a = p.parse_args(argv)
     if not 0.0 <= a.threshold <= 1.0:
         raise SystemExit(f"--threshold must be in [0, 1], got {a.threshold}")
@@ -115,7 +117,7 @@ def main(argv=None) -> int:
     Path(jax_cache).mkdir(parents=True, exist_ok=True)
     first = "JAX cache carried" if any(Path(jax_cache).iterdir()) else "JAX cache empty"
     rows = []
-    for label in (first, "JAX cache warm"):  # the second reuses what the first compiled
+    for label in (first,) if a.first_only else (first, "JAX cache warm"):  # the second reuses what the first compiled
         rows.append(one(a, jax_cache, label))
         print(json.dumps(rows[-1]), flush=True)
     command = "python benchmarks/time_to_success.py " + " ".join(argv if argv is not None else sys.argv[1:])
@@ -127,13 +129,14 @@ def main(argv=None) -> int:
     pct = f"{a.threshold:.0%}"
     lines = [f"{rows[0]['device']}, {record['date']}: `{command}`", "",
              f"| run | env steps to {pct} | wall s to {pct} (run clock) | compile s | Warp prebuild s | "
-             "s to first chunk | imports s | eval success |", "|---|---|---|---|---|---|---|---|"]
+             "s to the state | s to first chunk | imports s | eval success |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         steps = f"{r['env_steps_to_threshold']:,}" if r["env_steps_to_threshold"] is not None else "not reached"
         wall = f"{r['wall_s_to_threshold']:.1f}" if r["wall_s_to_threshold"] is not None else "—"
         pre = f"{r['prebuild_s']:.1f}" if r["prebuild_s"] is not None else "—"
-        lines.append(f"| {r['run']} | {steps} | {wall} | {r['compile_s']:.1f} | {pre} | {r['to_first_chunk_s']:.1f} | "
-                     f"{r['process_s'] - r['run_wall_s']:.1f} | {r['eval_success']:.3f} |")
+        state = f"{r['to_state_s']:.1f}" if r.get("to_state_s") is not None else "—"
+        lines.append(f"| {r['run']} | {steps} | {wall} | {r['compile_s']:.1f} | {pre} | {state} | "
+                     f"{r['to_first_chunk_s']:.1f} | {r['process_s'] - r['run_wall_s']:.1f} | {r['eval_success']:.3f} |")
     Path(a.out).with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
