@@ -295,6 +295,7 @@ class Trainer:
         self._chunks: dict[int, Callable] = {}
         self.evaluator = make_evaluator(self.env, self.learner.policy, run_config.eval_episodes)
         self.compile_s = 0.0
+        self.compiled_in_background: list[int] = []  # chunk lengths start_compiling compiled
         # Loaded and checked here, before a run writes anything.
         self.init_source = (init_source(run_config.init_from, config, self.env,
                                         jax.eval_shape(self.init, seed_keys(run_config)))
@@ -329,6 +330,7 @@ class Trainer:
         pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="door_rl_compile")
         self._chunks[self.chunk] = pool.submit(timed)
         pool.shutdown(wait=False)
+        self.compiled_in_background.append(self.chunk)
 
     def chunk_fn(self, ts, n: int) -> Callable:
         """The compiled chunk of `n` iterations (compiled ahead of time on first use, and timed).
@@ -607,7 +609,8 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
     summary = {
         "finished": True, "env": config.env_name, "algo": registry.name_of(config), "seeds": run_config.seeds, "iterations": iteration,
         "env_steps_per_seed": on_policy.env_steps(config, iteration),
-        "wall_s_total": time.perf_counter() - t_start, "compile_s": trainer.compile_s, "train_s_this_session": wall_train,
+        "wall_s_total": time.perf_counter() - t_start, "compile_s": trainer.compile_s,
+        "compiled_in_background": bool(trainer.compiled_in_background), "train_s_this_session": wall_train,
         # Time to the first chunk's end (compile included), and that chunk's own time against the
         # median of the later ones: the difference is what running it the first time cost (on a
         # GPU machine MuJoCo Warp builds or loads its kernels there; its cache keeps them).
