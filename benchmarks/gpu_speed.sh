@@ -23,8 +23,8 @@
 #                                            # rollout-only vs Brax at 4,096 worlds (~7 minutes)
 #   bash benchmarks/gpu_speed.sh compile OUT # XLA's compile options against compile time and speed
 #                                            # (PPO, improved PPO, TRPO; ~7 minutes)
-#   bash benchmarks/gpu_speed.sh start OUT   # a first run's start-up: the chunk compiled in the
-#                                            # background, XLA's back end on 16 threads (~6 minutes)
+#   bash benchmarks/gpu_speed.sh start OUT   # a first run's start-up with the chunk compiled in the
+#                                            # background, and without (~4 minutes)
 #   bash benchmarks/gpu_speed.sh jax OUT     # env-only impl="jax" at 8,192 and 32,768 worlds, both
 #                                            # tasks (~9 minutes)
 #   bash benchmarks/gpu_speed.sh copies OUT  # first: the one-call substeps' physics test on the GPU;
@@ -168,13 +168,14 @@ case "$part" in
     # 32768 --profile`, run in this part on 2026-12-24.)
     staged compile
     # (2026-12-24, H100: autotune1 saved 1 s, cublas_autotune0 ran 5 % slower, cublas failed for
-    # TRPO and improved PPO; so now cuBLAS without its Lt interface and the back end's code
-    # generation on 16 threads, alone and together, for all three.)
-    xf 220 --algos ppo --variants default parallel cublas_legacy cublas_legacy_parallel --set num_minibatches=32 \
-      --out "$raw/xla_flags_ppo.json"
-    xf 170 --algos improved_ppo --variants default parallel cublas_legacy_parallel --set num_minibatches=32 \
+    # TRPO and improved PPO; so now cuBLAS without its Lt interface for all three, and cublas again
+    # for PPO, to compare. XLA's switch for compiling its LLVM module on several threads,
+    # --xla_gpu_enable_llvm_module_compilation_parallelism, is an unknown flag to jax 0.11.2's XLA
+    # (H200, 2026-12-24).)
+    xf 200 --algos ppo --variants default cublas_legacy cublas --set num_minibatches=32 --out "$raw/xla_flags_ppo.json"
+    xf 120 --algos improved_ppo --variants default cublas_legacy --set num_minibatches=32 \
       --out "$raw/xla_flags_improved_ppo.json"
-    xf 160 --algos trpo --variants default parallel cublas_legacy_parallel --out "$raw/xla_flags_trpo.json"
+    xf 110 --algos trpo --variants default cublas_legacy --out "$raw/xla_flags_trpo.json"
     # Kept only if it ran every algorithm as fast (a variant can fail at run time for one of them).
     python "$src/benchmarks/xla_flags.py" --out "$raw/xla_flags_chosen.json" --choose-from \
       "$raw/xla_flags_ppo.json" "$raw/xla_flags_improved_ppo.json" "$raw/xla_flags_trpo.json" \
@@ -183,19 +184,16 @@ case "$part" in
     cat "$raw/gpu.txt" "$raw"/*.md 2>/dev/null; quiet "$log" | grep -v "^{" | tail -40
     ;;
   start)
-    # What a first run's start-up should lose (predicted before measuring, from 2026-12-24's H100
-    # runs): (1) the chunk now compiles on a background thread while the state is built
-    # (door_rl.training.loop), so a first PPO run's time to its first chunk should drop by about
-    # the 6 s that JAX's warm cache took off its non-chunk start-up (33.2 -> ~27 s; time to 95 %
-    # 49.2 -> ~43 s, give or take a seed's spread of env steps); (2) XLA's back end on 16 threads
-    # ("parallel") should cut PPO's compile from 18.6 s by part of the ~9 s that is not autotuning,
-    # at the same speed.
+    # A first run's start-up with the chunk compiled on a background thread while the state is
+    # built (door_rl.training.loop), against the same run with it off. Predicted before the first
+    # measurement (from 2026-12-24's H100 runs): the time to the first chunk drops by about the 6 s
+    # that JAX's warm cache took off the non-chunk start-up. (Measured on an H200 the same day:
+    # 67.1 -> 58.1 s; docs/benchmarks.md.) Each run takes about 100 s on a slow host: hence 150 s.
     staged start
-    xf 130 --algos ppo --variants default parallel --set num_minibatches=32 --out "$raw/xla_flags_ppo_parallel.json"
-    timeout 110 python "$src/benchmarks/time_to_success.py" --algo ppo --total-steps 8000000 --first-only \
-      --out "$raw/time_to_95_ppo_overlap.json" >> "$log" 2>&1; pack
-    xf 80 --algos improved_ppo --variants parallel --set num_minibatches=32 --out "$raw/xla_flags_improved_ppo_parallel.json"
-    xf 80 --algos trpo --variants parallel --out "$raw/xla_flags_trpo_parallel.json"
+    for o in 0 1; do  # the background compile off (as before), then on (the default)
+      DOOR_RL_OVERLAP_COMPILE=$o timeout 150 python "$src/benchmarks/time_to_success.py" --algo ppo --total-steps 8000000 \
+        --first-only --out "$raw/time_to_95_ppo_overlap$o.json" >> "$log" 2>&1; pack
+    done
     cat "$raw/gpu.txt" "$raw"/*.md 2>/dev/null; quiet "$log" | grep -v "^{" | tail -30
     ;;
   jax)

@@ -69,7 +69,9 @@ def one(a, jax_cache: str, label: str) -> dict:
     pre = summary.get("warp_prebuild") or {}
     return {"run": label, "device": summary.get("device"), "env_steps_to_threshold": steps, "wall_s_to_threshold": wall,
             "compile_s": summary["compile_s"], "to_state_s": summary.get("to_state_s"),
-            "to_first_chunk_s": summary.get("to_first_chunk_s"),
+            "to_first_chunk_s": summary.get("to_first_chunk_s"), "first_chunk_s": summary.get("first_chunk_s"),
+            "compiled_in_background": summary.get("compiled_in_background"),
+            "background_compile_from_s": summary.get("background_compile_from_s"),
             "prebuild_s": (pre["define_s"] + pre["build_s"]) if pre else None, "run_wall_s": summary["wall_s_total"],
             "process_s": process_s, "eval_success": summary["eval"]["eval/success_rate"],
             "env_steps_per_seed": summary["env_steps_per_seed"], "curve": curve}

@@ -47,13 +47,6 @@ VARIANTS = {
     "cublas_legacy": "--xla_gpu_enable_triton_gemm=false --xla_gpu_enable_cublaslt=false",
     # No autotuning at all (measured 2026-12-24 on an H200: 16.3 -> 9.9 s, but 15 % slower).
     "autotune0": "--xla_gpu_autotune_level=0",
-    # XLA's GPU back end turns its LLVM module into PTX and then machine code on one thread unless
-    # told to split the module: with 16 cores, the 9 s left with no autotuning at all (cublas_autotune0
-    # on 2026-12-24) is where this should show. The kernels are the same, so the speed should be too.
-    "parallel": "--xla_gpu_enable_llvm_module_compilation_parallelism=true --xla_gpu_force_compilation_parallelism=16",
-    "cublas_legacy_parallel": "--xla_gpu_enable_triton_gemm=false --xla_gpu_enable_cublaslt=false "
-                              "--xla_gpu_enable_llvm_module_compilation_parallelism=true "
-                              "--xla_gpu_force_compilation_parallelism=16",
 }
 
 

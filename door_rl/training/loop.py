@@ -296,6 +296,7 @@ class Trainer:
         self.evaluator = make_evaluator(self.env, self.learner.policy, run_config.eval_episodes)
         self.compile_s = 0.0
         self.compiled_in_background: list[int] = []  # chunk lengths start_compiling compiled
+        self.background_compile_from: float | None = None  # when the last one began (perf_counter)
         # Loaded and checked here, before a run writes anything.
         self.init_source = (init_source(run_config.init_from, config, self.env,
                                         jax.eval_shape(self.init, seed_keys(run_config)))
@@ -323,7 +324,7 @@ class Trainer:
             lambda s, spec: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=NamedSharding(self.mesh, spec),
                                                  weak_type=s.weak_type), shapes, specs)
         def timed():
-            t0 = time.perf_counter()
+            t0 = self.background_compile_from = time.perf_counter()
             compiled = self._compile_chunk(abstract, self.chunk)
             return compiled, time.perf_counter() - t0
 
@@ -610,7 +611,12 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
         "finished": True, "env": config.env_name, "algo": registry.name_of(config), "seeds": run_config.seeds, "iterations": iteration,
         "env_steps_per_seed": on_policy.env_steps(config, iteration),
         "wall_s_total": time.perf_counter() - t_start, "compile_s": trainer.compile_s,
-        "compiled_in_background": bool(trainer.compiled_in_background), "train_s_this_session": wall_train,
+        "compiled_in_background": bool(trainer.compiled_in_background),
+        # When this run's background compile began, on the run's clock: what came before it (the
+        # env built, `init` traced) is start-up the compile cannot hide.
+        "background_compile_from_s": (trainer.background_compile_from - t_start
+                                      if trainer.compiled_in_background and trainer.background_compile_from else None),
+        "train_s_this_session": wall_train,
         # Time to the first chunk's end (compile included), and that chunk's own time against the
         # median of the later ones: the difference is what running it the first time cost (on a
         # GPU machine MuJoCo Warp builds or loads its kernels there; its cache keeps them).
