@@ -191,8 +191,8 @@ case "$part" in
     # 67.1 -> 58.1 s; docs/benchmarks.md.) Each run takes about 100 s on a slow host: hence 150 s.
     staged start
     for o in 0 1; do  # the background compile off (as before), then on (the default)
-      DOOR_RL_OVERLAP_COMPILE=$o timeout 150 python "$src/benchmarks/time_to_success.py" --algo ppo --total-steps 8000000 \
-        --first-only --out "$raw/time_to_95_ppo_overlap$o.json" >> "$log" 2>&1; pack
+      DOOR_RL_OVERLAP_COMPILE=$o timeout 150 python "$src/benchmarks/time_to_success.py" --algo ppo \
+        --total-steps 8000000 --first-only --out "$raw/time_to_95_ppo_overlap$o.json" >> "$log" 2>&1; pack
     done
     cat "$raw/gpu.txt" "$raw"/*.md 2>/dev/null; quiet "$log" | grep -v "^{" | tail -30
     ;;

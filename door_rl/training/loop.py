@@ -323,6 +323,7 @@ class Trainer:
         abstract = jax.tree_util.tree_map(
             lambda s, spec: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=NamedSharding(self.mesh, spec),
                                                  weak_type=s.weak_type), shapes, specs)
+
         def timed():
             t0 = self.background_compile_from = time.perf_counter()
             compiled = self._compile_chunk(abstract, self.chunk)
@@ -494,10 +495,12 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
     runlog = RunLog(out, run_config.seeds, tensorboard=run_config.tensorboard, enabled=lead)
     meta_common = {"config_hash": _config_hash(config, run_config)}
 
-    trainer.start_compiling()  # the chunk compiles while the state is built or restored
+    saved_steps = checkpoint.list_steps(ck_dir) if resume else []  # a checkpoint's step is its iteration
+    if not saved_steps or saved_steps[-1] < trainer.num_iterations:  # (a finished run trains no chunk)
+        trainer.start_compiling()  # the chunk compiles while the state is built or restored
     iteration = 0
     ts = None
-    if resume and checkpoint.list_steps(ck_dir):
+    if saved_steps:
         ts, meta, path = trainer.restore(ck_dir)
         if meta.get("config_hash") != meta_common["config_hash"]:
             raise ValueError(f"checkpoint {path} belongs to another configuration")
