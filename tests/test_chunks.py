@@ -1,7 +1,7 @@
 """A run whose iterations are not a multiple of its chunk compiles one chunk function (the last
 chunk runs it with fewer iterations active) and ends exactly where the same run in one chunk ends;
-a chunk compiled in the background from the state's shapes (the default) runs as one compiled on
-first use from the state itself."""
+a chunk compiled in the background from the state's shapes (the default on a GPU) runs as one
+compiled on first use from the state itself."""
 
 import numpy as np
 
@@ -22,6 +22,7 @@ def _run(chunk: int, out):
 
 
 def test_a_shorter_last_chunk_reuses_the_compiled_chunk_and_changes_nothing(tmp_path, monkeypatch):
+    monkeypatch.setenv("DOOR_RL_OVERLAP_COMPILE", "1")  # (off by default on a CPU)
     whole, whole_state, _ = _run(5, tmp_path / "one_chunk")
     monkeypatch.setenv("DOOR_RL_OVERLAP_COMPILE", "0")
     split, split_state, meta = _run(2, tmp_path / "chunks_2_2_1")

@@ -315,8 +315,15 @@ class Trainer:
         """Starts compiling the run's chunk on a background thread, from the state's shapes alone,
         so that XLA compiles it while this thread builds and runs `init` (or restores a checkpoint):
         XLA lets go of the GIL while it compiles, so the two compiles overlap instead of queueing.
-        `chunk_fn` waits for it. DOOR_RL_OVERLAP_COMPILE=0 compiles on first use instead."""
-        if self.chunk in self._chunks or os.environ.get("DOOR_RL_OVERLAP_COMPILE", "1") == "0":
+        `chunk_fn` waits for it.
+
+        On by default on a GPU (XLA's GPU back end compiles on one thread; the host has cores to
+        spare), off on a CPU, where XLA's compile already takes every core and the two compiles
+        only compete (a set of training tests on a 2-core CPU: 140 s with it, 127 s without).
+        DOOR_RL_OVERLAP_COMPILE=1 or 0 turns it on or off anywhere."""
+        choice = os.environ.get("DOOR_RL_OVERLAP_COMPILE", "")
+        wanted = choice == "1" if choice in ("0", "1") else self.devices[0].platform != "cpu"
+        if self.chunk in self._chunks or not wanted:
             return
         shapes = jax.eval_shape(self.init, seed_keys(self.run_config))
         specs = parallel.state_specs(shapes)
