@@ -33,7 +33,6 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import NamedSharding
 
 from door_rl.algos import on_policy, registry
 from door_rl.algos.config import OnPolicyConfig
@@ -326,10 +325,9 @@ class Trainer:
         if self.chunk in self._chunks or not wanted:
             return
         shapes = jax.eval_shape(self.init, seed_keys(self.run_config))
-        specs = parallel.state_specs(shapes)
         abstract = jax.tree_util.tree_map(
-            lambda s, spec: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=NamedSharding(self.mesh, spec),
-                                                 weak_type=s.weak_type), shapes, specs)
+            lambda s, sharding: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sharding, weak_type=s.weak_type),
+            shapes, parallel.state_shardings(shapes, self.mesh))
 
         def timed():
             t0 = self.background_compile_from = time.perf_counter()
@@ -625,7 +623,7 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
         # When this run's background compile began, on the run's clock: what came before it (the
         # env built, `init` traced) is start-up the compile cannot hide.
         "background_compile_from_s": (trainer.background_compile_from - t_start
-                                      if trainer.compiled_in_background and trainer.background_compile_from else None),
+                                      if trainer.background_compile_from is not None else None),
         "train_s_this_session": wall_train,
         # Time to the first chunk's end (compile included), and that chunk's own time against the
         # median of the later ones: the difference is what running it the first time cost (on a

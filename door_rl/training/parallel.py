@@ -68,8 +68,12 @@ def shard_state(ts, mesh: Mesh):
     replicated whatever their out_spec, and the next call wants them split. Leaves already
     placed as wanted are not copied, so this costs nothing per chunk.
     """
-    shardings = jax.tree_util.tree_map(lambda spec: NamedSharding(mesh, spec), state_specs(ts))
-    return jax.device_put(ts, shardings)
+    return jax.device_put(ts, state_shardings(ts, mesh))
+
+
+def state_shardings(ts, mesh: Mesh):
+    """`state_specs` placed on `mesh`; `ts` may be abstract (`jax.eval_shape`'s shapes)."""
+    return jax.tree_util.tree_map(lambda spec: NamedSharding(mesh, spec), state_specs(ts))
 
 
 def sharded_run(learner, mesh: Mesh, num_iterations: int, example_state, masked: bool = False):
