@@ -25,8 +25,9 @@
 #                                            # (PPO, improved PPO, TRPO; ~7 minutes)
 #   bash benchmarks/gpu_speed.sh start OUT   # a first run's start-up with the chunk compiled in the
 #                                            # background, and without (~4 minutes)
-#   bash benchmarks/gpu_speed.sh jax OUT     # env-only impl="jax" at 8,192 and 32,768 worlds, both
-#                                            # tasks (~9 minutes)
+#   bash benchmarks/gpu_speed.sh jax OUT [TASK:WORLDS,...]
+#                                            # env-only impl="jax" rows (default: DoorOpen at
+#                                            # 32,768 worlds, the one still missing; ~3 minutes)
 #   bash benchmarks/gpu_speed.sh copies OUT  # first: the one-call substeps' physics test on the GPU;
 #                                            # then the paper's shape (TRPO, 8 seeds x 16 worlds)
 #                                            # profiled with the substeps in one call and one call
@@ -197,12 +198,14 @@ case "$part" in
     cat "$raw/gpu.txt" "$raw"/*.md 2>/dev/null; quiet "$log" | grep -v "^{" | tail -30
     ;;
   jax)
-    # impl="jax" rows still missing from the env table (2026-12-13: only 1,024 worlds fitted a call;
-    # each batch size compiles for about a minute), one process per task so each has its own limit.
+    # impl="jax" env-only rows, each (task, worlds) in its own process with its own limit (each
+    # compiled for 77-103 s on an H200, 2026-12-24, where the 8,192 rows and DoorReach at 32,768
+    # were measured). $3: which, as TASK:WORLDS[,TASK:WORLDS...]; by default the one still missing.
     staged jax
-    for task in DoorReach DoorOpen; do
-      timeout 270 python "$src/benchmarks/env_throughput.py" --tasks $task --impls jax --batch-sizes 8192 32768 \
-        --out "$raw/env_jax_$task.json" >> "$log" 2>&1; pack
+    for tw in $(echo "${3:-DoorOpen:32768}" | tr , ' '); do
+      task=${tw%%:*}; worlds=${tw##*:}
+      timeout 200 python "$src/benchmarks/env_throughput.py" --tasks "$task" --impls jax --batch-sizes "$worlds" \
+        --out "$raw/env_jax_${task}_$worlds.json" >> "$log" 2>&1; pack
     done
     cat "$raw/gpu.txt"; quiet "$log" | grep -v "^{" | tail -20
     ;;
