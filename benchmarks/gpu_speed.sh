@@ -18,9 +18,10 @@
 #                                            # PPO's carried from an earlier machine, then warm), with
 #                                            # XLA's options as the `compile` part chose them on this
 #                                            # machine (~5 minutes); PPO's JAX cache comes back split
-#   bash benchmarks/gpu_speed.sh throughput OUT
+#   bash benchmarks/gpu_speed.sh throughput OUT [TRAIN_WORLDS,...]
 #                                            # DoorOpen env-only at 32,768-131,072 worlds, training vs
-#                                            # rollout-only vs Brax at 4,096 worlds (~7 minutes)
+#                                            # rollout-only vs Brax at 4,096 and 32,768 worlds
+#                                            # (~8 minutes)
 #   bash benchmarks/gpu_speed.sh compile OUT # XLA's compile options against compile time and speed
 #                                            # (PPO, improved PPO, TRPO; ~7 minutes)
 #   bash benchmarks/gpu_speed.sh start OUT   # a first run's start-up with the chunk compiled in the
@@ -151,14 +152,21 @@ case "$part" in
     cat "$raw/gpu.txt" "$raw"/*.md 2>/dev/null; quiet "$log" | grep -v "^{" | tail -30
     ;;
   throughput)
-    # DoorOpen env-only at 32,768-131,072 worlds; training vs rollout-only vs Brax at 4,096 worlds.
+    # DoorOpen env-only at 32,768-131,072 worlds; training vs rollout-only vs Brax at the worlds of
+    # $3 (TRAIN_WORLDS[,...], default 4096,32768; 16,384 too took ~9.5 minutes on an H100).
     staged throughput
-    timeout 130 python "$src/benchmarks/env_throughput.py" --tasks DoorOpen --impls warp --batch-sizes 32768 65536 131072 \
+    timeout 100 python "$src/benchmarks/env_throughput.py" --tasks DoorOpen --impls warp --batch-sizes 32768 65536 \
       --out "$raw/env_door_open.json" >> "$log" 2>&1; pack
+    # MuJoCo Warp allocates outside JAX's pool, and JAX keeps 75 % of the card: on an 80 GB H100
+    # 131,072 worlds failed in Warp's allocation until preallocation was off (2026-12-24).
+    XLA_PYTHON_CLIENT_PREALLOCATE=false timeout 100 python "$src/benchmarks/env_throughput.py" --tasks DoorOpen \
+      --impls warp --batch-sizes 131072 --out "$raw/env_door_open_131072.json" >> "$log" 2>&1; pack
     # Brax's trainer builds MuJoCo Warp kernels of its own (its env is not ours batched; 2026-12-24's
     # H100 call cut it at 150 s while it built them), hence the longer limit.
-    timeout 320 python "$src/benchmarks/train_throughput.py" --env DoorReach --num-envs 4096 --iterations 10 \
-      --out "$raw/train_throughput_DoorReach.json" >> "$log" 2>&1; pack
+    for n in $(echo "${3:-4096,32768}" | tr , ' '); do
+      timeout 240 python "$src/benchmarks/train_throughput.py" --env DoorReach --num-envs "$n" --iterations 10 \
+        --out "$raw/train_throughput_DoorReach_$n.json" >> "$log" 2>&1; pack
+    done
     cat "$raw/gpu.txt" "$raw"/*.md 2>/dev/null; quiet "$log" | grep -v "^{" | tail -30
     ;;
   compile)
@@ -172,7 +180,9 @@ case "$part" in
     # TRPO and improved PPO; so now cuBLAS without its Lt interface for all three, and cublas again
     # for PPO, to compare. XLA's switch for compiling its LLVM module on several threads,
     # --xla_gpu_enable_llvm_module_compilation_parallelism, is an unknown flag to jax 0.11.2's XLA
-    # (H200, 2026-12-24).)
+    # (H200, 2026-12-24).) Measured that night (H100): cuBLAS without Lt saved 3.2-3.6 s for PPO and
+    # improved PPO and failed in TRPO at run time like cuBLAS only, so the chosen variant stays
+    # the default.
     xf 200 --algos ppo --variants default cublas_legacy cublas --set num_minibatches=32 --out "$raw/xla_flags_ppo.json"
     xf 120 --algos improved_ppo --variants default cublas_legacy --set num_minibatches=32 \
       --out "$raw/xla_flags_improved_ppo.json"

@@ -23,6 +23,7 @@ import argparse
 import json
 import math
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -735,6 +736,24 @@ def _quiet_libraries() -> None:
         pass
 
 
+def _out_of_device_memory(err: BaseException, args: argparse.Namespace) -> str | None:
+    """The one-line message for a command that ran out of accelerator memory; None for any other
+    error. MuJoCo Warp allocates its buffers outside JAX's pool, and JAX takes 75 % of a GPU when
+    it starts, so a batch that fits the card can still fail inside the physics step (DoorOpen at
+    131,072 worlds on an 80 GB H100 did, and ran with preallocation off)."""
+    if type(err).__name__ not in ("JaxRuntimeError", "XlaRuntimeError"):
+        return None
+    text = str(err)
+    found = re.search(r"Failed to allocate \d+ bytes on device '[^']*'|Out of memory[^\n\]]*", text)
+    if found is None and "RESOURCE_EXHAUSTED" not in text:
+        return None
+    cause = found.group(0) if found else "RESOURCE_EXHAUSTED"
+    worlds = getattr(args, "num_envs", None)
+    fewer = f"fewer worlds (--num-envs, {worlds} now)" if worlds else "a smaller batch"
+    return (f"out of device memory ({cause}). JAX keeps 75 % of a GPU from the start and MuJoCo "
+            f"Warp allocates from the rest: run with XLA_PYTHON_CLIENT_PREALLOCATE=false, or with {fewer}")
+
+
 def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> str:
     return f"door-rl: warning: {message}\n"
 
@@ -766,6 +785,13 @@ def main(argv: list[str] | None = None) -> int:
         # A file or folder that is missing, unreadable or in the way; the message names it.
         where = f" {err.filename}" if err.filename else ""
         print(f"door-rl: error:{where} {err.strerror or err}", file=sys.stderr)
+        return 2
+    except Exception as err:
+        # The device's memory ran out: what to change, not a traceback from inside jit.
+        message = _out_of_device_memory(err, args)
+        if message is None:
+            raise
+        print(f"door-rl: error: {message}", file=sys.stderr)
         return 2
     finally:
         warnings.formatwarning = saved_format

@@ -152,6 +152,24 @@ def test_time_to_success_refuses_chunks_shorter_than_an_episode(tmp_path):
     assert cmd[cmd.index("--learning-rate") + 1] == "1e-3"  # --set NAME=VALUE becomes the CLI's own option
 
 
+def test_time_to_success_curves_are_plotted_from_its_json_and_a_curveless_file_is_refused(tmp_path):
+    plot = _load("plot_time_to_success")
+    row = {"run": "JAX cache empty", "wall_s_to_threshold": 12.5,
+           "curve": [{"env_steps": 512, "wall_s": 10.0, "train_success": 0.1},
+                     {"env_steps": 1024, "wall_s": 12.5, "train_success": 0.97}]}
+    (tmp_path / "a.json").write_text(json.dumps({"rows": [row]}))
+    (tmp_path / "two.json").write_text(json.dumps({"rows": [row, dict(row, run="JAX cache warm")]}))
+    labels = [label for label, _ in plot.load([f"on={tmp_path / 'a.json'}", f"gpu={tmp_path / 'two.json'}"])]
+    assert labels == ["on", "gpu, JAX cache empty", "gpu, JAX cache warm"]  # a file's rows keep their run's name
+    assert plot.main(["--out", str(tmp_path / "c.png"), f"on={tmp_path / 'a.json'}"]) == 0
+    assert (tmp_path / "c.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    (tmp_path / "old.json").write_text(json.dumps({"rows": [{"run": "JAX cache empty"}]}))
+    with pytest.raises(SystemExit, match="no learning curve"):
+        plot.load([f"old={tmp_path / 'old.json'}"])
+    with pytest.raises(SystemExit, match="LABEL=PATH"):
+        plot.load([str(tmp_path / "a.json")])
+
+
 def test_xla_flags_keeps_a_faster_compile_only_when_every_algorithm_runs_as_fast(tmp_path, capsys):
     xf = _load("xla_flags")
 
