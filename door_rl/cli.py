@@ -750,8 +750,10 @@ def _out_of_device_memory(err: BaseException, args: argparse.Namespace) -> str |
     cause = found.group(0) if found else "RESOURCE_EXHAUSTED"
     worlds = getattr(args, "num_envs", None)
     fewer = f"fewer worlds (--num-envs, {worlds} now)" if worlds else "a smaller batch"
-    return (f"out of device memory ({cause}). JAX keeps 75 % of a GPU from the start and MuJoCo "
-            f"Warp allocates from the rest: run with XLA_PYTHON_CLIENT_PREALLOCATE=false, or with {fewer}")
+    if cause.startswith("Failed to allocate"):  # MuJoCo Warp's own allocation, outside JAX's pool
+        return (f"out of device memory ({cause}). JAX keeps 75 % of a GPU from the start and MuJoCo "
+                f"Warp allocates from the rest: run with XLA_PYTHON_CLIENT_PREALLOCATE=false, or with {fewer}")
+    return f"out of device memory ({cause}): run with {fewer}"
 
 
 def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> str:

@@ -222,12 +222,13 @@ def test_episode_stats_names_a_bad_env_set_item(capsys):
     assert "--env-set expects name=value, got 'episode_length'" in err.splitlines()[-1], err
 
 
-@pytest.mark.parametrize("raised, named", [
+@pytest.mark.parametrize("raised, named, preallocation", [
     ("UNKNOWN: FFI callback error: RuntimeError: Failed to allocate 528482304 bytes on device 'cuda:0' "
-     "[executable_name='jit_rollout']", "Failed to allocate 528482304 bytes on device 'cuda:0'"),
-    ("RESOURCE_EXHAUSTED: Out of memory while trying to allocate 9.2GiB.", "Out of memory while trying"),
+     "[executable_name='jit_rollout']", "Failed to allocate 528482304 bytes on device 'cuda:0'", True),
+    ("RESOURCE_EXHAUSTED: Out of memory while trying to allocate 9.2GiB.", "Out of memory while trying", False),
 ])
-def test_running_out_of_device_memory_is_one_line_naming_what_to_change(raised, named, capsys, monkeypatch):
+def test_running_out_of_device_memory_is_one_line_naming_what_to_change(raised, named, preallocation, capsys,
+                                                                          monkeypatch):
     """A batch too large for the card fails inside a jitted call (MuJoCo Warp's allocation is
     outside JAX's pool): the user reads the cause and the two ways out, not XLA's traceback."""
     import jax
@@ -241,7 +242,9 @@ def test_running_out_of_device_memory_is_one_line_naming_what_to_change(raised, 
     lines = [line for line in err.splitlines() if line.strip()]
     assert rc == 2 and len(lines) == 1, err
     assert lines[0].startswith("door-rl: error: out of device memory") and named in lines[0], err
-    assert "XLA_PYTHON_CLIENT_PREALLOCATE=false" in lines[0] and "--num-envs, 131072 now" in lines[0], err
+    assert "--num-envs, 131072 now" in lines[0], err
+    # Preallocation matters only to MuJoCo Warp's allocations; JAX's own pool running out needs a smaller batch.
+    assert ("XLA_PYTHON_CLIENT_PREALLOCATE=false" in lines[0]) == preallocation, err
 
 
 def test_other_runtime_errors_keep_their_traceback(monkeypatch):
