@@ -28,7 +28,7 @@
 #                                            # background, and without (~4 minutes)
 #   bash benchmarks/gpu_speed.sh jax OUT [TASK:WORLDS,...]
 #                                            # env-only impl="jax" rows (default: DoorOpen at
-#                                            # 32,768 worlds, the one still missing; ~3 minutes)
+#                                            # 32,768 worlds; ~3 minutes a row)
 #   bash benchmarks/gpu_speed.sh copies OUT  # first: the one-call substeps' physics test on the GPU;
 #                                            # then the paper's shape (TRPO, 8 seeds x 16 worlds)
 #                                            # profiled with the substeps in one call and one call
@@ -209,8 +209,9 @@ case "$part" in
     ;;
   jax)
     # impl="jax" env-only rows, each (task, worlds) in its own process with its own limit (each
-    # compiled for 77-103 s on an H200, 2026-12-24, where the 8,192 rows and DoorReach at 32,768
-    # were measured). $3: which, as TASK:WORLDS[,TASK:WORLDS...]; by default the one still missing.
+    # compiled for 65-103 s on an H100 and an H200, 2026-12-24, where the four rows of
+    # docs/benchmarks.md were measured). $3: which, as TASK:WORLDS[,TASK:WORLDS...]; by default
+    # DoorOpen at 32,768 worlds.
     staged jax
     for tw in $(echo "${3:-DoorOpen:32768}" | tr , ' '); do
       task=${tw%%:*}; worlds=${tw##*:}
