@@ -54,6 +54,10 @@ def test_one_call_per_env_step_steps_as_the_loop_does(env):
     np.testing.assert_allclose(np.asarray(b.qpos), np.asarray(a.qpos), atol=2e-5)
     np.testing.assert_allclose(np.asarray(b.qvel), np.asarray(a.qvel), atol=2e-4)
     np.testing.assert_array_equal(np.asarray(b.time), np.asarray(a.time))
+    # The fields `mjx.step` derives after MuJoCo Warp's call too (mujoco-mjx 4.2 derives the
+    # rotation matrices from quaternions there; a one-call step without it left them stale).
+    for name in ("xpos", "xmat", "ximat", "geom_xpos", "geom_xmat", "site_xpos", "site_xmat"):
+        np.testing.assert_allclose(np.asarray(getattr(b, name)), np.asarray(getattr(a, name)), atol=1e-4, err_msg=name)
     np.testing.assert_array_equal(np.asarray(b.qfrc_applied), np.asarray(data.qfrc_applied))  # as passed in
 
 

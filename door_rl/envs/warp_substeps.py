@@ -14,8 +14,11 @@ torque is written for the state it starts from, as the JAX loop did.
 How: MJX's generated `_step_shim` (which rebuilds MuJoCo Warp's Model and Data from the FFI
 buffers and calls `mjwarp.step`) is rebuilt from its code object with `mjwarp` replaced by a
 stepper that runs the substeps, and MJX's `_step_jax_impl` (which marshals an `mjx.Data` into
-that call) is rebuilt to call it. Both are private to mujoco-mjx: `available()` checks that they
-are there as expected, and `DoorEnv` falls back to the per-substep loop (with a warning) when
+that call) is rebuilt to call it. What `mjx.step` does to the call's result before returning it
+is done here too (`_after_warp_step`: nothing on mujoco-mjx 3.17; on 4.2 the rotation matrices
+derived from MuJoCo Warp's quaternions, which left out froze every `xmat` at its value before the
+step: the arm's observation and the grasp test read them). All of it is private to mujoco-mjx:
+`available()` checks that it is there as expected, and `DoorEnv` falls back to the per-substep loop (with a warning) when
 they are not. The latch writes into a buffer of its own, copied from the call's `qfrc_applied`,
 never into an input that XLA owns, so the returned data's `qfrc_applied` is the one it was given
 (its hinge entry is recomputed before every substep, so nothing reads it).
@@ -26,12 +29,45 @@ Layer: envs (the MJX tasks; may import door_rl.robot, door_rl.expert, door_rl.va
 from __future__ import annotations
 
 import functools
+import inspect
 import threading
 import types
 
 import jax
 
 from door_rl.robot.door import LatchParams
+
+
+# Every name `mjx.step`'s code refers to in the mujoco-mjx versions this module knows. Its Warp
+# branch returns `mjxw_forward.step(m, d)` as it is (mujoco-mjx 3.17) or through
+# `support.sync_warp_xmat` (4.2: MuJoCo Warp keeps orientations as quaternions, and MJX derives
+# `xmat`, `ximat`, `geom_xmat` and `site_xmat` from them after the call). A name outside this set
+# means `mjx.step` does something this module does not repeat, so the one-call step is not offered.
+_KNOWN_STEP_NAMES = frozenset({
+    "impl", "Impl", "WARP", "mjxw", "WARP_INSTALLED", "mujoco.mjx.warp", "forward", "step",
+    "opt", "integrator", "IntegratorType", "EULER", "euler", "RK4", "rungekutta4", "IMPLICITFAST", "implicit",
+    "NotImplementedError", "support", "sync_warp_xmat",
+})
+
+
+def _after_warp_step():
+    """What `mjx.step` does to the Warp step's result before returning it, as a function of the data;
+    None where its code refers to anything this module does not know."""
+    try:
+        from mujoco.mjx._src import forward as mjx_src_forward
+        from mujoco.mjx._src import support
+    except Exception:
+        return None
+    step = getattr(mjx_src_forward, "step", None)
+    code = getattr(inspect.unwrap(step), "__code__", None) if callable(step) else None  # under its named_scope
+    if code is None:
+        return None
+    names = set(code.co_names)
+    if not names <= _KNOWN_STEP_NAMES:
+        return None
+    if "sync_warp_xmat" in names:
+        return getattr(support, "sync_warp_xmat", None)
+    return lambda d: d
 
 
 def _mjx_parts():
@@ -41,6 +77,9 @@ def _mjx_parts():
         from mujoco.mjx.warp import forward as mjx_forward
     except Exception:  # no MuJoCo Warp in this install
         return None
+    after = _after_warp_step()
+    if after is None:
+        return None
     shim = getattr(getattr(mjx_forward, "_step_shim", None), "__wrapped__", None)
     impl = getattr(mjx_forward, "_step_jax_impl", None)
     needed = ("format_args_for_warp", "marshal_jax_warp_callable", "marshal_custom_vmap")
@@ -48,7 +87,7 @@ def _mjx_parts():
             and "mjwarp" in shim.__code__.co_names and "_step_shim" in impl.__code__.co_names
             and all(hasattr(mjx_ffi, n) for n in needed)):
         return None
-    return mjx_ffi, shim, impl
+    return mjx_ffi, shim, impl, after
 
 
 def available() -> bool:
@@ -88,7 +127,7 @@ def make_step(n_substeps: int, door_qpos: int, door_dof: int, handle_qpos: int, 
         raise RuntimeError("this mujoco-mjx's Warp step cannot be rebuilt (warp_substeps.available() is False)")
     if n_substeps < 1:
         raise ValueError(f"n_substeps must be at least 1, got {n_substeps}")
-    mjx_ffi, shim_code, impl_code = parts
+    mjx_ffi, shim_code, impl_code, after_step = parts
     import warp as wp
 
     mjwarp = shim_code.__globals__["mjwarp"]
@@ -124,12 +163,17 @@ def make_step(n_substeps: int, door_qpos: int, door_dof: int, handle_qpos: int, 
 
     @jax.custom_batching.custom_vmap
     @mjx_ffi.marshal_jax_warp_callable
-    def step(m, d):
+    def warp_call(m, d):
         return impl(m, d)
 
-    @step.def_vmap
+    @warp_call.def_vmap
     @mjx_ffi.marshal_custom_vmap
-    def step_vmap(unused_axis_size, is_batched, m, d):
-        return step(m, d), is_batched[1]
+    def warp_call_vmap(unused_axis_size, is_batched, m, d):
+        return warp_call(m, d), is_batched[1]
+
+    def step(m, d):
+        # As `mjx.step` does after its own Warp call (on mujoco-mjx 4.2 the rotation matrices
+        # derived from the quaternions; without it they keep the values of the state passed in).
+        return after_step(warp_call(m, d))
 
     return step
