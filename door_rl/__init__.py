@@ -10,7 +10,8 @@ The package is layered, each layer a folder that may import only the ones before
     training/    the run loop, checkpoints, devices, evaluation, logs, kept policies
     perception/  the handle detector, its dataset and the positioning protocol
 
-beside `validation` (input checks), `compat` (shims between dependency versions) and `cli`.
+beside `validation` (input checks), `compat` (shims between dependency versions), `versions`
+(the tested range of the simulator stack, checked once at import) and `cli`.
 tests/test_architecture.py holds the rules.
 
 Modules moved to a layer keep their old import path for one release (a DeprecationWarning
@@ -61,3 +62,9 @@ class _MovedModule(importlib.abc.MetaPathFinder, importlib.abc.Loader):
 
 if not any(isinstance(f, _MovedModule) for f in sys.meta_path):
     sys.meta_path.insert(0, _MovedModule())
+
+# One warning line if jax / MuJoCo / MJX / MuJoCo Warp / Warp lie outside the versions tested
+# (door_rl/versions.py: the bounds in pyproject.toml).
+from door_rl import versions as _versions  # noqa: E402
+
+_versions.check_tested_range()

@@ -15,6 +15,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "door_rl"
 ALLOWED = {
     "door_rl.validation": set(),
     "door_rl.compat": set(),
+    "door_rl.versions": set(),
     "door_rl.robot": {"door_rl.validation"},
     "door_rl.expert": {"door_rl.robot", "door_rl.validation"},
     # The stand-in robot (sim.standin) speaks the runner's driver protocol (door_rl.deploy.robot).
@@ -39,7 +40,7 @@ ALLOWED = {
     "door_rl": {"door_rl"},  # the package's __init__ (the moved-module aliases)
 }
 # Modules that must import no jax (nor flax, optax, mujoco.mjx, brax), directly or through door_rl.
-JAX_FREE = ("door_rl.validation", "door_rl.algos.config", "door_rl.training.config", "door_rl.perception.config",
+JAX_FREE = ("door_rl.validation", "door_rl.versions", "door_rl.algos.config", "door_rl.training.config", "door_rl.perception.config",
             "door_rl.deploy")
 JAX_LIKE = ("jax", "jaxlib", "flax", "optax", "brax", "mujoco.mjx", "orbax")
 

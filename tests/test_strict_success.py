@@ -1,4 +1,4 @@
-"""DoorOpen's strict success (no contact, door and grasp speeds within limits), its reward terms
+"""DoorOpen's strict success (no contact, door and grasp speeds within limits; the scripted expert under it: tests/test_physics_fidelity.py), its reward terms
 (door_overspeed, grasp_overspeed, action_rate, base_overaccel, ungrasped_turn, off_axis_turn), the evaluation's added metrics, and old runs
 keeping the door-angle rule."""
 
@@ -12,8 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from door_rl import cli, envs, expert
-from door_rl.envs import rewards, scripted
+from door_rl import cli, envs
+from door_rl.envs import rewards
 from door_rl.envs.config import EnvConfig, RewardScales
 from door_rl.training import checkpoint, loop
 from door_rl.training.evaluate import summarize
@@ -212,38 +212,6 @@ def test_new_reward_terms_equal_hand_values(env, world):
     assert float(base - scaled) == pytest.approx(2.0 * 0.75 + 3.0 * 0.5 + 0.1 * 2.0 + 0.01 * 46.0, rel=1e-5)
     without = {k: v for k, v in t.items() if k not in rewards.EXTRA_PENALTIES}
     assert float(rewards.combine(without, RewardScales(), False)) == float(base)
-
-
-def test_scripted_expert_opens_under_the_strict_rule(env):
-    # The §2.4 expert through DoorOpen's action interface, on a quicker schedule than the CPU
-    # default (the MJX episode is 350 control steps).
-    cfg = expert.ExpertConfig(reach_s=2.0, approach_s=0.8, close_s=0.4, turn_s=0.8, swing_s=2.6, hold_s=0.4)
-    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(5), NUM_WORLDS))
-    plans = jax.jit(jax.vmap(lambda d: scripted.plan(env, d, cfg)))(state.pipeline_state)
-    signals = jax.vmap(env.eval_signals)
-
-    def body(st, k):
-        a = jax.vmap(lambda p, s: scripted.action(env, p, k * env.dt, s, cfg))(plans, st)
-        st = jax.vmap(env.step)(st, a)
-        s = signals(st)
-        return st, (st.metrics["reward/success"], s["door_speed"], s["grasp_speed"], s["contact"] | s["base_contact"])
-
-    n_steps = int(math.ceil(cfg.duration_s / env.dt))
-    final, (success, door_speed, grasp_speed, contact) = jax.jit(
-        lambda st: jax.lax.scan(body, st, jnp.arange(n_steps)))(state)
-    rate = float(np.mean(np.asarray(success).max(0) > 0.5))
-    print(f"strict success {rate:.3f}, peak door vel {float(door_speed.max()):.3f} rad/s, peak grasp speed "
-          f"{float(grasp_speed.max()):.3f} m/s, contact steps {int(contact.sum())}")
-    assert rate >= 0.95
-    assert float(door_speed.max()) <= 1.0 and float(grasp_speed.max()) <= 1.0 and int(contact.sum()) == 0
-    assert all(float(np.max(v)) == 0.0 for v in final.info["episode_violations"].values())
-    assert np.all(np.asarray(plans.pregrasp_ok))
-    # The env's success flag at the end agrees with the door angle (the door stays open).
-    door_deg = np.degrees(np.asarray(final.pipeline_state.qpos[:, env.door_qpos]))
-    np.testing.assert_array_equal(np.asarray(success[-1]) > 0.5, door_deg >= 60.0)
-    # Both hinge sides were in the batch.
-    right_hinged = np.asarray(state.info["door_params"]["right_hinged"])
-    assert 0 < right_hinged.sum() < NUM_WORLDS
 
 
 def test_summaries_of_the_added_metrics():

@@ -315,3 +315,39 @@ def test_the_doors_plane_is_found_in_the_stand_ins_depth_image(rendered):
     assert r["fit_yaw_rad"] == pytest.approx(r["true_yaw_rad"], abs=0.01)
     assert abs(r["fit_pitch_rad"]) < 0.02
     assert r["fit_distance_m"] == pytest.approx(r["true_distance_m"], abs=0.01)
+
+
+def test_the_gif_fallback_is_said_once_per_process_and_once_per_line(tmp_path, monkeypatch):
+    # Without imageio a command writing several videos said the fallback twice per video: a
+    # warning and its own log line with the same text.
+    import warnings
+
+    from door_rl.robot.door import DoorParams
+
+    class Frames:  # stands in for the OpenGL renderer: the writer needs only its frames
+        width = height = 16
+
+        def frames(self, rollout, every=1, labels=True):
+            return (np.full((16, 16, 3), 9 * k, np.uint8) for k in range(0, len(rollout), every))
+
+        def sample_frames(self, rollout, picks, labels=True):
+            return [np.full((16, 16, 3), 9 * k, np.uint8) for k in picks]
+
+    snap = video.Snapshot(np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]), DoorParams())
+    rollout = video.Rollout([snap] * 4, mobile_base=False, frame_dt_s=0.5)
+    monkeypatch.setattr(video, "mp4_available", lambda: False)
+    monkeypatch.setattr(video, "_gif_fallback_said", False)
+    lines = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        paths = [video.render_rollout(rollout, tmp_path / f"v{k}.mp4", renderer=Frames(), log=lines.append)
+                 for k in range(3)]
+    assert [Path(p).suffix for p in paths] == [".gif"] * 3 and all(Path(p).is_file() for p in paths)
+    said = [line for line in lines if "imageio" in line]
+    assert len(said) == 1 and not caught  # the log said it once; no warning beside it
+    monkeypatch.setattr(video, "_gif_fallback_said", False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for k in range(2):
+            video.render_rollout(rollout, tmp_path / f"w{k}.mp4", renderer=Frames())
+    assert len([w for w in caught if "imageio" in str(w.message)]) == 1  # without a log: one warning

@@ -122,6 +122,9 @@ class Rollout:
         return 1.0 / self.frame_dt_s
 
 
+# Whether this process already said that MP4s fall back to GIFs (render_rollout).
+_gif_fallback_said = False
+
 def _door_params_from_dict(params: dict) -> door.DoorParams:
     """`DoorParams` from the MJX env's per-world `info["door_params"]`-like dict (numbers or 0-d arrays)."""
     f = lambda k: float(np.asarray(params[k]))
@@ -968,7 +971,7 @@ def render_rollout(rollout: Rollout, path, fps: float | None = None, width: int 
 
     The format: `format` ("mp4" or "gif"), else `path`'s suffix, else MP4. An MP4 needs imageio
     and imageio-ffmpeg; without them a GIF is written instead, at `path` with the suffix .gif
-    (`log` and a warning say so). Timing (`playback`): `fps=None` plays in real time, thinned to
+    (`log`, or a warning without one, says so once per process). Timing (`playback`): `fps=None` plays in real time, thinned to
     at most `MAX_FPS` frames per second, and slowed down (the frames say so) if it would last less
     than `min_duration_s`; a given `fps` plays every `every`-th frame at that rate. The last frame
     is held `hold_last_s` longer. `renderer`: a `VideoRenderer` to reuse (its size wins).
@@ -987,10 +990,15 @@ def render_rollout(rollout: Rollout, path, fps: float | None = None, width: int 
         path = path.with_suffix(f".{fmt}")
     if fmt == "mp4" and not mp4_available():
         path = path.with_suffix(".gif")
-        msg = f"imageio / imageio-ffmpeg are not installed: writing a GIF ({path}) instead of an MP4"
-        warnings.warn(msg, stacklevel=2)
-        if log:
-            log(msg)
+        global _gif_fallback_said
+        if not _gif_fallback_said:  # once per process: a command writing many videos says it once
+            _gif_fallback_said = True
+            msg = ('imageio / imageio-ffmpeg are not installed: videos are written as GIFs instead of MP4s '
+                   '(pip install "door_rl[video]" for MP4)')
+            if log:  # the command's own log says it; a warning as well would print it twice
+                log(msg)
+            else:
+                warnings.warn(msg, stacklevel=2)
         fmt = "gif"
     k, fps, speed = playback(rollout, fps, every, min_duration_s)
     if abs(speed - 1.0) > 0.02:
