@@ -108,6 +108,7 @@ def test_the_kept_policies_are_found():
     assert {"door_reach_ppo", "door_open_ppo", "door_reach_trpo"} <= set(KEPT) and "handle_detector" not in KEPT
 
 
+@pytest.mark.fidelity
 @pytest.mark.parametrize("name", KEPT)
 def test_a_kept_policy_exports_to_the_jax_policy_exactly(name, export_of):
     _check_parity(name, TRAINED / name, export_of(name), 10_000)

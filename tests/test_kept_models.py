@@ -217,6 +217,7 @@ KEPT_REACH_EVAL_64 = {"eval/success_rate": 1.0, "eval/final_distance_mean_m": 0.
                       "eval/action_change_sq_mean": 0.42274169554002583}
 
 
+@pytest.mark.fidelity
 def test_the_kept_door_reach_policy_evaluates_as_it_did_before():
     from door_rl import training
 
@@ -225,3 +226,29 @@ def test_the_kept_door_reach_policy_evaluates_as_it_did_before():
     got = record["mean_over_seeds"]
     for k, v in KEPT_REACH_EVAL_64.items():
         assert got[k] == pytest.approx(v, rel=1e-4, abs=1e-7), (k, got[k], v)
+
+
+# `training.evaluate_run("trained/door_open_ppo", episodes=8, seed=0)` on this workplace's CPU on
+# 2026-12-25 with the tested set (constraints.txt); mujoco / mujoco-mjx / mujoco-warp 4.2.0 gave
+# the same to 1e-4 (docs/versions.md). With mujoco-mjx 4.2's step before door_rl followed it, the
+# same policy opened none of 32 doors: the strict success is the check that matters, the motion
+# figures beside it say the policy still moves as it did.
+KEPT_OPEN_EVAL_8 = {"eval/success_rate": 1.0, "eval/contact_episode_rate": 0.0, "eval/episode_length_mean": 223.25,
+                    "eval/final_distance_mean_m": 0.018003656179644167,
+                    "eval/peak_door_vel_max_rad_s": 0.619248628616333,
+                    "eval/peak_grasp_speed_max_m_s": 0.6989911794662476,
+                    "eval/saturated_action_share_mean": 0.12191922403872013}
+
+
+@pytest.mark.fidelity
+def test_the_kept_door_open_policy_opens_a_small_batch_as_measured():
+    from door_rl import training
+
+    record = training.evaluate_run(ROOT / "trained" / "door_open_ppo", episodes=8, seed=0, log=lambda line: None)
+    assert record["iteration"] == 610
+    got = record["mean_over_seeds"]
+    assert got["eval/episodes"] == 8 and got["eval/success_rate"] == 1.0 and got["eval/contact_episode_rate"] == 0.0
+    assert got["eval/episode_length_mean"] == pytest.approx(KEPT_OPEN_EVAL_8["eval/episode_length_mean"], abs=2.0)
+    for k in ("eval/final_distance_mean_m", "eval/peak_door_vel_max_rad_s", "eval/peak_grasp_speed_max_m_s",
+              "eval/saturated_action_share_mean"):
+        assert got[k] == pytest.approx(KEPT_OPEN_EVAL_8[k], rel=1e-3), (k, got[k], KEPT_OPEN_EVAL_8[k])

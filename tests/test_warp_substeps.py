@@ -13,7 +13,8 @@ from door_rl.envs import warp_substeps
 from door_rl.envs.config import EnvConfig
 from door_rl.robot import door
 
-pytestmark = pytest.mark.skipif(not warp_substeps.available(), reason="this mujoco-mjx's Warp step cannot be rebuilt")
+pytestmark = [pytest.mark.skipif(not warp_substeps.available(), reason="this mujoco-mjx's Warp step cannot be rebuilt"),
+              pytest.mark.fidelity]
 
 
 @pytest.fixture(scope="module")
@@ -72,3 +73,12 @@ def test_the_loop_stays_available_and_bad_values_are_refused():
     assert envs.make("DoorReach", impl="warp", max_worlds=1, warp_fused_substeps=False)._fused_step is None
     with pytest.raises(ValueError, match="n_substeps must be at least 1"):
         warp_substeps.make_step(0, 0, 0, 0)
+
+
+def test_a_step_that_does_more_than_this_module_knows_is_not_rebuilt(monkeypatch):
+    # mujoco-mjx 4.2's `mjx.step` began deriving the rotation matrices after MuJoCo Warp's call;
+    # a one-call step that did not repeat it froze every xmat. Any name in `mjx.step`'s code that
+    # the module does not know now turns the one call off (the env then steps the loop).
+    assert warp_substeps._after_warp_step() is not None
+    monkeypatch.setattr(warp_substeps, "_KNOWN_STEP_NAMES", warp_substeps._KNOWN_STEP_NAMES - {"forward"})
+    assert warp_substeps._after_warp_step() is None and not warp_substeps.available()
