@@ -9,7 +9,9 @@ from door_rl import compat, envs
 
 
 def test_brax_ppo_trainer_runs_on_door_reach():
-    from brax.training.agents.ppo import train as ppo
+    # Brax's trainer is a comparison, not a dependency of training (docs/versions.md, "Brax"):
+    # where it stops importing this test says so and the core goes on (tests/test_brax_optional.py).
+    ppo = pytest.importorskip("brax.training.agents.ppo.train", reason="brax.training does not import here")
 
     # brax 0.14's PPO trainer calls jax.device_put_replicated, which jax >= 0.10 lacks.
     compat.ensure_brax_compat()

@@ -2,16 +2,21 @@
 point, is interrupted inside the next, resumes without redoing the finished point and continues
 the interrupted one from its checkpoint; its summary and plots are written; a bad sweep file is
 one ValueError naming the key; the IQM and its stratified bootstrap interval
-(`door_rl.training.stats`) against hand-computed cases; the Ray backend if ray is installed.
+(`door_rl.training.stats`) against hand-computed cases; the Ray backend (if ray is installed) runs
+a two-point sweep on a local Ray instance, each point in a worker process, to the same learning
+results as the local backend.
 
 The grid varies the algorithm and `total_env_steps`: a point of the same algorithm with another
 run length compiles to the same chunk, so the second one (and the resumed one) come from the
-persistent compilation cache (tests/conftest.py) and the file stays well under a minute."""
+persistent compilation cache (tests/conftest.py), as do the Ray test's points; the file took about 55 s on
+the 2-core machine (2026-12-25), 25 s of it the Ray test."""
 
 from __future__ import annotations
 
 import csv
 import json
+import os
+import sys
 
 import numpy as np
 import pytest
@@ -263,26 +268,82 @@ def test_bootstrap_intervals_by_hand():
 
 
 # ----------------------------------------------------------------------------- ray
-def test_the_ray_backend_runs_a_point_per_task(tmp_path):
-    path = tmp_path / "one.toml"
-    path.write_text(_edit(_edit(SWEEP, '["ppo", "improved_ppo"]', '["ppo"]'), "[256, 384]", "[256]"))
+# Two points of one compiled shape (1 and 2 iterations of the same chunk): the second compile,
+# and every compile in the Ray workers, comes from the persistent compilation cache.
+RAY_SWEEP = _edit(_edit(SWEEP, '["ppo", "improved_ppo"]', '["ppo"]'), "[256, 384]", "[128, 256]")
+RAY_NAMES = ["algo=ppo,total_env_steps=128", "algo=ppo,total_env_steps=256"]
+# What differs between two runs of one config: clocks, and what was compiled where.
+TIMING_KEYS = {"wall_s", "perf/sps", "compile_s", "wall_s_total", "compiled_in_background", "background_compile_from_s",
+               "train_s_this_session", "to_state_s", "to_first_chunk_s", "first_chunk_s", "later_chunk_median_s",
+               "warp_prebuild"}
+
+
+def _learning_results(point_dir) -> dict:
+    """A point's run directory less its clocks: config, per-seed training log, evaluation, summary
+    (the CSV compared as text, so NaN rows compare equal and floats to the digit)."""
+    with open(point_dir / "metrics.csv", newline="") as f:
+        metrics = [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in csv.DictReader(f)]
+    summary = json.loads((point_dir / "summary.json").read_text())
+    return {"config": (point_dir / "config.json").read_text(), "metrics": metrics,
+            "eval": (point_dir / "eval.json").read_text(),
+            "summary": json.dumps({k: v for k, v in summary.items() if k not in TIMING_KEYS}, sort_keys=True),
+            "checkpoints": list_steps(point_dir / "checkpoints")}
+
+
+@pytest.fixture
+def local_ray(tmp_path):
+    ray = pytest.importorskip("ray", reason="ray not installed (the [ray] extra)")
+    # Ray's workers keep the directory ray.init ran in as their cwd, as a cluster's keep the one
+    # `ray start` ran in: started from a folder of its own, so a task that wrote to a relative path
+    # would write there and not where the driver reads.
+    workers_cwd = tmp_path / "workers_cwd"
+    workers_cwd.mkdir()
+    cwd = os.getcwd()
+    os.chdir(workers_cwd)
     try:
-        import ray
-    except ImportError:
-        with pytest.raises(ValueError, match=r'pip install "door_rl\[ray\]"'):
-            sweep.run_sweep(path, tmp_path / "out", backend="ray")
-        assert not (tmp_path / "out").exists()
-        pytest.skip("ray not installed (the [ray] extra)")
-    # A local one-CPU cluster (Ray 2.5x removed local_mode): the point runs in a worker process.
-    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+        # address="local": a fresh instance even where RAY_ADDRESS or a `ray start` cluster exists;
+        # two CPUs so both points run at once, each in its own worker process (a fresh interpreter,
+        # as on a cluster); no dashboard (nothing here reads it); a small object store (the tasks
+        # pass a few dicts), so that a small /dev/shm does not matter.
+        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
+                 object_store_memory=100 * 2**20)
+    finally:
+        os.chdir(cwd)
     try:
-        logs = []
-        rows = sweep.run_sweep(path, tmp_path / "out", log=logs.append, backend="ray")
+        yield ray
     finally:
         ray.shutdown()
-    assert [r["status"] for r in rows] == ["finished"] and rows[0]["point"] == NAMES[0]
-    assert any("1 CPU" in m for m in logs)
-    assert (tmp_path / "out" / "points" / NAMES[0] / "summary.json").is_file()
+
+
+def test_the_ray_backend_without_ray_says_how_to_install_it(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError, installed or not
+    path = tmp_path / "two.toml"
+    path.write_text(RAY_SWEEP)
+    with pytest.raises(ValueError, match=r'pip install "door_rl\[ray\]"'):
+        sweep.run_sweep(path, tmp_path / "out", backend="ray")
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_ray_backend_learns_what_the_local_one_does(local_ray, tmp_path, monkeypatch):
+    path = tmp_path / "two.toml"
+    path.write_text(RAY_SWEEP)
+    local_rows = sweep.run_sweep(path, tmp_path / "local", log=lambda m: None)
+    # A relative sweep folder: the tasks must write where the driver reads, whatever their cwd.
+    monkeypatch.chdir(tmp_path)
+    logs = []
+    ray_rows = sweep.run_sweep(path, "ray", log=logs.append, backend="ray")
+    assert any("2 task(s), each asking for 1 CPU" in m for m in logs)
+    assert [r["point"] for r in ray_rows] == RAY_NAMES and {r["status"] for r in ray_rows} == {"finished"}
+    assert [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in ray_rows] == \
+        [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in local_rows]
+    results = {}
+    for name in RAY_NAMES:
+        local, remote = (_learning_results(tmp_path / d / "points" / name) for d in ("local", "ray"))
+        assert remote == local, name
+        results[name] = local
+    # each task ran its own point: 1 and 2 iterations, 2 seeds each
+    assert [len(results[n]["metrics"]) for n in RAY_NAMES] == [2 + 2, 4 + 2]
+    assert results[RAY_NAMES[0]]["eval"] != results[RAY_NAMES[1]]["eval"]
 
 
 def test_every_sweep_file_in_experiments_loads():

@@ -411,6 +411,9 @@ def _run_ray(ray, todo: list, states: dict, out: Path, progress: _Progress, devi
         ray.init()  # a local cluster (or RAY_ADDRESS's); call ray.init yourself to choose
     gpus = ray.cluster_resources().get("GPU", 0)
     task = ray.remote(num_gpus=1)(_ray_point) if gpus else ray.remote(num_cpus=1)(_ray_point)
+    # A task's process keeps the cwd its node's Ray was started in, not the driver's: a relative
+    # folder would put the point's run somewhere the driver never reads (its summary "not started").
+    out = out.absolute()
     refs = {}
     for p in todo:
         ref = task.remote(p.algo, p.config.to_dict(), dataclasses.asdict(p.run_config), str(p.run_dir(out)),
