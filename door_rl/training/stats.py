@@ -11,16 +11,17 @@ The method, as rliable's `get_interval_estimates` with `aggregate_iqm` runs it:
     floor(n / 4) scores from each end (`scipy.stats.trim_mean(x, 0.25)`, what rliable calls).
   * Stratified bootstrap: each task is a stratum; a replicate draws, for every task apart, as
     many runs as it has, with replacement, and takes the IQM of the pooled draw. For curves the
-    runs drawn are the same for every point of the curve (rliable resamples runs, and a run is
-    a whole curve).
+    runs drawn here are the same for every point of the curve (a run is a whole curve); rliable
+    1.2 draws them for each point apart, which gives each point's interval the same distribution.
   * The interval is the percentile interval (2.5th and 97.5th percentiles of the replicates).
 
-Why not rliable itself: `pip install --dry-run -c constraints.txt rliable` resolves without
-moving any pinned package, but it brings arch, statsmodels, pandas, seaborn, patsy, formulaic,
-narwhals, interface_meta and wrapt (ten new packages) for the 30 lines of numpy below; the tests
-check these functions against hand-computed cases and scipy's trim_mean. Replicates are drawn with numpy's PCG64 from
-`seed`, so results are reproducible (rliable's own draws differ, so its interval ends differ in
-the last digits for a finite number of replicates).
+Why not rliable itself in door_rl: it brings arch, statsmodels, pandas (below 3: arch 7.2 does
+not import under pandas 3), seaborn, patsy, formulaic, narwhals, interface_meta, wrapt and pytz
+for the 30 lines of numpy below, and it draws from numpy's global random state whatever seed it
+is given. It is a dev dependency instead: tests/test_cross_checks.py feeds rliable the very run
+indices drawn here and checks that the point estimates and interval ends agree to 1e-12, and that
+with each side's own draws the intervals agree in distribution. Replicates are drawn with numpy's
+PCG64 from `seed`, so results are reproducible.
 
 Layer: training (numpy only; may import door_rl.algos, door_rl.envs, door_rl.expert,
 door_rl.robot, door_rl.validation).
