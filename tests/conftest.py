@@ -40,10 +40,12 @@ def scene() -> DoorScene:
 # 2026-12-21 (test_mission.py 2026-12-22, from --durations); files not listed follow in collection order.
 FILE_SECONDS = {
     "test_notebooks.py": 219, "test_parallel.py": 129, "test_envs.py": 78, "test_checkpoint.py": 73,
-    "test_strict_success.py": 66, "test_adapters.py": 62, "test_ppo.py": 50, "test_door_open_curriculum.py": 43,
+    "test_strict_success.py": 30, "test_adapters.py": 62, "test_ppo.py": 50, "test_door_open_curriculum.py": 43,
     "test_kinematics.py": 42, "test_export.py": 41, "test_independent_checks.py": 40,
     "test_obs_perturbation.py": 40, "test_reset_refresh.py": 39, "test_learners_cli.py": 38, "test_video.py": 36,
     "test_trpo.py": 33, "test_mission.py": 32, "test_detector_training.py": 25, "test_chunks.py": 24, "test_warm_start.py": 23,
+    "test_physics_fidelity.py": 60, "test_sweep.py": 55, "test_kept_models.py": 45, "test_brax_optional.py": 20,
+    "test_cross_checks.py": 18,
 }
 
 
