@@ -209,9 +209,9 @@ def _config_file(path) -> tuple[str | None, dict, dict]:
         if not isinstance(part, dict):
             raise ValueError(f"--config file {path}: {name!r} must be an object of fields, got {type(part).__name__}")
     if isinstance(record.get("env"), dict):  # a run's config.json: its env fields keep the run's meaning
-        from door_rl.training.loop import _old_env_fields  # (a DoorOpen run saved without success_rule: "door_angle")
+        from door_rl.training.run_dir import old_env_fields  # (a DoorOpen run saved without success_rule: "door_angle")
 
-        base = _old_env_fields(record, base)
+        base = old_env_fields(record, base)
     return algo, base, run_base
 
 

@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from door_rl.deploy.robot import RobotCommand, RobotState
-from door_rl.deploy.runner import Runner, _jsonable  # _jsonable: NaN / Inf as null, numpy as lists
+from door_rl.deploy.runner import Runner, jsonable  # jsonable: NaN / Inf as null, numpy as lists
 from door_rl.perception import handle_depth
 from door_rl.perception.camera import CameraIntrinsics
 from door_rl.perception.door_plane import DoorPlane, NoDoorPlane, PlaneFitConfig, fit_door_plane
@@ -247,7 +247,7 @@ def _smooth(u: float) -> float:
     return u * u * (3.0 - 2.0 * u)
 
 
-def _plane_in_frame0(plane: DoorPlane, geom: RobotGeometry) -> tuple[np.ndarray, float]:
+def plane_in_frame0(plane: DoorPlane, geom: RobotGeometry) -> tuple[np.ndarray, float]:
     """(n, c) of the base camera's plane n·p = c in frame 0, n the unit normal pointing at the robot."""
     return plane.in_frame(geom.base_camera_pos, geom.base_camera_mat)
 
@@ -294,7 +294,7 @@ def align(robot, geom: RobotGeometry, config: MissionConfig, period_s: float, q_
     _hold(robot, q_hold, period_s, period_s)
     depth = robot.render(config.depth_width, config.depth_height, camera=BASE_CAMERA, depth=True)
     plane = fit_door_plane(intr, depth, fit)
-    n, c = _plane_in_frame0(plane, geom)
+    n, c = plane_in_frame0(plane, geom)
     return {"ok": True, "reason": None, "yaw_error_rad": plane.yaw_error_rad, "distance_m": plane.distance_m,
             "normal_frame0": n, "offset_frame0_m": c, "time_s": robot.clock() - t0, "yaw_errors_rad": errors}
 
@@ -319,7 +319,7 @@ def far_handle(depth_m, intr: CameraIntrinsics, geom: RobotGeometry, config: Mis
     return lever.point_at(GRASP_FRACTION, LEVER_LENGTH_M), int(len(pts))
 
 
-def _wrap(angle: float) -> float:
+def wrap_angle(angle: float) -> float:
     return float((angle + math.pi) % (2.0 * math.pi) - math.pi)
 
 
@@ -360,7 +360,7 @@ def approach(robot, geom: RobotGeometry, config: MissionConfig, period_s: float,
                             "looks": looks}
                 plane = None
             if plane is not None:
-                n, c = _plane_in_frame0(plane, geom)
+                n, c = plane_in_frame0(plane, geom)
                 distance = -c  # frame 0's origin in front of the plane
                 if goal is None or distance > config.approach_relook_min_m:
                     grasp, count = far_handle(depth, intr, geom, config, n, c, robot.read().right_hinged)
@@ -386,7 +386,7 @@ def approach(robot, geom: RobotGeometry, config: MissionConfig, period_s: float,
                                     base_velocity=backing if backing is not None else np.zeros(3)))
             continue
         err = _door_to_frame0(np.array([goal[0], goal[1], geom.frame0_height_m]), pose, geom.frame0_height_m)[:2]
-        heading_err = _wrap(goal[2] - pose[2])
+        heading_err = wrap_angle(goal[2] - pose[2])
         dist = float(np.linalg.norm(err))
         if dist <= config.approach_tolerance_m and abs(heading_err) <= config.approach_heading_tolerance_rad:
             break
@@ -825,9 +825,9 @@ def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig()
 
 def mission_record(result: MissionResult) -> dict:
     """A JSON-ready record of one mission: outcome, phases, the handle estimate."""
-    out = {"outcome": result.outcome, "phases": _jsonable(result.phases)}
+    out = {"outcome": result.outcome, "phases": jsonable(result.phases)}
     if result.estimate is not None:
-        out["estimate"] = _jsonable(dataclasses.asdict(result.estimate))
+        out["estimate"] = jsonable(dataclasses.asdict(result.estimate))
     return out
 
 
@@ -858,7 +858,7 @@ def true_frame0_in_door(driver) -> np.ndarray:
     p = d.site_xpos[site] - root
     x_axis = d.site_xmat[site].reshape(3, 3)[:, 0]
     heading = math.atan2(x_axis[1], x_axis[0]) - yaw
-    return np.array([*planar_from_world(p[:2], yaw), _wrap(heading)])
+    return np.array([*planar_from_world(p[:2], yaw), wrap_angle(heading)])
 
 
 def failure_kind(result: MissionResult, status: dict, estimate_error_m: float | None,
@@ -939,15 +939,15 @@ def standin_trials(policy_dir, doors: int = 100, seed: int = 0, perturbed: bool 
             # plane, its sideways offset from the grasp point, its heading off the door's normal.
             end = marks["aligning"]
             row.update(approach_end_distance_m=float(end[0]), approach_end_lateral_m=float(end[1] - truth[1]),
-                       approach_end_heading_rad=_wrap(float(end[2]) - math.pi))
+                       approach_end_heading_rad=wrap_angle(float(end[2]) - math.pi))
         row["success"] = row["failure"] is None
-        rows.append(_jsonable(row))
+        rows.append(jsonable(row))
         log(f"door {k}: {result.outcome}, failure {row['failure']}, estimate error "
             f"{'-' if err_norm is None else f'{err_norm * 1000:.1f} mm'}, {row['wall_s']:.1f} s")
     return {"policy": str(policy_dir), "detector": str(detector_dir), "open_with": open_with, "target": target,
             "perturbed": perturbed,
             "seed": seed,
-            "doors": doors, "yaw_error_rad": list(yaw_error_rad), "config": _jsonable(dataclasses.asdict(config)),
+            "doors": doors, "yaw_error_rad": list(yaw_error_rad), "config": jsonable(dataclasses.asdict(config)),
             "summary": summarize_trials(rows), "rows": rows}
 
 
@@ -1079,15 +1079,15 @@ def demo(out_dir, policy_dir, detector_dir="trained/handle_detector", door: int 
                 yield f
         if video.mp4_available():
             path = path.with_suffix(".mp4")
-            n = video._write_mp4(frames(), path, rollout.fps, int(rollout.fps))
+            n = video.write_mp4(frames(), path, rollout.fps, int(rollout.fps))
         else:
-            n = video._write_gif(frames(), path, rollout.fps, int(rollout.fps))
+            n = video.write_gif(frames(), path, rollout.fps, int(rollout.fps))
     summary = {"door": door, "seed": seed, "perturbed": perturbed, "open_with": open_with, "policy": str(policy_dir),
                "approach_from_m": approach_from_m,
                "outcome": result.outcome, "failure": failure, "success": failure is None,
                "estimate_error_m": err, "door_angle_rad": status["door_angle_rad"],
                "panel_contact": status["panel_contact"], "video": str(path), "frames": n,
-               "phases": _jsonable({k: {kk: vv for kk, vv in v.items() if kk != "q_look"} for k, v in result.phases.items()}),
+               "phases": jsonable({k: {kk: vv for kk, vv in v.items() if kk != "q_look"} for k, v in result.phases.items()}),
                "wall_s": time.perf_counter() - t0}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     log(f"wrote {path} ({n} frames) and {out / 'summary.json'}")

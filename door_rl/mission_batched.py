@@ -46,7 +46,7 @@ import time
 import numpy as np
 
 from door_rl.envs.config import RANDOMIZATION_LIMITS
-from door_rl.mission import (BASE_CAMERA, WRIST_CAMERA, MissionConfig, RobotGeometry, _plane_in_frame0, _wrap,
+from door_rl.mission import (BASE_CAMERA, WRIST_CAMERA, MissionConfig, RobotGeometry, plane_in_frame0, wrap_angle,
                              far_handle, load_detector, locate, look_pose, measure_aim, search_aim)
 from door_rl.validation import check_int, check_range
 
@@ -191,7 +191,7 @@ def build_env(policy_dir, worlds: int, perturbed: bool, yaw_error_rad=(-0.4, 0.4
     enabled, and with `perturbed` the stand-in's observation perturbations."""
     from door_rl import envs
     from door_rl.training import env_spec
-    from door_rl.training.loop import load_configs, run_env_fields
+    from door_rl.training.run_dir import load_configs, run_env_fields
 
     name, fields = run_env_fields(policy_dir)
     if name != "DoorOpen":
@@ -312,7 +312,7 @@ class _Programs:
             return rot @ rotate_offset(offset_rest, data.qpos[env.door_qpos], info["door_params"]["right_hinged"])
 
         def observe(info, data):
-            obs = env._observe_for_policy(data, info)
+            obs = env.observe_for_policy(data, info)
             finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
             return jnp.where(finite, jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0), jnp.zeros_like(obs))
 
@@ -418,7 +418,7 @@ def _door_yaw(data, env, i) -> float:
 def _true_residual_yaw(data, env, i) -> float:
     """The base's heading against the door's inward normal (0: facing it), from the physics state."""
     _, r0 = _frame0_pose(data, env, i)
-    return _wrap(math.atan2(r0[1, 0], r0[0, 0]) - _door_yaw(data, env, i) - math.pi)
+    return wrap_angle(math.atan2(r0[1, 0], r0[0, 0]) - _door_yaw(data, env, i) - math.pi)
 
 
 def _approach(programs, far_cams, state, geom, config: MissionConfig, rows: list[dict]):
@@ -456,7 +456,7 @@ def _approach(programs, far_cams, state, geom, config: MissionConfig, rows: list
         r0 = np.asarray(d.site_xmat[:, env.frame0_site], float).reshape(n, 3, 3)
         heading = np.arctan2(r0[:, 1, 0], r0[:, 0, 0])
         err = goal[:, :2] - p0[:, :2]
-        err_heading = np.array([_wrap(v) for v in goal[:, 2] - heading])
+        err_heading = np.array([wrap_angle(v) for v in goal[:, 2] - heading])
         arrived = has_goal & (np.linalg.norm(err, axis=1) <= config.approach_tolerance_m) & (
             np.abs(err_heading) <= config.approach_heading_tolerance_rad)
         for i in np.nonzero(active & arrived)[0]:
@@ -479,7 +479,7 @@ def _approach(programs, far_cams, state, geom, config: MissionConfig, rows: list
                     rows[i]["approach_ok"] = False
                     active[i] = False
                 continue
-            nrm, c = _plane_in_frame0(plane, geom)
+            nrm, c = plane_in_frame0(plane, geom)
             distance = -c  # frame 0's origin in front of the plane
             if has_goal[i] and distance <= config.approach_relook_min_m:
                 continue
@@ -580,7 +580,7 @@ def _run_batch(programs, cams, detector, keys, geom, config: MissionConfig, bc: 
             rows[i]["align_yaw_measured_rad"] = plane.yaw_error_rad
             rows[i]["align_rounds"] = rnd
             if abs(plane.yaw_error_rad) <= config.align_tolerance_rad:
-                planes[i] = _plane_in_frame0(plane, geom)
+                planes[i] = plane_in_frame0(plane, geom)
                 pending[i] = False
         if not pending.any() or rnd == bc.align_rounds:
             break
@@ -847,7 +847,7 @@ def run_batched(policy_dir="trained/door_open_ppo", detector_dir="trained/handle
     `door_ids`: run these doors (by their number k) instead of 0 .. doors - 1."""
     import jax
 
-    from door_rl.deploy.runner import _jsonable  # NaN / Inf as null, numpy as lists
+    from door_rl.deploy.runner import jsonable  # NaN / Inf as null, numpy as lists
     from door_rl.perception.robot_cameras import RobotCameras
     from door_rl.training.kept import policy_functions
 
@@ -880,9 +880,9 @@ def run_batched(policy_dir="trained/door_open_ppo", detector_dir="trained/handle
     def result(rows):
         return {"policy": str(policy_dir), "detector": str(detector_dir), "perturbed": perturbed, "seed": seed,
                 "doors": len(rows), "doors_asked": doors, "batch_worlds": worlds, "policy_checkpoint": policy_info["checkpoint"],
-                "env_config": _jsonable(dataclasses.asdict(env.config)),
+                "env_config": jsonable(dataclasses.asdict(env.config)),
                 "perturbations_on": perturbations_on() if perturbed else None,
-                "config": _jsonable(dataclasses.asdict(config)), "batched": _jsonable(dataclasses.asdict(batched)),
+                "config": jsonable(dataclasses.asdict(config)), "batched": jsonable(dataclasses.asdict(batched)),
                 "summary": summarize(rows, float(env.dt)), "wall_s": time.perf_counter() - t_start,
                 "rows": rows}
 
@@ -897,7 +897,7 @@ def run_batched(policy_dir="trained/door_open_ppo", detector_dir="trained/handle
         wall = time.perf_counter() - t0
         for k, row in zip(ids, batch):
             row.update(door=k, batch_wall_s=wall)
-            rows.append(_jsonable(row))
+            rows.append(jsonable(row))
         done = sum(r["success"] for r in rows)
         log(f"doors {ids[0]}-{ids[-1]}: {wall:.1f} s ({wall / len(ids):.2f} s a door), success so far {done}/{len(rows)}")
         if on_batch is not None:

@@ -34,7 +34,7 @@ def point_row(run_dir: Path, sweep_name: str, point_name: str) -> dict:
     """The learner table's row of one finished point (from its run directory's files)."""
     import numpy as np
 
-    from door_rl.training.loop import load_configs
+    from door_rl.training.run_dir import load_configs
     from door_rl.training.run_log import read_csv
 
     config, run_config = load_configs(run_dir)

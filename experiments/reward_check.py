@@ -26,7 +26,7 @@ import numpy as np
 from door_rl import envs
 from door_rl.envs import scripted
 from door_rl.expert import plan as expert
-from door_rl.training import env_spec, kept, loop
+from door_rl.training import env_spec, kept, loop, run_dir
 
 ROBOT_WEIGHTS = {"door_overspeed": 1.0, "grasp_overspeed": 1.0, "action_rate": 0.01}
 OLD_POLICY = "trained/door_open_ppo_world_frame"
@@ -65,7 +65,7 @@ def main(argv=None) -> int:
         base = dict(impl="warp", max_worlds=a.worlds, success_rule="strict")
         world_env = envs.make("DoorOpen", envs.default_config("DoorOpen", **base), reward_scales=scales)
         steps = int(math.ceil(schedule.duration_s / world_env.dt)) + 10  # the expert's whole opening
-        _, fields = loop.run_env_fields(OLD_POLICY)
+        _, fields = run_dir.run_env_fields(OLD_POLICY)
         policy_env = envs.make("DoorOpen", envs.default_config("DoorOpen", **{**fields, **base}), reward_scales=scales)
         deterministic, _, _ = kept.policy_functions(OLD_POLICY, policy_env)
         plan_all = jax.jit(jax.vmap(lambda d: scripted.plan(world_env, d, schedule)))

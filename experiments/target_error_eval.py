@@ -35,7 +35,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
 
     from door_rl import training
-    from door_rl.training.loop import load_configs
+    from door_rl.training.run_dir import load_configs
 
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

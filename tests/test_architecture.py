@@ -1,5 +1,6 @@
 """The package's layers, read from the code with `ast`: every import of a door_rl module (at the
-top of a file or inside a function) must run down the layers, never up or sideways; the config
+top of a file or inside a function) must run down the layers, never up or sideways; no module
+takes another's private names; no two modules import each other, however indirectly; the config
 modules the command line reads import no jax; every module says its layer in its docstring."""
 
 from __future__ import annotations
@@ -140,3 +141,83 @@ def test_the_rules_catch_a_wrong_way_import(tmp_path):
     found = _imports("door_rl.envs.bad", fake)
     layer = _layer("door_rl.envs.bad")
     assert "door_rl.algos.ppo" in found and not _within("door_rl.algos.ppo", ALLOWED[layer] | {layer})
+
+
+def _private_uses(name: str, path: Path) -> list[str]:
+    """Another door_rl module's private names that `name` uses: imported from it (`from m import
+    _f`) or read off it (`m._f` with m an imported door_rl module)."""
+    tree = ast.parse(path.read_text())
+    package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+    bound, found = {}, []  # local name -> the door_rl module it is
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                base = ".".join(package.split(".")[: len(package.split(".")) - node.level + 1] + ([base] if base else []))
+            if base.split(".")[0] != "door_rl":
+                continue
+            for a in node.names:
+                if f"{base}.{a.name}" in MODULES:
+                    bound[a.asname or a.name] = f"{base}.{a.name}"
+                elif a.name.startswith("_") and not a.name.startswith("__") and base != name:
+                    found.append(f"line {node.lineno}: from {base} import {a.name}")
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.split(".")[0] == "door_rl" and a.asname:
+                    bound[a.asname] = a.name
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__")
+                and isinstance(node.value, ast.Name) and bound.get(node.value.id, name) != name):
+            found.append(f"line {node.lineno}: {node.value.id}.{node.attr} ({bound[node.value.id]})")
+    return found
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_no_module_takes_another_modules_private_names(name):
+    found = _private_uses(name, MODULES[name])
+    assert not found, f"{name} uses private names of other modules (make them public or move them): {found}"
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan's algorithm)."""
+    index, low, stack, on_stack, out = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                out.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_import_cycles_between_modules():
+    # Imports inside functions count too: a lazy import back is still a circle a reader has to
+    # follow (training.kept and training.loop were one until the run folder got its own module).
+    graph = {n: {t for t in _imports(n, p) if t in MODULES and t != n} for n, p in MODULES.items()}
+    assert not _cycles(graph), f"modules that import each other: {_cycles(graph)}"
+
+
+def test_the_rules_catch_a_private_import_and_a_cycle(tmp_path):
+    fake = tmp_path / "bad.py"
+    fake.write_text("from door_rl.training.run_dir import _jsonable\nfrom door_rl.sim import video\nvideo._x\n")
+    assert len(_private_uses("door_rl.training.bad", fake)) == 2
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]

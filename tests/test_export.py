@@ -21,7 +21,7 @@ from door_rl.envs.observation import OPEN_FIELDS, REACH_FIELDS
 from door_rl.robot.kinematics import ARM_DH
 from door_rl.training import export, kept
 from door_rl.training.config import RunConfig
-from door_rl.training.loop import env_sizes
+from door_rl.training.run_dir import env_sizes
 
 TRAINED = Path(__file__).resolve().parent.parent / "trained"
 # float32 through two libraries (XLA's and numpy's BLAS, ONNX Runtime's kernels) whose summation

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from door_rl import cli, training
-from door_rl.training import checkpoint
+from door_rl.training import checkpoint, run_dir
 
 BASE = ["--env", "PointReach", "--num-envs", "16", "--unroll-length", "8", "--total-steps", str(16 * 8 * 3),
         "--policy-hidden", "16", "--value-hidden", "16", "--chunk-iterations", "1", "--checkpoint-every", "1",
@@ -97,5 +97,5 @@ def test_the_training_ranges_reach_the_env_and_leave_old_hashes_alone(tmp_path):
     kept_dir = Path(__file__).resolve().parent.parent / "trained" / "door_reach_trpo"
     kept = training.load_configs(kept_dir)
     meta = checkpoint.latest_meta(kept_dir / "checkpoints")
-    assert loop._config_hash(*kept) == meta["config_hash"]
-    assert loop._config_hash(config, kept[1]) != loop._config_hash(config.replace(randomization_overrides=()), kept[1])
+    assert run_dir.config_hash(*kept) == meta["config_hash"]
+    assert run_dir.config_hash(config, kept[1]) != run_dir.config_hash(config.replace(randomization_overrides=()), kept[1])

@@ -21,7 +21,7 @@ from door_rl.algos import on_policy, ppo
 from door_rl.algos.config import PPOConfig
 from door_rl.envs.config import EnvConfig
 from door_rl.envs.wrappers import make_batched
-from door_rl.training import env_spec, loop
+from door_rl.training import env_spec, loop, run_dir
 
 ROOT = Path(__file__).resolve().parent.parent
 NUM_WORLDS = 4
@@ -142,7 +142,7 @@ def test_a_finished_door_world_continues_from_exactly_its_cached_start(reach):
         jax.tree_util.tree_map(np.testing.assert_array_equal, s2.info[key], value)
     # The derived physics (recomputed by forward after the selection) is the fresh reset's: the
     # observation read from it again is the cached one.
-    np.testing.assert_allclose(np.asarray(jax.jit(jax.vmap(env._observe_for_policy))(s2.pipeline_state, s2.info)),
+    np.testing.assert_allclose(np.asarray(jax.jit(jax.vmap(env.observe_for_policy))(s2.pipeline_state, s2.info)),
                                np.asarray(cached["obs"]), atol=1e-6)
     # A refresh draws a new door for every world (the door root's placement differs).
     r = refresh(s2)
@@ -188,13 +188,13 @@ def test_a_saved_run_without_the_field_loads_with_step_refresh(kept, tmp_path):
     shutil.copy(ROOT / "trained" / kept / "config.json", run / "config.json")
     record = json.loads((run / "config.json").read_text())
     assert "reset_refresh" not in record["env"]["config"]  # the format this is about
-    config, run_config = loop.load_configs(run)
+    config, run_config = run_dir.load_configs(run)
     assert dict(config.env_overrides)["reset_refresh"] == "step"
     assert envs.default_config(config.env_name, **dict(config.env_overrides)).reset_refresh == "step"
     # Its checkpoints' config hash is the one it was saved with (the filled field hashes as absent).
     saved = config.replace(env_overrides={k: v for k, v in dict(config.env_overrides).items() if k != "reset_refresh"})
-    assert loop._config_hash(config, run_config) == loop._config_hash(saved, run_config)
+    assert run_dir.config_hash(config, run_config) == run_dir.config_hash(saved, run_config)
     # A config.json that names the option keeps it.
     record["env"]["config"]["reset_refresh"] = "iteration"
     (run / "config.json").write_text(json.dumps(record))
-    assert "reset_refresh" not in dict(loop.load_configs(run)[0].env_overrides)
+    assert "reset_refresh" not in dict(run_dir.load_configs(run)[0].env_overrides)

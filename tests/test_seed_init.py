@@ -10,14 +10,14 @@ import sys
 SCRIPT = """
 import jax, numpy as np
 from door_rl.algos.config import PPOConfig
-from door_rl.training import loop
+from door_rl.training import loop, run_dir
 from door_rl.training.config import RunConfig
 
 config = PPOConfig(env_name="PointReach", num_envs=4, unroll_length=4, num_minibatches=1, update_epochs=1,
                    total_env_steps=4 * 4)  # the default 256 x 256 networks
 run_config = RunConfig(seeds=8, eval_episodes=4, tensorboard=False)
 trainer = loop.Trainer(config, run_config)
-keys = loop.seed_keys(run_config)
+keys = run_dir.seed_keys(run_config)
 together = jax.device_get(trainer.init(keys).params)
 alone = jax.jit(trainer.learner.init)
 for s in (0, 7):

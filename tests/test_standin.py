@@ -70,7 +70,7 @@ def env_observation_numpy(drv: StandInDriver, layout: list[dict]) -> np.ndarray:
     root_yaw = 2.0 * math.atan2(rq[3], rq[0])
     base_xy = _planar_from_world(f0_pos[:2] - root_pos[:2], root_yaw)
     base_yaw = math.atan2(f0_rot[1, 0], f0_rot[0, 0]) - root_yaw
-    body = int(m.site_bodyid[ids.grasp_site])  # env's _site_linear_velocity: from cvel about the subtree com
+    body = int(m.site_bodyid[ids.grasp_site])  # env's site_linear_velocity: from cvel about the subtree com
     cvel = d.cvel[body]
     offset = d.site_xpos[ids.grasp_site] - d.subtree_com[int(m.body_rootid[body])]
     ee_vel = f0_rot.T @ (cvel[3:] + np.cross(cvel[:3], offset))

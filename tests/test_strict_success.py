@@ -15,7 +15,7 @@ import pytest
 from door_rl import cli, envs
 from door_rl.envs import rewards
 from door_rl.envs.config import EnvConfig, RewardScales
-from door_rl.training import checkpoint, loop
+from door_rl.training import checkpoint, loop, run_dir
 from door_rl.training.evaluate import summarize
 
 NUM_WORLDS = 8
@@ -282,17 +282,17 @@ def test_an_old_run_config_loads_with_the_door_angle_rule(tmp_path):
     shutil.copy(ROOT / "trained/door_open_ppo_world_frame/config.json", run / "config.json")
     record = json.loads((run / "config.json").read_text())
     assert "success_rule" not in record["env"]["config"]  # the format this is about
-    config, run_config = loop.load_configs(run)
+    config, run_config = run_dir.load_configs(run)
     assert dict(config.env_overrides)["success_rule"] == "door_angle"
-    assert loop.run_env_fields(run)[1]["success_rule"] == "door_angle"
-    assert loop.run_env_fields(run, {"success_rule": "strict"})[1]["success_rule"] == "strict"
+    assert run_dir.run_env_fields(run)[1]["success_rule"] == "door_angle"
+    assert run_dir.run_env_fields(run, {"success_rule": "strict"})[1]["success_rule"] == "strict"
     # The config hash of its checkpoints is the one it was saved with (the filled field hashes as absent).
     saved = config.replace(env_overrides={k: v for k, v in dict(config.env_overrides).items() if k != "success_rule"})
-    assert loop._config_hash(config, run_config) == loop._config_hash(saved, run_config)
+    assert run_dir.config_hash(config, run_config) == run_dir.config_hash(saved, run_config)
     # A config.json that names the rule keeps it.
     record["env"]["config"]["success_rule"] = "strict"
     (run / "config.json").write_text(json.dumps(record))
-    assert "success_rule" not in dict(loop.load_configs(run)[0].env_overrides)
+    assert "success_rule" not in dict(run_dir.load_configs(run)[0].env_overrides)
 
 
 def test_a_checkpoint_without_the_violation_flags_restores_with_zeros(env, tmp_path):

@@ -165,7 +165,7 @@ def test_gif_writer_keeps_every_frame_and_holds_the_last(tmp_path):
     from PIL import Image
 
     frames = [np.full((48, 64, 3), 40 * k, np.uint8) for k in range(5)]
-    assert video._write_gif(iter(frames), tmp_path / "x.gif", fps=20.0, hold_frames=10, palette_frames=frames) == 5
+    assert video.write_gif(iter(frames), tmp_path / "x.gif", fps=20.0, hold_frames=10, palette_frames=frames) == 5
     with Image.open(tmp_path / "x.gif") as im:
         assert (im.n_frames, im.size) == (5, (64, 48))
         for k in range(5):  # one palette holds every frame's colours

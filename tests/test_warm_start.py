@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from door_rl.algos.config import PPOConfig
-from door_rl.training import kept, loop
+from door_rl.training import kept, loop, run_dir
 from door_rl.training.config import RunConfig
 
 CONFIG = PPOConfig(env_name="PointReach", num_envs=16, unroll_length=8, num_minibatches=2, update_epochs=2,
@@ -32,7 +32,7 @@ def test_the_fine_tuned_run_starts_from_the_source_and_is_another_run(source, tm
     _, _, params, stats, _, _ = kept.load_policy(source)
     for a, b in zip(jax.tree_util.tree_leaves((params, stats)), jax.tree_util.tree_leaves((ts.params, ts.obs_stats))):
         np.testing.assert_array_equal(np.asarray(a)[[0, 1, 0]], np.asarray(b))  # seed k <- source seed k mod 2
-    assert loop._config_hash(CONFIG, run_config) != loop._config_hash(CONFIG, RunConfig(seeds=3))
+    assert run_dir.config_hash(CONFIG, run_config) != run_dir.config_hash(CONFIG, RunConfig(seeds=3))
     out = tmp_path / "tuned"
     loop.run(CONFIG, run_config, out, trainer=trainer, log=lambda m: None)
     assert json.loads((out / "config.json").read_text())["run"]["init_from"] == str(source)
@@ -60,7 +60,7 @@ def test_fresh_std_takes_everything_from_the_source_but_the_action_noise(source)
             np.testing.assert_array_equal(np.asarray(a), -1.5)
         else:
             np.testing.assert_array_equal(np.asarray(a), np.asarray(_leaf(params, path)))
-    assert loop._config_hash(fresh, run_config) != loop._config_hash(
+    assert run_dir.config_hash(fresh, run_config) != run_dir.config_hash(
         fresh, dataclasses.replace(run_config, init_from_fresh_std=False))
     with pytest.raises(ValueError, match="init_from_fresh_std needs RunConfig.init_from"):
         RunConfig(init_from_fresh_std=True)

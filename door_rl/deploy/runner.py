@@ -71,14 +71,14 @@ class EpisodeResult:
         return [i.kind for i in self.interventions]
 
 
-def _jsonable(x):
+def jsonable(x):
     """Lists of floats with NaN / Inf as null (the log must stay valid JSON)."""
     if x is None or isinstance(x, (bool, str)):
         return x
     if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
+        return {k: jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
     a = np.asarray(x)
     if a.dtype == bool:
         return a.tolist()
@@ -88,21 +88,21 @@ def _jsonable(x):
         if a.ndim == 0:
             v = float(a)
             return v if math.isfinite(v) else None
-        return [_jsonable(v) for v in a.tolist()]
+        return [jsonable(v) for v in a.tolist()]
     return str(x)
 
 
 def _state_dict(s: RobotState | None):
     if s is None:
         return None
-    return {f.name: _jsonable(getattr(s, f.name)) for f in dataclasses.fields(s)}
+    return {f.name: jsonable(getattr(s, f.name)) for f in dataclasses.fields(s)}
 
 
 def _command_dict(c: RobotCommand | None):
     if c is None:
         return None
-    return {"joint_target_rad": _jsonable(c.joint_target_rad), "gripper_opening": _jsonable(c.gripper_opening),
-            "base_velocity": _jsonable(c.base_velocity)}
+    return {"joint_target_rad": jsonable(c.joint_target_rad), "gripper_opening": jsonable(c.gripper_opening),
+            "base_velocity": jsonable(c.base_velocity)}
 
 
 class Runner:
@@ -203,7 +203,7 @@ class Runner:
 
         def write(line: dict):
             if log is not None:
-                log.write(json.dumps(_jsonable(line), allow_nan=False) + "\n")
+                log.write(json.dumps(jsonable(line), allow_nan=False) + "\n")
 
         write(self._header())
         try:

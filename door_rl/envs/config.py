@@ -29,7 +29,7 @@ RESET_REFRESHES = ("iteration", "step")
 # MuJoCo Warp's CUDA graph capture of its calls (mujoco.mjx.warp.types.GraphMode), by name.
 WARP_GRAPH_MODES = ("auto", "none", "jax", "warp", "warp_staged")
 # EnvConfig fields added after runs were saved, per environment, with the value that gives a
-# saved run (whose config.json lacks the field) its old meaning: `training.loop.load_configs`
+# saved run (whose config.json lacks the field) its old meaning: `training.run_dir.load_configs`
 # fills them in. (DoorReach and PointReach ignore the success rule, so their runs need none.)
 ENV_FIELDS_ADDED_LATER = {
     "DoorOpen": {"success_rule": "door_angle", "reset_refresh": "step", "collision_includes_base": False},

@@ -230,7 +230,7 @@ class DoorEnv(Env):
             info["obs_rng"] = k_obs
             info["target_offset"] = self.config.obs_target_error_std_m * jax.random.normal(k_err, (3,))
         info.update(self._goal_info(data, info))
-        obs = self._observe_for_policy(data, info)
+        obs = self.observe_for_policy(data, info)
         if self.config.obs_latency_steps > 0:  # until the first reports arrive, the policy sees the start
             info["obs_history"] = jnp.tile(obs[None], (self.config.obs_latency_steps, 1))
             if self.config.obs_latency_random:  # this episode's latency, 0 .. obs_latency_steps
@@ -302,7 +302,7 @@ class DoorEnv(Env):
         reward, success = self._reward(terms, info)
         if self.observation_perturbed:
             info["obs_rng"] = jax.random.split(info["obs_rng"])[0]
-        obs = self._observe_for_policy(data, info)
+        obs = self.observe_for_policy(data, info)
         obs = jnp.where(finite, jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0), jnp.zeros_like(obs))
         if self.config.obs_latency_steps > 0:  # the policy acts on the report of `obs_latency_steps` steps ago
             obs, info["obs_history"] = _delayed(info["obs_history"], obs, info.get("obs_latency"))
@@ -355,7 +355,7 @@ class DoorEnv(Env):
         return {"distance_m": jnp.linalg.norm(state.info["achieved_goal"] - state.info["desired_goal"]),
                 "joint_vel": data.qvel[self.arm_dof],
                 "door_speed": jnp.abs(data.qvel[self.door_dof]),
-                "grasp_speed": jnp.linalg.norm(_site_linear_velocity(data, self.grasp_site, self.mj_model)),
+                "grasp_speed": jnp.linalg.norm(site_linear_velocity(data, self.grasp_site, self.mj_model)),
                 "contact": jnp.asarray(state.info["collision"], bool),
                 "base_contact": self._base_touches_panel(data, state.info),
                 "fingers_closed": jnp.asarray(state.info["fingers_closed"], bool)}
@@ -509,7 +509,7 @@ class DoorEnv(Env):
                 "q": c.obs_joint_pos_noise_std_rad * jax.random.normal(k_q, (6,)),
                 "qvel": c.obs_joint_vel_noise_std_rad_s * jax.random.normal(k_v, (6,))}
 
-    def _observe_for_policy(self, data, info):
+    def observe_for_policy(self, data, info):
         """The observation in the world's frame, or as the right-hinged twin's (EnvConfig.observe_as_right_hinged)."""
         obs = self._observe(data, info)
         if not self.config.observe_as_right_hinged:
@@ -561,7 +561,7 @@ class DoorEnv(Env):
         base_in_door = planar_from_world(frame0_pos[:2] - root_pos[:2], root_yaw, xp=jnp)
         base_yaw = jnp.arctan2(frame0_rot[1, 0], frame0_rot[0, 0]) - root_yaw
         # Grasp-point velocity from the site's Jacobian-free estimate: body velocity of link 6.
-        ee_vel = frame0_rot.T @ _site_linear_velocity(data, self.grasp_site, self.mj_model)
+        ee_vel = frame0_rot.T @ site_linear_velocity(data, self.grasp_site, self.mj_model)
         return {
             "base_pose_in_door": jnp.concatenate([base_in_door, jnp.stack([jnp.sin(base_yaw), jnp.cos(base_yaw)])]),
             "hinge_sign": jnp.where(self._right_hinged(info), -1.0, 1.0)[None],
@@ -587,7 +587,7 @@ def _delayed(history, latest, latency=None):
     return entries[0 if latency is None else n - latency], entries[1:]
 
 
-def _site_linear_velocity(data, site_id, mj_model):
+def site_linear_velocity(data, site_id, mj_model):
     """World-frame linear velocity of a site, from its body's spatial velocity (cvel)."""
     body = int(mj_model.site_bodyid[site_id])
     # cvel is [rot, lin] about the subtree centre of mass of the body's tree root.

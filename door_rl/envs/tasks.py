@@ -8,7 +8,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from door_rl.envs import observation, rewards
-from door_rl.envs.door_env import DoorEnv, _site_linear_velocity
+from door_rl.envs.door_env import DoorEnv, site_linear_velocity
 from door_rl.robot.kinematics import normalize_joint_angles
 from door_rl.robot.scene_model import planar_from_world
 
@@ -124,7 +124,7 @@ class DoorOpen(DoorEnv):
         return jnp.abs(data.qvel[self.door_dof])
 
     def _grasp_speed(self, data):
-        return jnp.linalg.norm(_site_linear_velocity(data, self.grasp_site, self.mj_model))
+        return jnp.linalg.norm(site_linear_velocity(data, self.grasp_site, self.mj_model))
 
     def _goal_info(self, data, info) -> dict:
         out = super()._goal_info(data, info)

@@ -902,7 +902,7 @@ def mp4_available() -> bool:
     return True
 
 
-def _write_mp4(frames: Iterable[np.ndarray], path: Path, fps: float, hold_frames: int) -> int:
+def write_mp4(frames: Iterable[np.ndarray], path: Path, fps: float, hold_frames: int) -> int:
     import imageio
 
     n, last = 0, None
@@ -919,7 +919,7 @@ def _write_mp4(frames: Iterable[np.ndarray], path: Path, fps: float, hold_frames
     return n
 
 
-def _write_gif(frames: Iterable[np.ndarray], path: Path, fps: float, hold_frames: int,
+def write_gif(frames: Iterable[np.ndarray], path: Path, fps: float, hold_frames: int,
                palette_frames: Sequence[np.ndarray] = ()) -> int:
     """Writes a GIF; returns its frame count. One palette for all frames (a median cut of
     `palette_frames`, default the first frame), so each frame after the first stores only what
@@ -1010,10 +1010,10 @@ def render_rollout(rollout: Rollout, path, fps: float | None = None, width: int 
     try:
         frames = renderer.frames(rollout, every=k)
         if fmt == "mp4":
-            n = _write_mp4(frames, path, fps, hold)
+            n = write_mp4(frames, path, fps, hold)
         else:  # the palette from the start, the middle and the end (the door open, the far room in view)
             picks = sorted({0, (len(rollout) - 1) // 2, len(rollout) - 1})
-            n = _write_gif(frames, path, fps, hold, renderer.sample_frames(rollout, picks))
+            n = write_gif(frames, path, fps, hold, renderer.sample_frames(rollout, picks))
     finally:
         if own:
             renderer.close()

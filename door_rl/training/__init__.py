@@ -1,5 +1,5 @@
 """The training layer: the chunked run loop over vmapped seeds (`loop`), its configuration
-(`config.RunConfig`), the environment a config names (`env_spec`), atomic checkpoints
+(`config.RunConfig`), the run folder's config.json (`run_dir`), the environment a config names (`env_spec`), atomic checkpoints
 (`checkpoint`), the device mesh (`parallel`), evaluation (`evaluate`, `episode_stats`), logs
 and plots (`run_log`, `plotting`) and kept policies (`kept`).
 
@@ -19,7 +19,7 @@ import importlib
 
 _EXPORTS = {
     "RunConfig": "config", "Trainer": "loop", "run": "loop", "resume": "loop", "evaluate_run": "loop",
-    "load_configs": "loop", "run_env_fields": "loop", "seed_keys": "loop", "CONFIG_FILE": "loop",
+    "load_configs": "run_dir", "run_env_fields": "run_dir", "seed_keys": "run_dir", "CONFIG_FILE": "loop",
     "load_policy": "kept", "policy_functions": "kept", "keep_policy": "kept", "make_learner": "env_spec",
     "make_env": "env_spec", "make_train": "env_spec",
 }

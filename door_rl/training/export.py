@@ -24,7 +24,7 @@ from door_rl.algos import normalizer
 from door_rl.deploy import policy_file
 from door_rl.training import checkpoint
 from door_rl.training.kept import load_policy, policy_actions
-from door_rl.training.loop import _config_hash, _read_record, load_configs, run_env_fields
+from door_rl.training.run_dir import config_hash, load_configs, read_record, run_env_fields
 from door_rl.validation import check_int
 
 ACTION_JOINT = "increment of the {} joint's position target: target += a · joint_step_rad[{}], clipped to the limits"
@@ -112,7 +112,7 @@ def export_policy(run_dir, out_dir, seed_index: int | None = None, onnx: bool = 
     """Writes the exported policy of `run_dir` (a run or kept policy) to `out_dir` and returns it."""
     run_dir, out_dir = Path(run_dir), Path(out_dir)
     config, run_config = load_configs(run_dir)
-    record, _ = _read_record(run_dir)
+    record, _ = read_record(run_dir)
     env_name, overrides = run_env_fields(run_dir)
     env_fields = {**record["env"]["config"], **overrides}
     _, _, params, stats, meta, ckpt_path = load_policy(run_dir)
@@ -143,7 +143,7 @@ def export_policy(run_dir, out_dir, seed_index: int | None = None, onnx: bool = 
                            "(door_rl.deploy.observation.mirror_observation / mirror_action); false: the raw "
                            "observation, hinge_sign telling the sides apart"),
                 "all_fields": env_fields},
-        "training": {"algo": record["algo"], "learner": config.to_dict(), "config_hash": _config_hash(config, run_config),
+        "training": {"algo": record["algo"], "learner": config.to_dict(), "config_hash": config_hash(config, run_config),
                      "seed_index": seed, "seeds_in_run": run_config.seeds, "iteration": int(meta["iteration"]),
                      "checkpoint": str(ckpt_path), "run_dir": str(run_dir)},
         "exported": {"at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "onnx": bool(onnx)},

@@ -14,7 +14,7 @@ import numpy as np
 
 from door_rl.algos import networks, normalizer, ppo
 from door_rl.training import checkpoint, env_spec
-from door_rl.training.loop import change_env_fields, env_sizes, keep_one_seed, load_configs, seed_keys
+from door_rl.training.run_dir import change_env_fields, env_sizes, keep_one_seed, load_configs, seed_keys
 
 
 POLICY_PREFIXES = ("params.", "obs_stats.")  # the checkpoint entries a policy needs

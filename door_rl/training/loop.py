@@ -6,7 +6,8 @@ evaluation and checkpoints between chunks.
     summary = training.run(PPOConfig(env_name="DoorReach"), training.RunConfig(seeds=4), "runs/reach")
     summary = training.resume("runs/reach")            # continues from the last good checkpoint
 
-A run directory holds `config.json` (everything needed to rebuild the run), `metrics.csv`,
+A run directory holds `config.json` (everything needed to rebuild the run; its format is
+`door_rl.training.run_dir`'s), `metrics.csv`,
 `tb/seed_*` (TensorBoard), `checkpoints/step_*` (see `door_rl.training.checkpoint`, which keeps
 these names), `eval.json` and `summary.json`. Everything inside a chunk is one compiled function
 (`jax.vmap` over seeds of `Learner.iterate`), so the per-chunk Python work costs nothing
@@ -18,11 +19,9 @@ Layer: training. May import door_rl.algos, door_rl.envs (through env_spec) and d
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import os
-import platform
 import signal
 import threading
 import time
@@ -40,154 +39,9 @@ from door_rl.envs import warp_kernels
 from door_rl.training import checkpoint, env_spec, parallel
 from door_rl.training.checkpoint import CHECKPOINTS_DIR, CONFIG_FILE, EVAL_FILE, SUMMARY_FILE
 from door_rl.training.config import RunConfig
-from door_rl.training.env_spec import ENV_FIELDS_ADDED_LATER
 from door_rl.training.evaluate import make_evaluator, summarize
+from door_rl.training.run_dir import config_hash, config_record, load_configs, read_record, run_env_fields, seed_keys
 from door_rl.training.run_log import RunLog
-from door_rl.validation import read_json
-
-# Version 2 names the learner ("algo") and keeps its config under "learner"; version 1 files
-# (PPO only, its config under "ppo": every run and kept policy before 2026-12-15) still load.
-FORMAT_VERSION = 2
-# Fields added to a learner's config after runs were saved with it: left out of the config hash
-# while at their defaults, so those runs still resume (their checkpoints carry the old hash).
-_FIELDS_ADDED_LATER = {"value_clip": 0.0, "target_kl": 0.0, "dual_clip": 0.0, "reward_overrides": {},
-                       "action_bound_coef": 0.0, "action_bound": 0.9, "randomization_overrides": {}}
-
-
-# ----------------------------------------------------------------------------- run files
-def _config_record(config, run_config: RunConfig, env) -> dict:
-    return {
-        "format_version": FORMAT_VERSION,
-        "algo": registry.name_of(config),
-        "learner": config.to_dict(),
-        "run": dataclasses.asdict(run_config),
-        "env": {"name": config.env_name, "config": _jsonable(dataclasses.asdict(env.config)),
-                "observation_size": env.observation_size, "action_size": env.action_size,
-                "observation_layout": env.obs_layout.describe()},
-        "versions": {"python": platform.python_version(), "jax": jax.__version__, "numpy": np.__version__},
-    }
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    return x
-
-
-def _config_hash(config, run_config: RunConfig) -> str:
-    fields = {k: v for k, v in config.to_dict().items() if _FIELDS_ADDED_LATER.get(k, object()) != v}
-    # Env fields an old run gets filled in when loaded (`_old_env_fields`) hash as if absent.
-    later = ENV_FIELDS_ADDED_LATER.get(config.env_name, {})
-    if isinstance(fields.get("env_overrides"), dict) and later:
-        fields["env_overrides"] = {k: v for k, v in fields["env_overrides"].items() if later.get(k, object()) != v}
-    algo = registry.name_of(config)
-    key = "ppo" if algo == "ppo" else f"learner:{algo}"  # PPO's as it always was
-    record = {key: fields, "seeds": run_config.seeds, "seed": run_config.seed}
-    if run_config.init_from:  # a fine-tuned run is another run (absent otherwise: old hashes unchanged)
-        record["init_from"] = run_config.init_from
-    if run_config.init_from_fresh_std:
-        record["init_from_fresh_std"] = True
-    blob = json.dumps(record, sort_keys=True, default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()[:16]
-
-
-def _learner_section(record: dict) -> str:
-    """The key of a config.json's learner config: "learner" (version 2) or "ppo" (version 1)."""
-    return "ppo" if record.get("format_version", 1) == 1 else "learner"
-
-
-def _read_record(out_dir) -> tuple[dict, Path]:
-    """(record, path) of a run's config.json (`_config_record`), checked for its algo and sections."""
-    path = Path(out_dir) / CONFIG_FILE
-    if not path.is_file():
-        raise ValueError(f"{out_dir} is not a run directory (no {CONFIG_FILE})")
-    record = read_json(path, "run config")
-    if not isinstance(record, dict) or record.get("algo") not in registry.names():
-        algo = record.get("algo") if isinstance(record, dict) else None
-        raise ValueError(f"{path}: algo {algo!r} is not one of {registry.names()}")
-    if record.get("format_version", 1) not in (1, 2):
-        raise ValueError(f"{path}: format_version {record.get('format_version')!r} is not 1 or 2 (a newer door_rl?)")
-    if record.get("format_version", 1) == 1 and record["algo"] != "ppo":
-        raise ValueError(f"{path}: a version 1 config.json holds PPO runs only, not {record['algo']!r}")
-    for key in (_learner_section(record), "run"):
-        if not isinstance(record.get(key), dict):
-            raise ValueError(f"{path}: no {key!r} section (not a run's {CONFIG_FILE}?)")
-    return record, path
-
-
-def env_sizes(out_dir) -> tuple[int, int]:
-    """(observation size, action size) of a run's environment, as its config.json recorded them."""
-    record, path = _read_record(out_dir)
-    env = record.get("env")
-    if not isinstance(env, dict) or not {"observation_size", "action_size"} <= set(env):
-        raise ValueError(f"{path}: no 'env' section with the observation and action sizes")
-    return env["observation_size"], env["action_size"]
-
-
-def change_env_fields(out_dir, fields: dict) -> None:
-    """Rewrites a run's config.json with EnvConfig `fields` changed after training (in the
-    config's env overrides and the env section), listed under "changed_after_training"."""
-    record, path = _read_record(out_dir)
-    section = record[_learner_section(record)]
-    section["env_overrides"] = dict(section.get("env_overrides", {})) | dict(fields)
-    record["env"]["config"] = dict(record["env"]["config"]) | dict(fields)
-    record["changed_after_training"] = {"env_overrides": dict(fields)}
-    checkpoint.write_json(path, record)
-
-
-def keep_one_seed(out_dir, seed_index: int, of_seeds: int) -> None:
-    """Rewrites a kept run's config.json for a checkpoint that holds one of its `of_seeds` seeds
-    (`keep_policy(seed_index=...)`): `run.seeds` 1, the source seed under "kept_seed"."""
-    record, path = _read_record(out_dir)
-    record["run"] = dict(record["run"]) | {"seeds": 1}
-    record["kept_seed"] = {"seed_index": int(seed_index), "of_seeds": int(of_seeds)}
-    checkpoint.write_json(path, record)
-
-
-def _old_env_fields(record: dict, section: dict) -> dict:
-    """The learner section with the env fields added since the run was saved (config.env's
-    ENV_FIELDS_ADDED_LATER) set to the values that keep its old meaning, where its config.json
-    has neither them in its env config nor in its env overrides."""
-    later = ENV_FIELDS_ADDED_LATER.get(section.get("env_name"), {})
-    env = record.get("env")
-    saved = env.get("config") if isinstance(env, dict) and isinstance(env.get("config"), dict) else {}
-    overrides = section.get("env_overrides")
-    overrides = dict(overrides) if isinstance(overrides, dict) else overrides
-    if not isinstance(overrides, dict):
-        return section  # malformed: left to the config's own checks
-    missing = {k: v for k, v in later.items() if k not in saved and k not in overrides}
-    return {**section, "env_overrides": {**overrides, **missing}} if missing else section
-
-
-def load_configs(out_dir) -> tuple:
-    """(learner config, run config) saved in a run directory (config.json version 1 or 2).
-
-    EnvConfig fields added since the run was saved get the value of their old meaning
-    (`_old_env_fields`: a DoorOpen run without `success_rule` is "door_angle", a run without
-    `reset_refresh` is "step")."""
-    record, path = _read_record(out_dir)
-    try:
-        cls = registry.config_class(record["algo"])
-        config = cls.from_dict(_old_env_fields(record, record[_learner_section(record)]))
-        run_config = RunConfig.from_dict(record["run"])
-        env_spec.check_config(config)
-    except ValueError as err:
-        raise ValueError(f"{path}: {err}") from None
-    return config, run_config
-
-
-def run_env_fields(out_dir, overrides: dict | None = None) -> tuple[str, dict]:
-    """(env name, EnvConfig overrides) a run's policy is to be run with: the run's own env fields
-    (config.json, including what `keep_policy` changed after training) with `overrides` on top.
-    Every tool that loads a run builds its environment from these, so a kept policy is never
-    rolled out in another frame or task variant than its config names."""
-    config, _ = load_configs(out_dir)
-    fields = dict(config.env_overrides) | dict(overrides or {})
-    env_spec.check_env_fields(config.env_name, fields)
-    return config.env_name, fields
-
 
 def init_source(source, config: OnPolicyConfig, env, template) -> tuple:
     """(params, obs_stats), seeds first, of the run or kept policy `source` (`RunConfig.init_from`)
@@ -198,7 +52,7 @@ def init_source(source, config: OnPolicyConfig, env, template) -> tuple:
 
     where = f"RunConfig.init_from ({source})"
     src_config, _, params, stats, _, _ = kept.load_policy(source)
-    record, _ = _read_record(source)
+    record, _ = read_record(source)
     if src_config.env_name != config.env_name:
         raise ValueError(f"{where}: trained on {src_config.env_name}, this run is {config.env_name}")
     src_layout = [f["name"] for f in record.get("env", {}).get("observation_layout", [])]
@@ -247,11 +101,6 @@ def added_info_defaults(env, saveable_template) -> dict:
 def _restore_physics(env):
     per_world = env.physics_restore
     return jax.jit(jax.vmap(jax.vmap(per_world)))  # [seeds, worlds]
-
-
-def seed_keys(run_config: RunConfig) -> jax.Array:
-    base = jax.random.PRNGKey(run_config.seed)
-    return jnp.stack([jax.random.fold_in(base, s) for s in range(run_config.seeds)])
 
 
 def _eval_key(run_config: RunConfig, s: int) -> jax.Array:
@@ -495,10 +344,10 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
     env = trainer.env
     out.mkdir(parents=True, exist_ok=True)
     if not resume and lead:
-        checkpoint.write_json(cfg_path, _config_record(config, run_config, env), default=str)
+        checkpoint.write_json(cfg_path, config_record(config, run_config, env), default=str)
     ck_dir = out / CHECKPOINTS_DIR
     runlog = RunLog(out, run_config.seeds, tensorboard=run_config.tensorboard, enabled=lead)
-    meta_common = {"config_hash": _config_hash(config, run_config)}
+    meta_common = {"config_hash": config_hash(config, run_config)}
 
     saved_steps = checkpoint.list_steps(ck_dir) if resume else []  # a checkpoint's step is its iteration
     if not saved_steps or saved_steps[-1] < trainer.num_iterations:  # (a finished run trains no chunk)
@@ -689,5 +538,4 @@ def evaluate_run(out_dir, episodes: int = 1000, seed: int = 0, log: Callable[[st
     return record
 
 
-__all__ = ["RunConfig", "Trainer", "run", "resume", "evaluate_run", "load_configs", "run_env_fields", "seed_keys",
-           "env_sizes", "change_env_fields", "CONFIG_FILE"]
+__all__ = ["RunConfig", "Trainer", "run", "resume", "evaluate_run", "CONFIG_FILE"]

@@ -264,13 +264,13 @@ def _write_text(path: Path, text: str) -> None:
 def _point_state(point: Point, sweep_dir) -> str:
     """"done" (summary.json of a finished run of this config), "partial" (a run of this config
     begun: resume it) or "new"; a run of another config there is a ValueError."""
-    from door_rl.training import loop
     from door_rl.training.checkpoint import CONFIG_FILE, SUMMARY_FILE
+    from door_rl.training.run_dir import load_configs
 
     run_dir = point.run_dir(sweep_dir)
     if not (run_dir / CONFIG_FILE).is_file():
         return "new"
-    if loop.load_configs(run_dir) != (point.config, point.run_config):
+    if load_configs(run_dir) != (point.config, point.run_config):
         raise ValueError(f"{run_dir} holds a run of another configuration than grid point {point.name} (the sweep "
                          "file changed since?): remove that directory or run the sweep into another directory")
     summary = run_dir / SUMMARY_FILE

@@ -1,7 +1,7 @@
 """Videos of a run's deterministic policy in its MJX environment (`record_eval_videos`).
 
 The run's newest checkpoint (seed `policy_seed` of it) is rolled out in the environment its
-config names (`loop.run_env_fields`: the run's own env fields, `env_overrides` on top), with the
+config names (`run_dir.run_env_fields`: the run's own env fields, `env_overrides` on top), with the
 environment's own `reset` and `step` vmapped over `episodes` worlds and a jitted scan over the
 episode length: no auto-reset, so each world plays one episode from a fresh reset, and its frames
 stop at its first `done` (success, or a non-finite physics state) or at the episode length. The
@@ -29,7 +29,7 @@ from door_rl.algos import registry
 from door_rl.sim import video
 from door_rl.training import env_spec
 from door_rl.training.kept import policy_functions
-from door_rl.training.loop import load_configs, run_env_fields
+from door_rl.training.run_dir import load_configs, run_env_fields
 
 RENDERABLE_TASKS = ("DoorReach", "DoorOpen")
 
