@@ -2,6 +2,7 @@
 
 The package is layered, each layer a folder that may import only the ones before it:
 
+    io/          atomic checkpoints and the names of a run folder's files (below every layer)
     robot/       the arm's D-H model, its MJCF, the door and latch, scene names and placement
     expert/      the paper's scripted §2.4 opening as a pure-jax plan
     sim/         the scene in plain MuJoCo on the CPU and the scripted opening run in it
@@ -33,7 +34,8 @@ _MOVED = {
     "door_rl.door": "door_rl.robot.door",
     "door_rl.assets": "door_rl.robot.assets",
     "door_rl.train": "door_rl.training",
-    "door_rl.checkpoint": "door_rl.training.checkpoint",
+    "door_rl.checkpoint": "door_rl.io.checkpoint",
+    "door_rl.training.checkpoint": "door_rl.io.checkpoint",  # added 2026-12-25
     "door_rl.parallel": "door_rl.training.parallel",
     "door_rl.evaluate": "door_rl.training.evaluate",
     "door_rl.run_log": "door_rl.training.run_log",

@@ -269,7 +269,7 @@ def _results_dir(run_dir, out) -> Path:
     except for a kept model (its newest checkpoint is a kept, parameters-only one, as
     `checkpoint.keep_run` writes them and older versions' `keep_policy` and the detector's `keep`
     did), whose folder stays as it is in the repository: its results go to runs/eval/<name>/ instead."""
-    from door_rl.training import checkpoint
+    from door_rl.io import checkpoint
 
     if out:
         return Path(out)
@@ -280,7 +280,7 @@ def _results_dir(run_dir, out) -> Path:
 
 def _write_result(run_dir, out, what: str, record: dict) -> Path:
     """Writes an evaluation's `record` as eval_<what>.json into `_results_dir(run_dir, out)`."""
-    from door_rl.training import checkpoint
+    from door_rl.io import checkpoint
 
     out_dir = _results_dir(run_dir, out)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -717,7 +717,7 @@ def build_parser(algo: str = "ppo") -> argparse.ArgumentParser:
 
 
 def _checkpoint_error():
-    from door_rl.training.checkpoint import CheckpointError
+    from door_rl.io.checkpoint import CheckpointError
 
     return CheckpointError
 

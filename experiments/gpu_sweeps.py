@@ -217,7 +217,8 @@ def main(argv=None) -> int:
     command = "python experiments/gpu_sweeps.py " + " ".join(argv)
 
     from door_rl import training
-    from door_rl.training import checkpoint, compile_cache
+    from door_rl.io import checkpoint
+    from door_rl.training import compile_cache
     from door_rl.training import sweep as sweep_mod
 
     compile_cache.enable()  # a point resumed in the next call loads its compiled chunk

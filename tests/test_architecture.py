@@ -17,6 +17,7 @@ ALLOWED = {
     "door_rl.validation": set(),
     "door_rl.compat": set(),
     "door_rl.versions": set(),
+    "door_rl.io": set(),
     "door_rl.robot": {"door_rl.validation"},
     "door_rl.expert": {"door_rl.robot", "door_rl.validation"},
     # The stand-in robot (sim.standin) speaks the runner's driver protocol (door_rl.deploy.robot).
@@ -24,18 +25,18 @@ ALLOWED = {
     "door_rl.envs": {"door_rl.expert", "door_rl.robot", "door_rl.validation"},
     "door_rl.algos": {"door_rl.validation"},
     # training.video_eval renders MJX rollouts with the CPU scene's renderer (door_rl.sim.video).
-    "door_rl.training": {"door_rl.algos", "door_rl.deploy", "door_rl.envs", "door_rl.expert", "door_rl.robot",
+    "door_rl.training": {"door_rl.algos", "door_rl.deploy", "door_rl.io", "door_rl.envs", "door_rl.expert", "door_rl.robot",
                          "door_rl.sim", "door_rl.validation"},
-    # The detector's training keeps its checkpoints with the training layer's atomic writer.
-    "door_rl.perception": {"door_rl.robot", "door_rl.training.checkpoint", "door_rl.validation"},
+    # The detector's training keeps its checkpoints with the atomic writer below every layer (door_rl.io).
+    "door_rl.perception": {"door_rl.io", "door_rl.robot", "door_rl.validation"},
     # The robot runner: the exported files and numpy, never the training stack.
     "door_rl.deploy": {"door_rl.validation"},
     # The whole door opening: perception, the runner and the kept policies together, and its
     # trials on the stand-in robot (door_rl.sim).
-    "door_rl.mission": {"door_rl.deploy", "door_rl.expert", "door_rl.perception", "door_rl.robot", "door_rl.sim",
+    "door_rl.mission": {"door_rl.deploy", "door_rl.expert", "door_rl.io", "door_rl.perception", "door_rl.robot", "door_rl.sim",
                         "door_rl.validation"},
     # The same sequence batched in MJX: the kept policy's env and its policy functions (training.kept).
-    "door_rl.mission_batched": {"door_rl.deploy", "door_rl.envs", "door_rl.mission", "door_rl.perception",
+    "door_rl.mission_batched": {"door_rl.deploy", "door_rl.envs", "door_rl.io", "door_rl.mission", "door_rl.perception",
                                 "door_rl.sim", "door_rl.training", "door_rl.validation"},
     "door_rl.cli": {"door_rl"},  # the command line wires every layer together, importing lazily
     "door_rl": {"door_rl"},  # the package's __init__ (the moved-module aliases)
@@ -71,7 +72,7 @@ def _imports(name: str, path: Path, top_level_only: bool = False) -> set[str]:
             base = node.module or ""
             if node.level:  # relative import
                 base = ".".join(package.split(".")[: len(package.split(".")) - node.level + 1] + ([base] if base else []))
-            # `from door_rl.training import checkpoint` imports the module door_rl.training.checkpoint
+            # `from door_rl.io import checkpoint` imports the module door_rl.io.checkpoint
             submodules = {f"{base}.{a.name}" for a in node.names if f"{base}.{a.name}" in MODULES}
             found |= submodules or {base}
         elif isinstance(node, ast.If) and top_level_only:

@@ -13,7 +13,7 @@ import jax
 import numpy as np
 import pytest
 
-from door_rl.training import checkpoint
+from door_rl.io import checkpoint
 
 TREE = {"params": {"w": np.arange(6, dtype=np.float32).reshape(2, 3), "b": np.ones(3, np.float32)},
         "step": np.array(7, np.int32), "key": np.array([1, 2], np.uint32), "empty": np.zeros((4, 0), np.float32)}
@@ -43,7 +43,7 @@ def test_relative_paths_work(tmp_path, monkeypatch):
 def test_a_killed_save_leaves_the_previous_checkpoint_restorable(tmp_path):
     script = textwrap.dedent(f"""
         import os, signal, numpy as np
-        from door_rl.training import checkpoint
+        from door_rl.io import checkpoint
         tree = {{"w": np.arange(4, dtype=np.float32)}}
         checkpoint.save({str(tmp_path)!r}, 1, tree)
         # The second save is killed once its files are written, before it is committed.

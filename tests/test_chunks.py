@@ -6,7 +6,8 @@ compiled on first use from the state itself."""
 import numpy as np
 
 from door_rl.algos.config import PPOConfig
-from door_rl.training import checkpoint, loop
+from door_rl.io import checkpoint
+from door_rl.training import loop
 from door_rl.training.config import RunConfig
 
 CONFIG = PPOConfig(env_name="PointReach", num_envs=16, unroll_length=8, num_minibatches=2, update_epochs=2,

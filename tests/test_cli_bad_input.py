@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from door_rl import cli
-from door_rl.training import checkpoint
+from door_rl.io import checkpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 KEPT_REACH = ROOT / "trained" / "door_reach_ppo"

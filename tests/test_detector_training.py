@@ -11,7 +11,7 @@ import pytest
 from door_rl.perception import dataset
 from door_rl.perception import detector as det
 from door_rl.perception import train_detector as td
-from door_rl.training import checkpoint
+from door_rl.io import checkpoint
 
 # Tiny images and the narrowest network keep compilation (most of this file's time) short. The
 # camera stays within 15-50 cm of the handle so that handles span about 10-60 pixels at this size:

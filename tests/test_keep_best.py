@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from door_rl.algos.config import PPOConfig
-from door_rl.training import checkpoint, export, kept, loop
+from door_rl.io import checkpoint
+from door_rl.training import export, kept, loop
 from door_rl.training.best import SCORE, BestPolicies
 from door_rl.training.config import RunConfig
 

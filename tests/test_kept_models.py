@@ -114,7 +114,7 @@ KEPT_DETECTOR_2026_12_13 = ROOT / "trained" / "handle_detector_2026_12_13"  # ke
 def test_kept_models_of_every_version_are_recognised(tmp_path):
     # The marker keep_run writes ("kept") and the ones the models in trained/ carry.
     from door_rl import cli
-    from door_rl.training import checkpoint
+    from door_rl.io import checkpoint
 
     assert checkpoint.latest_meta(KEPT_REACH / "checkpoints").get("policy_only")
     assert checkpoint.latest_meta(KEPT_DETECTOR_2026_12_13 / "checkpoints").get("params_only")
@@ -132,7 +132,7 @@ def test_keep_policy_writes_one_marker_and_the_copy_loads_like_the_original(tmp_
     import numpy as np
 
     from door_rl import cli, training
-    from door_rl.training import checkpoint
+    from door_rl.io import checkpoint
 
     kept = training.keep_policy(KEPT_REACH, tmp_path / "again")
     meta = checkpoint.latest_meta(kept / "checkpoints")

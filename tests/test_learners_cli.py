@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from door_rl import cli, training
-from door_rl.training import checkpoint, run_dir
+from door_rl.io import checkpoint
+from door_rl.training import run_dir
 
 BASE = ["--env", "PointReach", "--num-envs", "16", "--unroll-length", "8", "--total-steps", str(16 * 8 * 3),
         "--policy-hidden", "16", "--value-hidden", "16", "--chunk-iterations", "1", "--checkpoint-every", "1",

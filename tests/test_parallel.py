@@ -13,7 +13,7 @@ SCRIPT = textwrap.dedent("""
     import jax, numpy as np
     assert len(jax.devices()) == 4, jax.devices()
     from door_rl import training
-    from door_rl.training import checkpoint
+    from door_rl.io import checkpoint
     from door_rl.algos.config import PPOConfig
     from door_rl.training.config import RunConfig
     from door_rl.training.run_log import read_csv
@@ -113,7 +113,7 @@ CLI_SCRIPT = textwrap.dedent("""
     import jax
     assert len(jax.devices()) == 4, jax.devices()
     from door_rl import cli
-    from door_rl.training import checkpoint
+    from door_rl.io import checkpoint
     from door_rl.training.run_log import read_csv
 
     out = sys.argv[1]

@@ -15,7 +15,8 @@ import pytest
 from door_rl import cli, envs
 from door_rl.envs import rewards
 from door_rl.envs.config import EnvConfig, RewardScales
-from door_rl.training import checkpoint, loop, run_dir
+from door_rl.io import checkpoint
+from door_rl.training import loop, run_dir
 from door_rl.training.evaluate import summarize
 
 NUM_WORLDS = 8

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from door_rl.training import stats, sweep
-from door_rl.training.checkpoint import list_steps
+from door_rl.io.checkpoint import list_steps
 
 SWEEP = """
 name = "sweep_test"

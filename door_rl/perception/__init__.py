@@ -4,5 +4,5 @@
 positioning); `positioning` reproduces the paper's box-length-ratio distance fit (K = a·D^b)
 and turns a detected box into the handle's position in the robot's frame.
 
-Layer: perception (may import door_rl.robot, door_rl.training.checkpoint, door_rl.validation).
+Layer: perception (may import door_rl.io, door_rl.robot, door_rl.validation).
 """

@@ -5,7 +5,7 @@ and +y up. Pixel coordinates are continuous, u to the right and v down, with pix
 covering [i, i+1) x [j, j+1), so the image centre is (W/2, H/2). MuJoCo's `fovy` is the vertical
 field of view and pixels are square.
 
-Layer: perception (may import door_rl.robot, door_rl.training.checkpoint, door_rl.validation).
+Layer: perception (may import door_rl.io, door_rl.robot, door_rl.validation).
 """
 
 from __future__ import annotations

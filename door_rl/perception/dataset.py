@@ -15,7 +15,7 @@ on every machine with the same renderer. `write(dir, ...)` stores shards of `.np
 Renderer: MJX's `create_render_context` / `render_with_segmentation` (MuJoCo Warp), which runs
 batched on the GPU and also on the CPU, needs no OpenGL, and gives segmentation for exact labels.
 
-Layer: perception (may import door_rl.robot, door_rl.training.checkpoint, door_rl.validation).
+Layer: perception (may import door_rl.io, door_rl.robot, door_rl.validation).
 """
 
 from __future__ import annotations

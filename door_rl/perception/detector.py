@@ -16,7 +16,7 @@ by several boxes takes the smallest.
 Losses: GIoU (the paper's §2.1) on positive cells, binary cross-entropy for objectness on all
 cells and for the classes on positive cells.
 
-Layer: perception (may import door_rl.robot, door_rl.training.checkpoint, door_rl.validation).
+Layer: perception (may import door_rl.io, door_rl.robot, door_rl.validation).
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ Conventions are `door_rl.perception.camera`'s: the camera looks along -z of its 
 image's right, +y up; depth is the distance along the optical axis in metres (MuJoCo's depth
 rendering), 0 or non-finite where nothing was hit.
 
-Layer: perception (may import door_rl.robot, door_rl.training.checkpoint, door_rl.validation).
+Layer: perception (may import door_rl.io, door_rl.robot, door_rl.validation).
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Boxes are drawn with Pillow (a dependency of the package); the curves use matplotlib, imported
 only when one is drawn.
 
-Layer: perception (may import door_rl.robot, door_rl.training.checkpoint, door_rl.validation).
+Layer: perception (may import door_rl.io, door_rl.robot, door_rl.validation).
 """
 
 from __future__ import annotations

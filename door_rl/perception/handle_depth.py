@@ -14,7 +14,7 @@ Frames: `handle_points` returns points in the frame the camera pose and the plan
 frame's z axis must be vertical. The plane is {x: x·n = c}, n the unit normal towards the camera.
 The lever is taken to lie horizontal along the door (the paper's lever and xml/door.xml's).
 
-Layer: perception (may import door_rl.robot, door_rl.training.checkpoint, door_rl.validation).
+Layer: perception (may import door_rl.io, door_rl.robot, door_rl.validation).
 """
 
 from __future__ import annotations

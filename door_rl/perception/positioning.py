@@ -7,7 +7,7 @@ L = f·l / D for a handle of length l, so K = (f·l / x) / D. The distance then 
 inverted fit, and the handle's offset in the image plane from the box centre's pixel offset
 scaled by l / L (metres per pixel at the handle's depth).
 
-Layer: perception (may import door_rl.robot, door_rl.training.checkpoint, door_rl.validation).
+Layer: perception (may import door_rl.io, door_rl.robot, door_rl.validation).
 """
 
 from __future__ import annotations

@@ -75,7 +75,7 @@ and writes a JSON summary and the Figure 15 analogue. From the command line:
 
     python -m door_rl.perception.protocol --resolution 320x240 --out docs
 
-Layer: perception (may import door_rl.robot, door_rl.training.checkpoint, door_rl.validation).
+Layer: perception (may import door_rl.io, door_rl.robot, door_rl.validation).
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ alone, and `handle_position_robot` turns a box into the handle's position in tha
 distance from the fit, the offsets from the box centre, then the camera pose from kinematics —
 the path a robot without ground truth takes.
 
-Layer: perception (may import door_rl.robot, door_rl.training.checkpoint, door_rl.validation).
+Layer: perception (may import door_rl.io, door_rl.robot, door_rl.validation).
 """
 
 from __future__ import annotations

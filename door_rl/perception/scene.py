@@ -8,7 +8,7 @@ batch of different scenes. The handle types not shown in an image are parked beh
 Frame: the door's front face is the plane y = 0 (facing -y), x to the right as seen by the
 camera, z up; the camera looks along +y.
 
-Layer: perception (may import door_rl.robot, door_rl.training.checkpoint, door_rl.validation).
+Layer: perception (may import door_rl.io, door_rl.robot, door_rl.validation).
 """
 
 from __future__ import annotations

@@ -7,11 +7,11 @@
 
 A run directory holds `config.json`, `metrics.csv` (loss terms per logging step),
 `summary.json` and `checkpoints/` (parameters and optimizer state, written by
-`door_rl.training.checkpoint`: atomic, with fallback to the last good one; the file names are
+`door_rl.io.checkpoint`: atomic, with fallback to the last good one; the file names are
 that module's, shared with the policy's runs). Evaluation reports precision and recall at a score threshold,
 mAP@0.5 and mAP@0.5:0.95 (COCO), overall, per handle type and per distance band.
 
-Layer: perception (may import door_rl.robot, door_rl.training.checkpoint, door_rl.validation).
+Layer: perception (may import door_rl.io, door_rl.robot, door_rl.validation).
 """
 
 from __future__ import annotations
@@ -28,8 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from door_rl.training import checkpoint
-from door_rl.training.checkpoint import CHECKPOINTS_DIR, CONFIG_FILE, METRICS_FILE, SUMMARY_FILE
+from door_rl.io import checkpoint
+from door_rl.io.checkpoint import CHECKPOINTS_DIR, CONFIG_FILE, METRICS_FILE, SUMMARY_FILE
 from door_rl.perception import dataset
 from door_rl.perception import detector as det
 from door_rl.perception.config import DetectorTrainConfig  # noqa: F401  (its home until 2026-12: here)

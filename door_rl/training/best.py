@@ -13,7 +13,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from door_rl.training import checkpoint
+from door_rl.io import checkpoint
 
 SCORE = "eval/success_rate"
 

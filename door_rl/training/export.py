@@ -22,7 +22,7 @@ import numpy as np
 
 from door_rl.algos import normalizer
 from door_rl.deploy import policy_file
-from door_rl.training import checkpoint
+from door_rl.io import checkpoint
 from door_rl.training.kept import load_policy, policy_actions
 from door_rl.training.run_dir import config_hash, load_configs, read_record, run_env_fields
 from door_rl.validation import check_int

@@ -13,7 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from door_rl.algos import networks, normalizer, ppo
-from door_rl.training import checkpoint, env_spec
+from door_rl.io import checkpoint
+from door_rl.training import env_spec
 from door_rl.training.run_dir import change_env_fields, env_sizes, keep_one_seed, load_configs, seed_keys
 
 

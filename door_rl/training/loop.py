@@ -8,7 +8,7 @@ evaluation and checkpoints between chunks.
 
 A run directory holds `config.json` (everything needed to rebuild the run; its format is
 `door_rl.training.run_dir`'s), `metrics.csv`,
-`tb/seed_*` (TensorBoard), `checkpoints/step_*` (see `door_rl.training.checkpoint`, which keeps
+`tb/seed_*` (TensorBoard), `checkpoints/step_*` (see `door_rl.io.checkpoint`, which keeps
 these names), `eval.json` and `summary.json`. Everything inside a chunk is one compiled function
 (`jax.vmap` over seeds of `Learner.iterate`), so the per-chunk Python work costs nothing
 measurable at useful chunk sizes.
@@ -36,8 +36,9 @@ import numpy as np
 from door_rl.algos import on_policy, registry
 from door_rl.algos.config import OnPolicyConfig
 from door_rl.envs import warp_kernels
-from door_rl.training import checkpoint, env_spec, parallel
-from door_rl.training.checkpoint import CHECKPOINTS_DIR, CONFIG_FILE, EVAL_FILE, SUMMARY_FILE
+from door_rl.io import checkpoint
+from door_rl.training import env_spec, parallel
+from door_rl.io.checkpoint import CHECKPOINTS_DIR, CONFIG_FILE, EVAL_FILE, SUMMARY_FILE
 from door_rl.training.config import RunConfig
 from door_rl.training.evaluate import make_evaluator, summarize
 from door_rl.training.run_dir import config_hash, config_record, load_configs, read_record, run_env_fields, seed_keys

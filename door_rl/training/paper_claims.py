@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from door_rl.training.checkpoint import EVAL_FILE
+from door_rl.io.checkpoint import EVAL_FILE
 from door_rl.training.stats import iqm, iqm_over_axis
 from door_rl.training.sweep_plots import seed_series
 from door_rl.validation import read_json

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from door_rl.training.checkpoint import METRICS_FILE
+from door_rl.io.checkpoint import METRICS_FILE
 from door_rl.training.run_log import read_csv
 
 

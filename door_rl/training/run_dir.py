@@ -25,8 +25,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from door_rl.algos import registry
-from door_rl.training import checkpoint, env_spec
-from door_rl.training.checkpoint import CONFIG_FILE
+from door_rl.io import checkpoint
+from door_rl.training import env_spec
+from door_rl.io.checkpoint import CONFIG_FILE
 from door_rl.training.config import RunConfig
 from door_rl.training.env_spec import ENV_FIELDS_ADDED_LATER
 from door_rl.validation import read_json

@@ -14,7 +14,7 @@ import math
 import warnings
 from pathlib import Path
 
-from door_rl.training.checkpoint import METRICS_FILE
+from door_rl.io.checkpoint import METRICS_FILE
 
 
 class RunLog:

@@ -264,7 +264,7 @@ def _write_text(path: Path, text: str) -> None:
 def _point_state(point: Point, sweep_dir) -> str:
     """"done" (summary.json of a finished run of this config), "partial" (a run of this config
     begun: resume it) or "new"; a run of another config there is a ValueError."""
-    from door_rl.training.checkpoint import CONFIG_FILE, SUMMARY_FILE
+    from door_rl.io.checkpoint import CONFIG_FILE, SUMMARY_FILE
     from door_rl.training.run_dir import load_configs
 
     run_dir = point.run_dir(sweep_dir)
@@ -448,7 +448,7 @@ def _wall_s(rows: list[dict]) -> float:
 
 def point_row(sweep_dir, name: str, algo: str, values: dict, seeds: int) -> dict:
     """The summary row of one point (from its run directory's files)."""
-    from door_rl.training.checkpoint import EVAL_FILE, METRICS_FILE, SUMMARY_FILE
+    from door_rl.io.checkpoint import EVAL_FILE, METRICS_FILE, SUMMARY_FILE
     from door_rl.training.run_log import read_csv
     from door_rl.training.stats import iqm_ci
 

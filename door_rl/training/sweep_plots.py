@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from door_rl.training.checkpoint import CONFIG_FILE, EVAL_FILE, METRICS_FILE
+from door_rl.io.checkpoint import CONFIG_FILE, EVAL_FILE, METRICS_FILE
 from door_rl.training.run_log import read_csv
 from door_rl.training.stats import curve_iqm_ci
 from door_rl.validation import read_json

@@ -19,10 +19,10 @@ config) fails with a message naming the first mismatching leaf.
 
 The names of a run directory's files (`CONFIG_FILE`, `METRICS_FILE`, ..., `eval_file_name`) live
 here too, for both kinds of run (a policy's, `door_rl.training.loop`; the detector's,
-`door_rl.perception.train_detector`, which may import this module only), and so does keeping a
+`door_rl.perception.train_detector`), and so does keeping a
 run (`keep_run`: its record files and a parameters-only checkpoint marked `"kept": true`).
 
-Layer: training (may import door_rl.algos, door_rl.envs, door_rl.expert, door_rl.robot, door_rl.validation).
+Layer: io (imports nothing of door_rl; jax and numpy for the pytrees, orbax for the arrays).
 """
 
 from __future__ import annotations
