@@ -760,6 +760,19 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
     return f"door-rl: warning: {message}\n"
 
 
+def _find_kept_models(args: argparse.Namespace) -> None:
+    """A `trained/...` path given to (or defaulted by) a command is found outside the repository
+    root too: in the installed package or the source tree (door_rl/io/bundled.py)."""
+    from door_rl.io import bundled
+
+    for name in ("run", "policy", "detector"):
+        value = getattr(args, name, None)
+        if isinstance(value, str) and value:
+            found = bundled.resolve(value)
+            if found != Path(value):
+                setattr(args, name, str(found))
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     algo = _algo_in(argv)
@@ -768,6 +781,7 @@ def main(argv: list[str] | None = None) -> int:
     if algo not in registry.names():
         algo = "ppo"  # argparse names the bad --algo value below
     args = build_parser(algo).parse_args(argv)
+    _find_kept_models(args)
     if args.command != "scripted":
         _quiet_libraries()
     if args.command not in ("scripted", "run"):  # `run` (the robot runner) must work without jax

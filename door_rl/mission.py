@@ -690,10 +690,12 @@ def scripted_open(robot, grasp_in_door_m, right_hinged: bool, geom: RobotGeometr
 
 # --------------------------------------------------------------------------- the sequence
 def load_detector(run_dir="trained/handle_detector"):
-    """(model config, parameters) of a kept detector (perception.train_detector.load)."""
+    """(model config, parameters) of a kept detector (perception.train_detector.load); the
+    default found outside the repository root too (door_rl/io/bundled.py)."""
+    from door_rl.io import bundled
     from door_rl.perception import train_detector
 
-    return train_detector.load(run_dir)
+    return train_detector.load(bundled.resolve(run_dir))
 
 
 def run_mission(robot, policy, detector, config: MissionConfig = MissionConfig(), geom: RobotGeometry | None = None,

@@ -848,6 +848,10 @@ def run_batched(policy_dir="trained/door_open_ppo", detector_dir="trained/handle
     import jax
 
     from door_rl.deploy.runner import jsonable  # NaN / Inf as null, numpy as lists
+    from door_rl.io import bundled
+
+    # The defaults found outside the repository root too (door_rl/io/bundled.py).
+    policy_dir, detector_dir = bundled.resolve(policy_dir), bundled.resolve(detector_dir)
     from door_rl.perception.robot_cameras import RobotCameras
     from door_rl.training.kept import policy_functions
 
