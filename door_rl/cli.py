@@ -739,8 +739,8 @@ def _quiet_libraries() -> None:
 def _out_of_device_memory(err: BaseException, args: argparse.Namespace) -> str | None:
     """The one-line message for a command that ran out of accelerator memory; None for any other
     error. MuJoCo Warp allocates its buffers outside JAX's pool, and JAX takes 75 % of a GPU when
-    it starts, so a batch that fits the card can still fail inside the physics step (DoorOpen at
-    131,072 worlds on an 80 GB H100 did, and ran with preallocation off)."""
+    it starts, so a batch that fits the card can still fail inside the physics step (docs/benchmarks.md has a
+    case that ran once preallocation was off)."""
     if type(err).__name__ not in ("JaxRuntimeError", "XlaRuntimeError"):
         return None
     text = str(err)

@@ -275,10 +275,9 @@ class ImprovedPPOConfig(PPOConfig):
       dual_clip: as PPO's, but on by default here: a relabelled sample's ratio can run away.
 
     The defaults are the setting measured to hold over a long run: a quarter of the worlds
-    relabelled, the per-decision correction and the dual clip held evaluation success 1.000 on
-    8 seeds x 2048 worlds of DoorReach for 30 M env steps each, where the same without the
-    correction ("none", the paper's reading) peaked near 0.97 at 12 M steps and fell to 0.40
-    (NVIDIA H100, 2026-12-24; docs/paper_comparison.md). With relabel_share = 0 and dual_clip = 0
+    relabelled, the per-decision correction and the dual clip held DoorReach's evaluation success
+    over 8 seeds for a long run, where the same without the correction ("none", the paper's
+    reading) peaked and then fell back (the figures: docs/paper_comparison.md). With relabel_share = 0 and dual_clip = 0
     the learner is PPO exactly.
     """
 

@@ -12,15 +12,35 @@ Layer: algos (the learners; may import door_rl.algos and door_rl.validation, no 
 
 from __future__ import annotations
 
-import importlib
-
 from door_rl.algos.config import ImprovedPPOConfig, OnPolicyConfig, PPOConfig, TRPOConfig
 
-# name -> (config class, module whose `algorithm(config)` builds it)
+
+# Each learner's `algorithm(config)`, imported when first asked for, so that this module (which the
+# command line reads for its options) imports no jax; written out rather than as import strings
+# so that a reader, or a tool, can follow `--algo trpo` to TRPO's update.
+def _ppo(config):
+    from door_rl.algos import ppo
+
+    return ppo.algorithm(config)
+
+
+def _trpo(config):
+    from door_rl.algos import trpo
+
+    return trpo.algorithm(config)
+
+
+def _improved_ppo(config):
+    from door_rl.algos import improved_ppo
+
+    return improved_ppo.algorithm(config)
+
+
+# name -> (config class, the function that builds its on_policy.Algorithm)
 _LEARNERS = {
-    "ppo": (PPOConfig, "door_rl.algos.ppo"),
-    "trpo": (TRPOConfig, "door_rl.algos.trpo"),
-    "improved_ppo": (ImprovedPPOConfig, "door_rl.algos.improved_ppo"),
+    "ppo": (PPOConfig, _ppo),
+    "trpo": (TRPOConfig, _trpo),
+    "improved_ppo": (ImprovedPPOConfig, _improved_ppo),
 }
 
 
@@ -43,7 +63,7 @@ def name_of(config: OnPolicyConfig) -> str:
 
 def algorithm(config: OnPolicyConfig):
     """The `on_policy.Algorithm` of a config (its module imported on first use)."""
-    return importlib.import_module(_LEARNERS[name_of(config)][1]).algorithm(config)
+    return _LEARNERS[name_of(config)][1](config)
 
 
 def make_learner(config: OnPolicyConfig, vec_env, axis_name: str | None = None, num_shards: int = 1):

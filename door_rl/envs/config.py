@@ -101,15 +101,14 @@ class EnvConfig:
         each call and replays the graph when the buffers' addresses match, recapturing when
         they do not). "jax": XLA would capture the Warp kernels inside its own command buffers
         with the rest of the step; on a GPU the door tasks refuse it (MuJoCo Warp's solver loop
-        is a conditional graph node XLA cannot nest: it failed on an H200). "warp_staged": Warp's graph on fixed staging buffers (always a
+        is a conditional graph node XLA cannot nest; docs/benchmarks.md). "warp_staged": Warp's graph on fixed staging buffers (always a
         replay, plus copies in and out). "none": every kernel launched one by one. The physics
         is the same in every mode; only the launch cost differs (docs/benchmarks.md).
       warp_fused_substeps: impl="warp": a control period's `n_substeps` physics steps and the
         latch torque before each run as one MuJoCo Warp call (`door_rl/envs/warp_substeps.py`)
         instead of one call per substep with the latch computed in JAX between them. Same
-        physics, different speed: True (one call) is the faster on a CPU (0.64-0.84x the
-        loop's time), False (the loop) on a GPU (the one call 1.10x slower on an H100 at 128
-        and at 4,096 worlds; docs/benchmarks.md). "auto" (the default) picks by JAX's backend.
+        physics, different speed: True (one call) measured the faster on a CPU, False (the
+        loop) on a GPU (docs/benchmarks.md). "auto" (the default) picks by JAX's backend.
       expert_start_probability: DoorOpen only: the share of *training* episodes (those the
         auto-reset wrapper starts) that begin part-way along the scripted expert's plan, with the
         gripper at the handle, the handle turned or the door partly open (a start-state
@@ -122,7 +121,7 @@ class EnvConfig:
       stages_done_when_door_open: DoorOpen's progress potential counts the grasp and turn stages
         as done once the panel is off the latch (opened past the latch's 3 deg catch zone), so
         losing the grasp while the door swings costs nothing (docs/rewards.md). False keeps the
-        potential of the 2026-12-13 runs.
+        potential of the runs kept before this field existed.
       observe_as_right_hinged: show the policy every door as a right-hinged one: for a
         left-hinged door the observation and the action are those of its mirror-image twin
         (`door_rl.envs.symmetry`), so one behaviour serves both sides. Rewards, metrics and

@@ -2,8 +2,7 @@
 
 MuJoCo Warp compiles each kernel module the first time one of its kernels is launched, and a
 step launches its kernels one after another, so on a machine without Warp's kernel cache the
-first step compiles some forty modules in series (on an H100 machine about 150 s, on two CPU
-cores about 40 s). Warp can compile a list of modules on a thread pool (`wp.force_load(...,
+first step compiles some forty modules in series (minutes on a GPU machine, docs/benchmarks.md). Warp can compile a list of modules on a thread pool (`wp.force_load(...,
 max_workers=N)`), but many of MuJoCo Warp's kernels only come into being during a step: they are
 made by factory functions specialised on the model's options and array sizes.
 
@@ -186,7 +185,7 @@ def graph_mode(name: str):
     if name == "auto" or jax.default_backend() == "cpu":
         return None
     if name == "jax":
-        # Measured on an H200 (2026-12-24, docs/benchmarks.md): XLA cannot take MuJoCo Warp's
+        # Measured on a GPU (docs/benchmarks.md): XLA cannot take MuJoCo Warp's
         # step into its own CUDA graph (the solver's loop is a conditional graph node, which a
         # child graph may not hold), and the first run of the step fails deep inside XLA.
         raise ValueError("EnvConfig.warp_graph_mode='jax' does not run the door tasks on a GPU (MuJoCo Warp's solver "
