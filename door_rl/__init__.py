@@ -36,6 +36,7 @@ _MOVED = {
     "door_rl.train": "door_rl.training",
     "door_rl.checkpoint": "door_rl.io.checkpoint",
     "door_rl.training.checkpoint": "door_rl.io.checkpoint",  # added 2026-12-25
+    "door_rl.mission_batched": "door_rl.mission.batched",  # added 2026-12-25
     "door_rl.parallel": "door_rl.training.parallel",
     "door_rl.evaluate": "door_rl.training.evaluate",
     "door_rl.run_log": "door_rl.training.run_log",

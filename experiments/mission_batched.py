@@ -1,5 +1,5 @@
 """The door opening with perception in the loop, batched in MJX over many randomized doors
-(door_rl.mission_batched.run_batched): per-phase success, the failures by kind, the handle
+(door_rl.mission.batched.run_batched): per-phase success, the failures by kind, the handle
 estimate's errors and the opening's motion, perturbations off or on.
 
     python experiments/mission_batched.py --doors 1000 --perturbations off --out docs/data/mission_batched
@@ -64,7 +64,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True)
     a = p.parse_args(argv)
 
-    from door_rl import mission_batched
+    from door_rl.mission import batched as mission_batched
 
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -36,7 +36,7 @@ ALLOWED = {
     "door_rl.mission": {"door_rl.deploy", "door_rl.expert", "door_rl.io", "door_rl.perception", "door_rl.robot", "door_rl.sim",
                         "door_rl.validation"},
     # The same sequence batched in MJX: the kept policy's env and its policy functions (training.kept).
-    "door_rl.mission_batched": {"door_rl.deploy", "door_rl.envs", "door_rl.io", "door_rl.mission", "door_rl.perception",
+    "door_rl.mission.batched": {"door_rl.deploy", "door_rl.envs", "door_rl.io", "door_rl.mission", "door_rl.perception",
                                 "door_rl.sim", "door_rl.training", "door_rl.validation"},
     "door_rl.cli": {"door_rl"},  # the command line wires every layer together, importing lazily
     "door_rl": {"door_rl"},  # the package's __init__ (the moved-module aliases)

@@ -27,7 +27,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from door_rl import mission
+from door_rl.mission import sequence as mission  # its private helpers are tested too
 from door_rl.sim.standin import StandInConfig, StandInDriver
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -135,7 +135,7 @@ _MISSIONS = textwrap.dedent("""
     if reason is not None:
         print("RENDER_UNAVAILABLE: " + reason)
         sys.exit(0)
-    from door_rl import mission
+    from door_rl.mission import sequence as mission  # its functions are wrapped below, in the module that calls them
     from door_rl.deploy import load_policy
     from door_rl.sim.standin import StandInConfig, StandInDriver
     from door_rl.training import export

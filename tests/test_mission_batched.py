@@ -1,4 +1,4 @@
-"""The batched mission (door_rl.mission_batched): the rotating target offset against the stand-in
+"""The batched mission (door_rl.mission.batched): the rotating target offset against the stand-in
 path's estimated target, the failure taxonomy and its summary, the config's checks, and two
 doors through the sequence in MJX up to the estimate (alignment within tolerance, the handle
 located within 1 cm). The MJX case builds and compiles the env, its moves and two renderers:
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from door_rl import mission
-from door_rl import mission_batched as mb
+from door_rl.mission import batched as mb
 
 
 @pytest.mark.parametrize("right_hinged", [False, True])

@@ -295,7 +295,7 @@ class Randomization:
 RANDOMIZATION_LIMITS = {
     **DOOR_LIMITS,
     **PLACEMENT_LIMITS,
-    # Farther than a parked placement for the batched mission's approach (door_rl.mission_batched):
+    # Farther than a parked placement for the batched mission's approach (door_rl.mission.batched):
     # the platform drives in to the working area before anything is trained on.
     "platform_distance_m": (PLACEMENT_LIMITS["platform_distance_m"][0], APPROACH_MAX_DISTANCE_M),
     "grasp_friction": (0.1, 3.0),

@@ -46,7 +46,7 @@ import time
 import numpy as np
 
 from door_rl.envs.config import RANDOMIZATION_LIMITS
-from door_rl.mission import (BASE_CAMERA, WRIST_CAMERA, MissionConfig, RobotGeometry, plane_in_frame0, wrap_angle,
+from door_rl.mission.sequence import (BASE_CAMERA, WRIST_CAMERA, MissionConfig, RobotGeometry, plane_in_frame0, wrap_angle,
                              far_handle, load_detector, locate, look_pose, measure_aim, search_aim)
 from door_rl.validation import check_int, check_range
 
