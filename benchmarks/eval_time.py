@@ -1,11 +1,13 @@
 """Wall-clock of `door-rl eval` on kept policies: one process per row, compile included, with
 XLA's persistent cache off (every row compiles from scratch, as a first evaluation does).
 
-    python benchmarks/eval_time.py [--runs trained/door_reach_ppo=64 trained/door_open_ppo_strict_hand_dr=16]
+    python benchmarks/eval_time.py [--runs trained/door_reach_ppo=64 trained/door_open_ppo=16]
                                    [--out FILE.json]
 
 Each row: the run, the episodes, seconds in all and the evaluation's mean episode length. Run it
-at two commits to compare (the numbers in docs/benchmarks.md came from that).
+at two commits to compare (the numbers in docs/benchmarks.md came from that, with
+`trained/door_open_ppo_strict_hand_dr=16` as the DoorOpen row: that policy is archived, and
+trained/README.md says how to restore it; the default's DoorOpen row is the kept policy).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ print(json.dumps({"seconds": time.perf_counter() - t0, "episode_length_mean": m[
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--runs", nargs="+", default=["trained/door_reach_ppo=64", "trained/door_open_ppo_strict_hand_dr=16"],
+    p.add_argument("--runs", nargs="+", default=["trained/door_reach_ppo=64", "trained/door_open_ppo=16"],
                    help="RUN=EPISODES pairs")
     p.add_argument("--out", default=None, help="also write the rows as JSON here")
     a = p.parse_args(argv)

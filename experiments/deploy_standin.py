@@ -16,6 +16,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+# Every policy docs/deploy.md's tables measured; all but door_reach_ppo, door_reach_trpo, door_open_ppo
+# and door_open_ppo_world_frame are archived (trained/README.md says how to restore them), and a
+# policy whose folder is absent is skipped with a note.
 KEPT = {"door_reach_ppo": "ppo", "door_reach_trpo": "trpo", "door_reach_improved_ppo": "improved_ppo",
         "door_open_ppo": "ppo", "door_open_ppo_world_frame": "ppo", "door_reach_ppo_robot": "ppo", "door_open_ppo_dr": "ppo", "door_open_ppo_strict": "ppo", "door_open_ppo_strict_base": "ppo",
         "door_open_ppo_strict_latency": "ppo", "door_open_ppo_strict_bound": "ppo", "door_open_ppo_strict_grasp": "ppo",
@@ -47,6 +50,8 @@ def main(argv=None):
             raise SystemExit(f"--only: {name!r} is not one of {sorted(KEPT)}")
         if (ROOT / "trained" / name).is_dir():
             exported[name] = export.export_policy(ROOT / "trained" / name, out / "exported" / name, onnx=False)
+        else:
+            print(f"{name}: not in trained/ (archived; trained/README.md says how to restore it), skipped", flush=True)
     # The largest motion limits SafetyConfig accepts: above anything the policies command (2–4 rad/s,
     # 0.5 m/s), so only the finite, limit, watchdog, workspace and reach rules remain.
     lifted = SafetyConfig(joint_vel_limit_rad_s=(10.0,) * 6, joint_accel_limit_rad_s2=(1000.0,) * 6,

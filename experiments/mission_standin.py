@@ -41,8 +41,8 @@ def main(argv=None) -> int:
     p.add_argument("--score-threshold", type=float, default=None,
                    help="the detector's score a box needs (MissionConfig.score_threshold; default its 0.5)")
     p.add_argument("--detector", default=str(ROOT / "trained" / "handle_detector"),
-                   help="the handle detector (default the kept one; trained/handle_detector_2026_12_13 is the one "
-                        "docs/mission.md's tables before 2026-12-24 used)")
+                   help="the handle detector (default the kept one; docs/mission.md's tables before 2026-12-24 used "
+                        "trained/handle_detector_2026_12_13, archived: trained/README.md says how to restore it)")
     p.add_argument("--approach", action="store_true",
                    help="start 1.5-3 m away, up to 0.4 m off-axis, and drive in first (files named ..._approach)")
     a = p.parse_args(argv)

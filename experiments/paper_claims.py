@@ -7,13 +7,19 @@ protocol record, by the criteria of docs/paper_comparison.md (`door_rl.training.
 
 Writes OUT/claims.json (every number) and OUT/claims.md (one line per claim and case with its
 verdict). A sweep directory not given, or a point not yet finished, is reported as "not run".
+A sweep directory whose points are packed in its `raw.tar.xz` (as docs/data/paper_comparison's
+are) is read from an unpacked copy in a temporary folder.
 """
 
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import math
+import shutil
+import tarfile
+import tempfile
 import time
 from pathlib import Path
 
@@ -23,6 +29,21 @@ from door_rl.validation import read_json
 
 EVAL_KEYS = ("eval/action_change_sq_mean", "eval/joint_accel_sq_mean", "eval/final_distance_mean_m")
 REGIME2_FRACTION = 0.4  # regime 2 reads claim 1 at 40 % of the run (800 of the paper's 2000 episodes)
+
+
+def unpacked(sweep_dir: Path) -> Path:
+    """`sweep_dir` itself, or where its points are packed in `raw.tar.xz` (docs/data/README.md),
+    a copy of it with the archive unpacked, in a temporary folder."""
+    archive = sweep_dir / "raw.tar.xz"
+    if (sweep_dir / "points").is_dir() or not archive.is_file():
+        return sweep_dir
+    tmp = tempfile.mkdtemp(prefix="paper_claims_")
+    atexit.register(shutil.rmtree, tmp, True)
+    copy = Path(tmp) / sweep_dir.name
+    shutil.copytree(sweep_dir, copy)
+    with tarfile.open(archive, "r:xz") as t:
+        t.extractall(copy, filter="data")
+    return copy
 
 
 def find_point(sweep_dir: Path, algo: str, **values) -> Path | None:
@@ -123,9 +144,12 @@ def main(argv=None) -> int:
     p.add_argument("--corrections"), p.add_argument("--figure17")
     a = p.parse_args(argv)
     rows, missing = [], []
+    read = {}  # a sweep directory as given -> the directory its points are read from
 
     def need(d, algo, what, **values):
-        path = find_point(Path(d), algo, **values) if d else None
+        if d and d not in read:
+            read[d] = unpacked(Path(d))
+        path = find_point(read[d], algo, **values) if d else None
         if path is None:
             missing.append(what)
         return path
@@ -144,7 +168,7 @@ def main(argv=None) -> int:
         else:
             # Not the criterion as written (its reference is the 4x longer run's last 10 %): the
             # same reading against the last 10 % of the 600 k-step run itself, marked provisional.
-            trpo = find_point(Path(a.regime1), "trpo", sparse_reward=sparse) if a.regime1 else None
+            trpo = find_point(read[a.regime1], "trpo", sparse_reward=sparse) if a.regime1 else None
             if trpo:
                 for r in guarded(claim3, 3, label, trpo, f"{label}, provisional: reference the same run's last 10 %"):
                     r["verdict"] = f"provisional: {r['verdict']}"

@@ -22,6 +22,8 @@ sys.path.insert(0, str(ROOT))
 
 EXACT = {"obs_target_error_std_m": 0.0, "obs_target_noise_std_m": 0.0}
 ESTIMATED = {"obs_target_error_std_m": 0.00455, "obs_target_noise_std_m": 0.005}
+# The four of docs/mission.md's table; the two DR-trained ones are archived (trained/README.md says
+# how to restore them), and a policy named here whose folder is absent is skipped with a note.
 POLICIES = ["door_reach_ppo", "door_reach_ppo_robot", "door_open_ppo", "door_open_ppo_strict_hand_dr"]
 COLUMNS = [("eval/success_rate", "success", "{:.3f}"), ("eval/final_distance_mean_m", "final dist. [cm]", "{:.2f}"),
            ("eval/action_change_sq_mean", "action change²", "{:.3f}")]
@@ -42,6 +44,9 @@ def main(argv=None) -> int:
     records = []
     for name in a.policies:
         run = ROOT / "trained" / name
+        if a.policies == POLICIES and not run.is_dir():
+            print(f"{name}: not in trained/ (archived; trained/README.md says how to restore it), skipped", flush=True)
+            continue
         config, _ = load_configs(run)
         trained_with = {k: dict(config.env_overrides).get(k, 0.0) for k in EXACT}
         for setting, fields in (("exact", EXACT), ("estimated", ESTIMATED)):

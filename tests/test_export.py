@@ -224,9 +224,10 @@ def test_policy_json_says_what_the_policy_observes_and_drives(name, fields, mirr
 
 
 def test_the_strict_door_open_policy_is_exported_with_the_action_scale_it_was_trained_at(export_of):
-    # trained/door_open_ppo_strict moves at a quarter of the default scale: a runner that read the
-    # default scale would drive it four times too fast, past the strict rule's speed limits.
-    spec = json.loads((export_of("door_open_ppo_strict") / JSON_NAME).read_text())
+    # trained/door_open_ppo moves at a quarter of the default scale (as trained/door_open_ppo_strict,
+    # archived, did when this test was written): a runner that read the default scale would drive
+    # it four times too fast, past the strict rule's speed limits.
+    spec = json.loads((export_of("door_open_ppo") / JSON_NAME).read_text())
     assert spec["env"]["joint_step_rad"] == [0.01, 0.01, 0.01, 0.02, 0.02, 0.02]
     assert spec["env"]["base_speed"] == [0.125, 0.125, 0.25]
     scales = [e["scale"] for e in spec["action"]["entries"]]

@@ -41,9 +41,17 @@ def test_episode_stats_rolls_a_kept_policy_out_in_its_own_frame(monkeypatch):
     assert built["observe_as_right_hinged"] is False
 
 
+# The config.json of trained/door_open_ppo_strict_grasp (a CPU fine-tune trained with penalties
+# switched on, archived: trained/README.md). The tool reads only a run's config.json before it
+# builds the env, so the fixture holds just that file.
+FINE_TUNE_CONFIG = ROOT / "tests" / "data" / "kept_formats" / "door_open_ppo_strict_grasp"
+
+
 def test_episode_stats_weighs_the_returns_as_the_run_was_trained(monkeypatch):
-    # A run trained with penalties switched on (reward_overrides) is scored with them; the tool
-    # used to weigh every run's returns with the default RewardScales.
+    """A run trained with penalties switched on (reward_overrides) is scored with them; the tool
+    used to weigh every run's returns with the default RewardScales. The run is the config.json
+    of an archived fine-tune (tests/data/kept_formats/door_open_ppo_strict_grasp): nothing past
+    the config is read before the env is built, which is where the test stops."""
     from door_rl import envs
     from door_rl.training import episode_stats
 
@@ -55,7 +63,7 @@ def test_episode_stats_weighs_the_returns_as_the_run_was_trained(monkeypatch):
 
     monkeypatch.setattr(envs, "make", make)
     with pytest.raises(_Built):
-        episode_stats.main([str(ROOT / "trained" / "door_open_ppo_strict_grasp"), "--worlds", "2", "--no-expert"])
+        episode_stats.main([str(FINE_TUNE_CONFIG), "--worlds", "2", "--no-expert"])
     scales = built["reward_scales"]
     assert float(scales.ungrasped_turn) == 1.0 and float(scales.door_overspeed) == 1.0
     assert float(scales.action_rate) == pytest.approx(0.02)
@@ -108,11 +116,15 @@ def test_results_dir_of_a_kept_model_is_outside_it(tmp_path, monkeypatch):
 
 KEPT_REACH = ROOT / "trained" / "door_reach_ppo"
 KEPT_DETECTOR = ROOT / "trained" / "handle_detector"
-KEPT_DETECTOR_2026_12_13 = ROOT / "trained" / "handle_detector_2026_12_13"  # kept by an older keep(): "params_only"
+# The detector kept on 2026-12-13 by an older keep() ("params_only"), archived (trained/README.md):
+# only its checkpoint's meta.json is read here, so the fixture holds just that file.
+KEPT_DETECTOR_2026_12_13 = ROOT / "tests" / "data" / "kept_formats" / "handle_detector_2026_12_13"
 
 
 def test_kept_models_of_every_version_are_recognised(tmp_path):
-    # The marker keep_run writes ("kept") and the ones the models in trained/ carry.
+    """The marker keep_run writes ("kept") and the ones the models in trained/ carry, and the
+    "params_only" of the detector kept on 2026-12-13: that model is archived, and its checkpoint's
+    meta.json (all this test reads of it) is kept as a fixture under tests/data/kept_formats/."""
     from door_rl import cli
     from door_rl.io import checkpoint
 
