@@ -23,7 +23,7 @@ def test_the_defaults_resolve_from_another_folder(tmp_path, monkeypatch):
         assert found.is_absolute() and (found / "config.json").is_file(), name
     # The demo's defaults, as the command line resolves them before any work.
     args = argparse.Namespace(policy="trained/door_open_ppo", detector="trained/handle_detector", run=None)
-    cli._find_kept_models(args)
+    cli.find_kept_models(args)
     assert (Path(args.policy) / "config.json").is_file() and (Path(args.detector) / "config.json").is_file()
     # Anything else is left as given, for its command to report.
     assert bundled.resolve("trained/no_such_model") == Path("trained/no_such_model")

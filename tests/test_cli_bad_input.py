@@ -236,7 +236,7 @@ def test_running_out_of_device_memory_is_one_line_naming_what_to_change(raised, 
     def out_of_memory(args):
         raise jax.errors.JaxRuntimeError(raised)
 
-    monkeypatch.setattr(cli, "cmd_train", out_of_memory)
+    monkeypatch.setattr(cli.train, "cmd_train", out_of_memory)
     rc = cli.main(["train", "--env", "DoorOpen", "--num-envs", "131072"])
     err = capsys.readouterr().err
     lines = [line for line in err.splitlines() if line.strip()]
@@ -253,6 +253,6 @@ def test_other_runtime_errors_keep_their_traceback(monkeypatch):
     def broken(args):
         raise jax.errors.JaxRuntimeError("INTERNAL: something else")
 
-    monkeypatch.setattr(cli, "cmd_train", broken)
+    monkeypatch.setattr(cli.train, "cmd_train", broken)
     with pytest.raises(jax.errors.JaxRuntimeError, match="something else"):
         cli.main(["train", "--env", "DoorOpen"])

@@ -105,13 +105,13 @@ def test_results_dir_of_a_kept_model_is_outside_it(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     kept = tmp_path / "kept_copy"
     shutil.copytree(KEPT_OPEN, kept)
-    assert cli._results_dir(kept, None) == Path("runs") / "eval" / "kept_copy"
-    assert cli._results_dir(kept, tmp_path / "x") == tmp_path / "x"
+    assert cli.results_dir(kept, None) == Path("runs") / "eval" / "kept_copy"
+    assert cli.results_dir(kept, tmp_path / "x") == tmp_path / "x"
     # A training run (full checkpoints) keeps its results with it.
     run = tmp_path / "run"
     (run / "checkpoints" / "step_000000001").mkdir(parents=True)
     (run / "checkpoints" / "step_000000001" / "meta.json").write_text('{"iteration": 1}')
-    assert cli._results_dir(run, None) == run
+    assert cli.results_dir(run, None) == run
 
 
 KEPT_REACH = ROOT / "trained" / "door_reach_ppo"
@@ -133,7 +133,7 @@ def test_kept_models_of_every_version_are_recognised(tmp_path):
     assert checkpoint.latest_meta(KEPT_DETECTOR / "checkpoints").get("kept")
     for kept in (KEPT_OPEN, KEPT_REACH, KEPT_DETECTOR, KEPT_DETECTOR_2026_12_13):
         assert checkpoint.is_kept(checkpoint.latest_meta(kept / checkpoint.CHECKPOINTS_DIR)), kept
-        assert cli._results_dir(kept, None) == Path("runs") / "eval" / kept.name
+        assert cli.results_dir(kept, None) == Path("runs") / "eval" / kept.name
     for meta, kept in (({"kept": True}, True), ({"policy_only": True}, True), ({"params_only": True}, True),
                        ({"iteration": 3}, False), (None, False), ({}, False)):
         assert checkpoint.is_kept(meta) is kept, meta
@@ -155,7 +155,7 @@ def test_keep_policy_writes_one_marker_and_the_copy_loads_like_the_original(tmp_
     for a, b in zip(jax.tree_util.tree_leaves(original[2:4]), jax.tree_util.tree_leaves(copy[2:4])):
         np.testing.assert_array_equal(a, b)
     monkeypatch.chdir(tmp_path)
-    assert cli._results_dir(kept, None) == Path("runs") / "eval" / "again"
+    assert cli.results_dir(kept, None) == Path("runs") / "eval" / "again"
     with pytest.raises(ValueError, match="already holds a run"):
         training.keep_policy(KEPT_REACH, kept)
 

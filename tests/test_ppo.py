@@ -329,7 +329,7 @@ def test_experiment_configs_are_valid():
     from pathlib import Path
 
     from door_rl.algos import registry
-    from door_rl.cli import _config_file
+    from door_rl.cli import config_file as _config_file
     from door_rl.training import env_spec
 
     files = sorted((Path(__file__).resolve().parent.parent / "experiments").rglob("*.json"))

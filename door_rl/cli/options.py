@@ -1,0 +1,116 @@
+"""The command line's option helpers: dataclass fields as options (with their help from the
+docstring), and the argument types that name what they accept.
+
+Layer: cli (the top: wires every layer together, each imported inside its subcommand).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def field_help(cls) -> dict[str, str]:
+    """Per-field help from a dataclass's "Attributes:" docstring section (one source for docs and --help)."""
+    helps: dict[str, str] = {}
+    for base in reversed(cls.__mro__[:-1]):  # inherited fields (OnPolicyConfig's) first
+        if base.__doc__ and "Attributes:" in base.__doc__:
+            helps.update(field_help_of(base.__doc__))
+    return helps
+
+
+def field_help_of(docstring: str) -> dict[str, str]:
+    import re
+
+    doc = docstring.split("Attributes:", 1)
+    helps: dict[str, str] = {}
+    if len(doc) < 2:
+        return helps
+    current = None
+    for line in doc[1].splitlines():
+        m = re.match(r"^\s{4,8}([a-z_][a-z0-9_, ]*):\s*(.*)$", line)
+        if m:
+            current = [n.strip() for n in m.group(1).split(",")]
+            for n in current:
+                helps[n] = m.group(2).strip()
+        elif current and line.strip():
+            for n in current:
+                helps[n] += " " + line.strip()
+    return helps
+
+
+def add_dataclass_args(parser, cls, skip=(), renames=None) -> None:
+    """One --option per field of a frozen config dataclass, typed from its default."""
+    import dataclasses
+
+    renames = renames or {}
+    helps = field_help(cls)
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        flag = "--" + renames.get(f.name, f.name).replace("_", "-")
+        default = f.default
+        text = helps.get(f.name, "") + f" (default {default})"
+        if isinstance(default, bool):
+            parser.add_argument(flag, dest=f.name, type=parse_bool, default=None, metavar="BOOL", help=text)
+        elif isinstance(default, tuple):
+            kind = float if any(isinstance(v, float) for v in default) else int
+            parser.add_argument(flag, dest=f.name, type=tuple_parser(kind), default=None,
+                                metavar="X,X,..." if kind is float else "N,N,...", help=text)
+        else:
+            parser.add_argument(flag, dest=f.name, type=type(default), default=None, help=text)
+
+
+def parse_bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+def tuple_parser(kind):
+    """argparse type: comma-separated values of `kind` (int or float) -> tuple."""
+    what = "integers" if kind is int else "numbers"
+
+    def parse(text: str) -> tuple:
+        try:
+            return tuple(kind(v) for v in text.split(",") if v.strip())
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(f"expected comma-separated {what}, got {text!r}") from err
+
+    return parse
+
+
+def picked(args, cls) -> dict:
+    import dataclasses
+
+    return {f.name: getattr(args, f.name) for f in dataclasses.fields(cls)
+            if getattr(args, f.name, None) is not None}
+
+
+def positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def approach_distance(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a distance in metres, got {text!r}") from None
+    if not 1.5 <= value <= 4.0:
+        raise argparse.ArgumentTypeError(f"must lie in [1.5, 4] m, got {value:g}")
+    return value
+
+
+def algo_in(argv) -> str:
+    """The learner named on the command line (`--algo NAME` or `--algo=NAME`), for its options."""
+    argv = list(argv)
+    for i, a in enumerate(argv):
+        if a == "--algo" and i + 1 < len(argv):
+            return argv[i + 1]
+        if a.startswith("--algo="):
+            return a.split("=", 1)[1]
+    return "ppo"
