@@ -714,7 +714,7 @@ def test_stages_done_when_door_open_follow_the_documented_ramp():
 
 # ============================================================================= resume
 def test_a_door_env_state_saved_and_restored_continues_bit_for_bit(open_batch, open_steps):
-    """README ("Training state and checkpoints"): a checkpoint keeps the physics state proper and
+    """design.md ("Training state and checkpoints"): a checkpoint keeps the physics state proper and
     recomputes the derived quantities on restore, so a run continues exactly. tests/test_checkpoint.py
     shows it for PointReach; here for DoorOpen: state A's physics arrays taken to the host (as a
     checkpoint stores them), restored into another world's state, then stepped, must give the same

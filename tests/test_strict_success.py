@@ -317,7 +317,7 @@ def test_a_checkpoint_without_the_violation_flags_restores_with_zeros(env, tmp_p
 def test_a_saved_runs_config_given_to_train_keeps_its_old_rule():
     # `door-rl train --config RUN/config.json` rebuilds that run: a DoorOpen run saved before the
     # strict rule keeps "door_angle" (and its per-step auto-reset), as loading the run does.
-    _, base, _ = cli._config_file(ROOT / "trained" / "door_open_ppo_world_frame" / "config.json")
+    _, base, _ = cli.config_file(ROOT / "trained" / "door_open_ppo_world_frame" / "config.json")
     assert base["env_overrides"]["success_rule"] == "door_angle"
     assert base["env_overrides"]["reset_refresh"] == "step"
 
