@@ -177,6 +177,19 @@ def test_options_argparse_rejects_exit_2_naming_the_option(capsys):
         assert option in err.splitlines()[-1] and "Traceback" not in err, err
 
 
+def test_an_abbreviated_option_is_refused_not_guessed(capsys):
+    # `--num-env 64` used to be taken for `--num-envs`; with `--total-steps` left out a user then
+    # waited for a 20 M-step run. Every parser, the nested `detect` ones too, refuses prefixes.
+    for argv, prefix in ((["train", "--num-env", "64"], "--num-env"),
+                         (["eval", "trained/door_reach_ppo", "--episode", "2"], "--episode"),
+                         (["detect", "dataset", "--out", "x", "--image", "5"], "--image")):
+        with pytest.raises(SystemExit) as exit_info:
+            cli.main(argv)
+        assert exit_info.value.code == 2
+        last = capsys.readouterr().err.splitlines()[-1]
+        assert "unrecognized arguments" in last and prefix in last, last
+
+
 def test_a_checkpoint_orbax_cannot_read_is_named_without_stray_tracebacks(tmp_path):
     # Damage the manifest does not see (the manifest rewritten to match): orbax itself fails. It
     # used to leave tensorstore reads in flight that printed "Event loop is closed" tracebacks.

@@ -26,11 +26,11 @@ import sys
 from pathlib import Path
 
 from door_rl.cli import detect, robot, scripted, train
-from door_rl.cli.options import algo_in
+from door_rl.cli.options import Parser, algo_in
 
 
 def build_parser(algo: str = "ppo") -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="door-rl", description=__doc__.split("\n")[0])
+    parser = Parser(prog="door-rl", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     scripted.add_parser(sub)
     train.add_parsers(sub, algo)

@@ -9,6 +9,16 @@ from __future__ import annotations
 import argparse
 
 
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser that takes no abbreviated options: `--num-env 64` once silently meant
+    `--num-envs`, so a mistyped flag that happens to be a prefix must be an error, not a guess.
+    Subcommands' parsers are of the parser's own class, so they inherit it."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
+
 def field_help(cls) -> dict[str, str]:
     """Per-field help from a dataclass's "Attributes:" docstring section (one source for docs and --help)."""
     helps: dict[str, str] = {}

@@ -99,7 +99,8 @@ def add_parser(sub) -> None:
     p = sub.add_parser("scripted", help="scripted door opening in plain MuJoCo (CPU)")
     p.add_argument("--episodes", type=positive_int, default=3, help="randomized doors to open (default 3)")
     p.add_argument("--seed", type=int, default=0, help="seed of the door and placement draws")
-    p.add_argument("--hinge-side", choices=("left", "right", "random"), default="random")
+    p.add_argument("--hinge-side", choices=("left", "right", "random"), default="random",
+                   help="which side the door's hinge is on, seen from the robot (default random, per door)")
     p.add_argument("--handle-height", type=float, default=None, help="fix the handle height [m] (0.7-1.3)")
     p.add_argument("--distance", type=float, default=None, help="fix the platform distance [m] (0.3-1.0)")
     p.add_argument("--target-deg", type=float, default=60.0, help="door angle that counts as open [deg]")
