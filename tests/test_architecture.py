@@ -222,3 +222,26 @@ def test_the_rules_catch_a_private_import_and_a_cycle(tmp_path):
     fake.write_text("from door_rl.training.run_dir import _jsonable\nfrom door_rl.sim import video\nvideo._x\n")
     assert len(_private_uses("door_rl.training.bad", fake)) == 2
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+TRACKED_TREE_LIMIT_BYTES = 15_000_000  # every GPU call carries the whole tree within 64 MiB
+
+
+def test_the_tracked_tree_stays_small():
+    """Kept models, records and figures are sized so that a clone is quick and the tree travels
+    to a GPU machine in one call: the tracked files add up to at most 15 MB (trained/README.md and
+    docs/data/README.md say what was archived or packed to keep it so)."""
+    import shutil
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    if shutil.which("git") is None or not (root / ".git").exists():
+        pytest.skip("not a git checkout")
+    listed = subprocess.run(["git", "ls-files", "-z"], cwd=root, capture_output=True, check=True).stdout
+    paths = [root / p for p in listed.decode().split("\0") if p]
+    sizes = {p: p.stat().st_size for p in paths if p.is_file()}
+    total = sum(sizes.values())
+    largest = sorted(sizes.items(), key=lambda kv: -kv[1])[:5]
+    assert total <= TRACKED_TREE_LIMIT_BYTES, (
+        f"the tracked tree is {total / 1e6:.2f} MB, over {TRACKED_TREE_LIMIT_BYTES / 1e6:.0f} MB; largest: "
+        + ", ".join(f"{p.relative_to(root)} ({s / 1e6:.2f} MB)" for p, s in largest))

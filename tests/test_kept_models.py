@@ -160,6 +160,35 @@ def test_keep_policy_writes_one_marker_and_the_copy_loads_like_the_original(tmp_
         training.keep_policy(KEPT_REACH, kept)
 
 
+def four_seed_run(out):
+    """A run folder of four seeds with distinct policies, made from the kept one-seed TRPO policy
+    (each seed's parameters scaled by its own factor), so that keeping a seed of several is tested
+    without tracking a four-seed checkpoint."""
+    import json
+    import shutil
+
+    import jax
+    import numpy as np
+
+    from door_rl import training
+    from door_rl.io import checkpoint
+
+    src = KEPT_REACH.parent / "door_reach_trpo"
+    out.mkdir()
+    for name in ("config.json", "metrics.csv", "summary.json"):
+        shutil.copy(src / name, out / name)
+    record = json.loads((out / "config.json").read_text())
+    record["run"]["seeds"] = 4
+    record.pop("kept_seed", None)
+    (out / "config.json").write_text(json.dumps(record, indent=2))
+    _, _, params, stats, meta, _ = training.load_policy(src)
+    tree = {"params": jax.device_get(params), "obs_stats": jax.device_get(stats)}
+    tree = jax.tree_util.tree_map(lambda x: np.concatenate([x * (1.0 + 0.1 * k) for k in range(4)]), tree)
+    checkpoint.save(out / "checkpoints", int(meta["iteration"]), tree,
+                    meta={"iteration": int(meta["iteration"]), "kept": True, "source": str(src)})
+    return out
+
+
 def test_keep_policy_of_one_seed_keeps_that_seeds_policy_and_says_which(tmp_path):
     import json
 
@@ -168,7 +197,7 @@ def test_keep_policy_of_one_seed_keeps_that_seeds_policy_and_says_which(tmp_path
 
     from door_rl import training
 
-    trpo = KEPT_REACH.parent / "door_reach_trpo"  # four seeds
+    trpo = four_seed_run(tmp_path / "four")
     with pytest.raises(ValueError, match=r"seed_index must be an integer in \[0, 3\]"):
         training.keep_policy(trpo, tmp_path / "bad", seed_index=4)
     assert not (tmp_path / "bad").exists()  # refused before anything was written

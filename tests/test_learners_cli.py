@@ -95,7 +95,8 @@ def test_the_training_ranges_reach_the_env_and_leave_old_hashes_alone(tmp_path):
     with pytest.raises(ValueError, match="'stiffness' is not a Randomization field"):
         env_spec.check_config(config.replace(randomization_overrides={"stiffness": [1, 2]}))
     # the hash of a config saved before the field existed
-    kept_dir = Path(__file__).resolve().parent.parent / "trained" / "door_reach_trpo"
+    # (the four-seed TRPO run's config.json and meta.json as trained, tests/data/kept_formats/)
+    kept_dir = Path(__file__).resolve().parent / "data" / "kept_formats" / "door_reach_trpo"
     kept = training.load_configs(kept_dir)
     meta = checkpoint.latest_meta(kept_dir / "checkpoints")
     assert run_dir.config_hash(*kept) == meta["config_hash"]
