@@ -113,14 +113,40 @@ def test_each_look_puts_the_whole_lever_above_the_palm_in_the_image(right_hinged
 
 def test_failures_are_named_by_the_first_cause_that_applies():
     status = {"panel_contact": False, "success": True, "door_angle_rad": 1.1}
+
+    def kind(result, status, err):
+        return mission.failure_kind(mission.standin_facts(result, status, err))
+
     opened = mission.MissionResult("opened", {})
-    assert mission.failure_kind(opened, status, 0.003) is None
-    assert mission.failure_kind(opened, dict(status, panel_contact=True), 0.003) == "collision"
+    assert kind(opened, status, 0.003) is None
+    assert kind(opened, dict(status, panel_contact=True), 0.003) == "collision"
     failed = mission.MissionResult("open_failed", {})
-    assert mission.failure_kind(failed, dict(status, success=False), 0.05) == "position_error"
-    assert mission.failure_kind(failed, dict(status, success=False, door_angle_rad=0.0), 0.003) == "latch_not_released"
-    assert mission.failure_kind(failed, dict(status, success=False, door_angle_rad=0.5), 0.003) == "time_out"
-    assert mission.failure_kind(mission.MissionResult("handle_not_found", {}), status, None) == "handle_not_found"
+    assert kind(failed, dict(status, success=False), 0.05) == "position_error"
+    assert kind(failed, dict(status, success=False, door_angle_rad=0.0), 0.003) == "latch_not_released"
+    assert kind(failed, dict(status, success=False, door_angle_rad=0.5), 0.003) == "time_out"
+    assert kind(failed, status, 0.003) == "time_out"  # the true door at its target, the sensed one short
+    assert kind(mission.MissionResult("handle_not_found", {}), status, None) == "handle_not_found"
+
+
+def test_one_failure_order_for_both_runners():
+    # The stand-in and the batched runner name failures with one rule over the same order: the
+    # batched one's flags and the stand-in's truth give the same name for the same situation.
+    from door_rl.mission import batched, failures
+
+    assert mission.FAILURES is failures.FAILURES is batched.FAILURES
+    assert len(set(failures.FAILURES)) == len(failures.FAILURES)
+    row = {"outcome": "open_failed", "violations": {"contact": False}, "success": False,
+           "estimate_error_norm_m": 0.003, "latch_released": False, "grasp_let_go_before_unlatch": False,
+           "door_reached_target": False}
+    status = {"panel_contact": False, "success": False, "door_angle_rad": 0.0}
+    failed = mission.MissionResult("open_failed", {})
+    for change_row, change_status, name in [({}, {}, "latch_not_released"),
+                                            ({"latch_released": True}, {"door_angle_rad": 0.5}, "time_out"),
+                                            ({"estimate_error_norm_m": 0.05}, {}, "position_error"),
+                                            ({"violations": {"contact": True}}, {"panel_contact": True}, "collision")]:
+        err = (row | change_row)["estimate_error_norm_m"]
+        assert failures.failure_kind(batched.row_facts(row | change_row)) == name
+        assert failures.failure_kind(mission.standin_facts(failed, status | change_status, err)) == name
 
 
 # --------------------------------------------------------------------------- with OpenGL, in a subprocess

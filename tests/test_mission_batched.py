@@ -41,7 +41,9 @@ def _row(**kw):
 
 
 def test_failure_kinds_in_order():
-    kind = mb.failure_kind
+    def kind(row):
+        return mb.failure_kind(mb.row_facts(row))
+
     assert kind(_row(outcome="handle_not_found")) == "handle_not_found"
     assert kind(_row(outcome="not_aligned")) == "not_aligned"
     assert kind(_row(success=True)) is None

@@ -46,15 +46,11 @@ import time
 import numpy as np
 
 from door_rl.envs.config import RANDOMIZATION_LIMITS
+from door_rl.mission.failures import FAILURES, OPENING_OUTCOMES, MissionFacts, failure_kind
 from door_rl.mission.sequence import (BASE_CAMERA, WRIST_CAMERA, MissionConfig, RobotGeometry, plane_in_frame0, wrap_angle,
                              far_handle, load_detector, locate, look_pose, measure_aim, search_aim)
 from door_rl.validation import check_int, check_range
 
-# A world's failure, the first cause in this order that applies (mission.FAILURES' order, with
-# the grasp's loss apart from a latch that was never released).
-FAILURES = ("handle_not_seen", "not_reached", "no_door_in_view", "not_aligned", "look_pose_unreachable",
-            "handle_not_found", "implausible_detection", "collision", "position_error", "grasp_slip",
-            "latch_not_released", "overspeed", "time_out")
 THROUGH = ("locate", "open")  # where run_batched stops
 # The env's observation perturbations that "perturbations on" sets, from the stand-in robot's
 # defaults (door_rl.sim.standin.StandInConfig): observation_latency_steps, target_noise_std_m,
@@ -750,32 +746,21 @@ def _run_batch(programs, cams, detector, keys, geom, config: MissionConfig, bc: 
         row["outcome"] = "opened" if row["door_reached_target"] else "open_failed"
     for row in rows:
         row.setdefault("success", False)
-        row["failure"] = failure_kind(row, bc.position_tolerance_m)
+        row["failure"] = failure_kind(row_facts(row), bc.position_tolerance_m)
         row["success"] = row["failure"] is None
     return rows
 
 
-def failure_kind(row: dict, position_tolerance_m: float = 0.02) -> str | None:
-    """None for a success (the env's strict success over the whole sequence), else the first cause
-    in FAILURES' order that applies: a phase's refusal; a robot-panel contact (the strict rule's
-    contact flag, at any step of the sequence); an estimate off by more than the tolerance; the
-    latch never released with the handle grasped and let go (grasp_slip) or otherwise
-    (latch_not_released); the door at its target with a speed violation (overspeed); else a
-    time-out (the door short of its target when the episode's steps ran out)."""
-    if row["outcome"] not in ("opened", "open_failed"):
-        return row["outcome"]
-    if row["violations"].get("contact"):
-        return "collision"
-    if row["success"]:
-        return None
-    err = row.get("estimate_error_norm_m")
-    if err is not None and err > position_tolerance_m:
-        return "position_error"
-    if not row["latch_released"]:
-        return "grasp_slip" if row["grasp_let_go_before_unlatch"] else "latch_not_released"
-    if row["door_reached_target"]:
-        return "overspeed"
-    return "time_out"
+def row_facts(row: dict) -> MissionFacts:
+    """A batched world's facts for `failure_kind`, from the env's flags over the whole sequence:
+    the strict rule's contact flag at any step, its success, the latch released, the grasp let go
+    before it, and the door at its target (where the strict rule then failed, on speed)."""
+    opening = row["outcome"] in OPENING_OUTCOMES
+    return MissionFacts(outcome=row["outcome"], contact=bool(row["violations"].get("contact")),
+                        success=bool(row["success"]), estimate_error_m=row.get("estimate_error_norm_m"),
+                        latch_released=bool(row["latch_released"]) if opening else False,
+                        grasp_let_go=bool(row["grasp_let_go_before_unlatch"]) if opening else None,
+                        overspeed=bool(row["door_reached_target"]) if opening else False)
 
 
 def _approach_summary(rows: list[dict]) -> dict:

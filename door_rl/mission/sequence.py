@@ -51,6 +51,7 @@ import numpy as np
 
 from door_rl.deploy.robot import RobotCommand, RobotState
 from door_rl.deploy.runner import Runner, jsonable  # jsonable: NaN / Inf as null, numpy as lists
+from door_rl.mission.failures import FAILURES, LATCH_CLEARED_RAD, MissionFacts, failure_kind
 from door_rl.perception import handle_depth
 from door_rl.perception.camera import CameraIntrinsics
 from door_rl.perception.door_plane import DoorPlane, NoDoorPlane, PlaneFitConfig, fit_door_plane
@@ -834,8 +835,6 @@ def mission_record(result: MissionResult) -> dict:
 
 
 # --------------------------------------------------------------------------- on the stand-in robot
-FAILURES = ("no_door_in_view", "handle_not_seen", "not_reached", "not_aligned", "handle_not_found",
-            "implausible_detection", "look_pose_unreachable", "position_error", "collision", "latch_not_released", "time_out")
 
 
 def _door_root(driver) -> tuple[np.ndarray, float]:
@@ -863,21 +862,15 @@ def true_frame0_in_door(driver) -> np.ndarray:
     return np.array([*planar_from_world(p[:2], yaw), wrap_angle(heading)])
 
 
-def failure_kind(result: MissionResult, status: dict, estimate_error_m: float | None,
-                 position_tolerance_m: float = 0.02) -> str | None:
-    """None for a success (the door open to its target, no robot geom ever touching the panel),
-    else the first cause in FAILURES' order that applies, from the stand-in's ground truth."""
-    if result.outcome not in ("opened", "open_failed"):
-        return result.outcome
-    if status["panel_contact"]:
-        return "collision"
-    if result.outcome == "opened" and status["success"]:
-        return None
-    if estimate_error_m is not None and estimate_error_m > position_tolerance_m:
-        return "position_error"
-    if status["door_angle_rad"] < 0.05:
-        return "latch_not_released"
-    return "time_out"
+def standin_facts(result: MissionResult, status: dict, estimate_error_m: float | None) -> MissionFacts:
+    """A stand-in mission's facts for `failure_kind`, from its ground truth (`StandInDriver.status`):
+    a success is the door open to its target (sensed and true) with no robot geom ever touching
+    the panel; the latch counts as released when the door ended off it (its angle at least
+    LATCH_CLEARED_RAD); the stand-in observes neither the grasp's loss nor a speed bound."""
+    return MissionFacts(outcome=result.outcome, contact=bool(status["panel_contact"]),
+                        success=result.outcome == "opened" and bool(status["success"]),
+                        estimate_error_m=estimate_error_m,
+                        latch_released=status["door_angle_rad"] >= LATCH_CLEARED_RAD)
 
 
 def standin_trials(policy_dir, doors: int = 100, seed: int = 0, perturbed: bool = True,
@@ -930,7 +923,7 @@ def standin_trials(policy_dir, doors: int = 100, seed: int = 0, perturbed: bool 
         err = None if est is None else np.asarray(est) - truth
         err_norm = None if err is None else float(np.linalg.norm(err))
         row = mission_record(result)
-        row.update(door=k, failure=failure_kind(result, status, err_norm), wall_s=time.perf_counter() - t0,
+        row.update(door=k, failure=failure_kind(standin_facts(result, status, err_norm)), wall_s=time.perf_counter() - t0,
                    right_hinged=status["right_hinged"], handle_height_m=driver.episode.door_params.handle_height_m,
                    placement_yaw_rad=driver.episode.placement_yaw_rad, truth_grasp_in_door_m=truth.tolist(),
                    estimate_error_m=None if err is None else err.tolist(), estimate_error_norm_m=err_norm,
@@ -1051,7 +1044,7 @@ def demo(out_dir, policy_dir, detector_dir="trained/handle_detector", door: int 
     status = driver.status()
     est = result.phases.get("locate", {}).get("grasp_in_door_m")
     err = None if est is None else float(np.linalg.norm(np.asarray(est) - truth))
-    failure = failure_kind(result, status, err)
+    failure = failure_kind(standin_facts(result, status, err))
     log(f"door {door}: {result.outcome} ({'success' if failure is None else failure}), handle estimate error "
         f"{'-' if err is None else f'{err * 1000:.1f} mm'}, {time.perf_counter() - t0:.1f} s")
 
@@ -1118,6 +1111,8 @@ __all__ = [
     "demo",
     "estimated_scene_state",
     "failure_kind",
+    "MissionFacts",
+    "standin_facts",
     "far_handle",
     "lever_view_aim",
     "load_detector",
