@@ -52,3 +52,52 @@ FILE_SECONDS = {
 def pytest_collection_modifyitems(config, items):
     rank = {name: i for i, (name, _) in enumerate(sorted(FILE_SECONDS.items(), key=lambda kv: -kv[1]))}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: within a file, as collected
+
+
+# Where the suite's time goes, per test: wall time (setup, call and teardown) and XLA's work in
+# this process (compilations, their seconds, and tracing and lowering seconds), written as JSON
+# lines to $DOOR_RL_TEST_PROFILE.<worker> when that variable is set (`benchmarks/suite_time.py`
+# runs the suite so and writes the per-file table; docs/testing.md has it). Compilations in the
+# subprocesses a test starts (the CLI, the notebooks' kernels) count in its wall time only.
+_PROFILE = os.environ.get("DOOR_RL_TEST_PROFILE")
+_current = {"test": None}
+_xla: dict = {}
+_XLA_EVENTS = {"/jax/core/compile/backend_compile_duration": "compile",
+               "/jax/core/compile/jaxpr_trace_duration": "trace",
+               "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower"}
+
+
+def _on_jax_event(event, duration_secs, **kwargs):
+    what = _XLA_EVENTS.get(event)
+    if what is None or _current["test"] is None:
+        return
+    entry = _xla.setdefault(_current["test"], {"compiles": 0, "compile_s": 0.0, "trace_s": 0.0, "lower_s": 0.0})
+    entry[f"{what}_s"] += duration_secs
+    entry["compiles"] += what == "compile"
+
+
+def pytest_configure(config):
+    if _PROFILE:
+        import jax.monitoring
+
+        jax.monitoring.register_event_duration_secs_listener(_on_jax_event)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    _current["test"] = item.nodeid
+    yield
+    _current["test"] = None
+
+
+def pytest_runtest_logreport(report):
+    if not _PROFILE:
+        return
+    import json
+
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+    record = {"test": report.nodeid, "when": report.when, "wall_s": report.duration, "outcome": report.outcome}
+    if report.when == "teardown":
+        record.update(_xla.pop(report.nodeid, {}))
+    with open(f"{_PROFILE}.{worker}", "a") as f:
+        f.write(json.dumps(record) + "\n")

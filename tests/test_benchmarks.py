@@ -196,3 +196,13 @@ def test_xla_flags_keeps_a_faster_compile_only_when_every_algorithm_runs_as_fast
     assert xf.main(["--out", str(tmp_path / "c.json"), "--choose-from", str(tmp_path / "ppo.json"),
                     str(tmp_path / "trpo.json")]) == 0
     assert capsys.readouterr().out.strip().splitlines()[-1] == "default"
+
+
+def test_every_benchmark_is_in_the_index():
+    # benchmarks/README.md's table names every script in the folder, and no script that is gone.
+    import re
+
+    folder = Path(__file__).resolve().parent.parent / "benchmarks"
+    scripts = {p.name for p in folder.iterdir() if p.suffix in (".py", ".sh")}
+    listed = set(re.findall(r"^\| `([\w.]+\.(?:py|sh))` \|", (folder / "README.md").read_text(), re.M))
+    assert listed == scripts, {"not in the index": sorted(scripts - listed), "gone": sorted(listed - scripts)}
