@@ -13,7 +13,6 @@ freshly initialised network of `--width`.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import time
 
@@ -21,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from door_rl.io import records
 from door_rl.perception import detector as det
 
 
@@ -77,9 +77,8 @@ def main() -> None:
     result = {"device": dev.device_kind, "platform": dev.platform, "host": platform.node(),
               "cpu_count": __import__("os").cpu_count(), "jax": jax.__version__,
               "model": {"width": config.width, "depth": config.depth, "num_classes": config.num_classes},
-              "date": time.strftime("%Y-%m-%d"), "rows": rows}
-    with open(args.out, "w") as f:
-        json.dump(result, f, indent=2)
+              "date": records.today(), "rows": rows}
+    records.write_json(args.out, result)
     print(f"{dev.device_kind} ({dev.platform}), image {hw[1]}x{hw[0]}, width {config.width}")
     print(f"{'batch':>6} {'compile s':>10} {'images/s':>10} {'ms/image':>9} {'NMS ms/image':>13}")
     for r in rows:

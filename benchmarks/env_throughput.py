@@ -19,7 +19,6 @@ kernel launches, which is what the capture mode changes.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
 import tempfile
@@ -31,6 +30,7 @@ import jax
 from door_rl import envs
 from door_rl.envs.config import WARP_GRAPH_MODES
 from door_rl.envs.wrappers import make_batched
+from door_rl.io import records
 
 
 UNROLL = 32  # steps between two refreshes of the auto-reset's next starts (a training unroll)
@@ -137,7 +137,7 @@ def main() -> None:
     args = p.parse_args()
     device = jax.devices()[0]
     meta = {"device": str(device.device_kind), "platform": device.platform, "jax": jax.__version__,
-            "python": platform.python_version(), "date": time.strftime("%Y-%m-%d")}
+            "python": platform.python_version(), "date": records.today()}
     rows = []
     print(f"device: {meta['device']} ({meta['platform']}), jax {meta['jax']}")
     print(f"{'task':>9} {'impl':>4} {'graph':>11} {'worlds':>7} {'compile_s':>9} {'ms/step':>8} {'env_steps/s':>12} "
@@ -156,13 +156,12 @@ def main() -> None:
                         rows.append(row)
                         continue
                     rows.append(row)
-                    with open(args.out, "w") as f:  # after every row: a killed run keeps what it measured
-                        json.dump({"meta": meta, "rows": rows}, f, indent=2)
+                    # after every row: a killed run keeps what it measured
+                    records.write_json(args.out, {"meta": meta, "rows": rows})
                     mem = f"{row['peak_device_bytes'] / 2**20:9.0f}" if row["peak_device_bytes"] else f"{'-':>9}"
                     print(f"{head} {row['compile_s_estimate']:>9.1f} {row['ms_per_env_step']:>8.2f} "
                           f"{row['env_steps_per_s']:>12.0f} {row['physics_steps_per_s']:>13.0f} {mem}", flush=True)
-    with open(args.out, "w") as f:
-        json.dump({"meta": meta, "rows": rows}, f, indent=2)
+    records.write_json(args.out, {"meta": meta, "rows": rows})
     print(f"wrote {args.out}")
 
 

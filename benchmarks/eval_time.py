@@ -15,10 +15,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 from pathlib import Path
+
+from door_rl.io import records
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -55,8 +56,7 @@ def main(argv=None) -> int:
         print(f"{r['run']:<42} {r['episodes']:>5} episodes  {r['seconds']:7.1f} s  "
               f"mean length {r['episode_length_mean']:6.1f}  success {r['success_rate']:.3f}", flush=True)
     if a.out:
-        Path(a.out).write_text(json.dumps({"machine": platform.processor() or platform.machine(),
-                                           "cpus": os.cpu_count(), "rows": rows}, indent=2))
+        records.write_json(a.out, {"machine": records.machine(), "cpus": os.cpu_count(), "rows": rows})
     return 0
 
 

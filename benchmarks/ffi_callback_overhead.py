@@ -18,9 +18,10 @@ from __future__ import annotations
 
 import argparse
 import ctypes
-import json
 import platform
 import time
+
+from door_rl.io import records
 
 
 class _Buffer(ctypes.Structure):
@@ -65,15 +66,14 @@ def main(argv=None) -> int:
         if getattr(a, name) < (1 if name != "outputs" else 0):
             p.error(f"--{name.replace('_', '-')} must be at least {1 if name != 'outputs' else 0}")
     per_call = measure(a.inputs, a.outputs, a.calls)
-    record = {"date": time.strftime("%Y-%m-%d"), "host": platform.node(), "python": platform.python_version(),
+    record = {"date": records.today(), "host": platform.node(), "python": platform.python_version(),
               "processor": platform.processor() or platform.machine(), "inputs": a.inputs, "outputs": a.outputs,
               "us_per_call": per_call * 1e6, "calls_per_step": a.calls_per_step,
               "ms_per_env_step": per_call * a.calls_per_step * 1e3}
     print(f"{record['us_per_call']:.0f} µs per call ({a.inputs} inputs, {a.outputs} outputs), "
           f"{record['ms_per_env_step']:.2f} ms per env step at {a.calls_per_step} calls (Python {record['python']})")
     if a.out:
-        with open(a.out, "w") as f:
-            json.dump(record, f, indent=2)
+        records.write_json(a.out, record)
     return 0
 
 

@@ -32,6 +32,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from door_rl.io import records
+
 
 def one(env: str, num_envs: int, unroll: int, chunk_iterations: int, chunks: int, prebuild: bool,
         cache: str, workers: int | None, jax_cache: str = "") -> dict:
@@ -96,20 +98,21 @@ def main(argv=None) -> int:
     rows.append({**one(*args, prebuild=True, cache=cache, workers=a.workers, jax_cache=jax_cache), "warm_cache": True})
     print(json.dumps(rows[-1]), flush=True)
     record = {"command": "python benchmarks/first_iteration.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-              "date": time.strftime("%Y-%m-%d"), "host": platform.node(), "cpus": os.cpu_count(),
+              "date": records.today(), "host": platform.node(), "cpus": os.cpu_count(),
               "env": a.env, "num_envs": a.num_envs, "unroll_length": a.unroll_length, "rows": rows}
-    Path(a.out).write_text(json.dumps(record, indent=2))
-    lines = [f"{rows[0]['device']}, {record['date']}, {os.cpu_count()} CPUs: `{record['command']}`", "",
-             "| Warp cache | JAX cache | parallel prebuild | prebuild s (modules, threads) | s to first chunk | "
-             "compile s | first chunk s | later chunks s | process s |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    records.write_json(a.out, record)
+    table = []
     for r in rows:
         pre = f"{r['prebuild_s']:.1f} ({r['prebuild_modules']}, {r['prebuild_workers']})" if r["prebuild_s"] is not None else "—"
         later = f"{r['later_chunk_median_s']:.2f}" if r["later_chunk_median_s"] is not None else "—"
         state = "warm" if r["warm_cache"] else ("carried" if r.get("seeded_cache") else "empty")
-        lines.append(f"| {state} | {'warm' if r['jax_cache'] else 'off'} | "
-                     f"{'on' if r['prebuild'] else 'off'} | {pre} | {r['to_first_chunk_s']:.1f} | {r['compile_s']:.1f} | "
-                     f"{r['first_chunk_s']:.1f} | {later} | {r['process_wall_s']:.1f} |")
+        table.append([state, "warm" if r["jax_cache"] else "off", "on" if r["prebuild"] else "off", pre,
+                      f"{r['to_first_chunk_s']:.1f}", f"{r['compile_s']:.1f}", f"{r['first_chunk_s']:.1f}", later,
+                      f"{r['process_wall_s']:.1f}"])
+    lines = [f"{rows[0]['device']}, {record['date']}, {os.cpu_count()} CPUs: `{record['command']}`", "",
+             records.markdown_table(["Warp cache", "JAX cache", "parallel prebuild", "prebuild s (modules, threads)",
+                                     "s to first chunk", "compile s", "first chunk s", "later chunks s", "process s"],
+                                    table)]
     Path(a.out).with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

@@ -36,6 +36,7 @@ import jax
 
 from door_rl.algos import registry
 from door_rl.envs.config import WARP_GRAPH_MODES
+from door_rl.io import records
 from door_rl.training import env_spec
 
 FUSED = {"on": True, "off": False, "auto": "auto"}  # --fused-substeps to EnvConfig.warp_fused_substeps
@@ -250,14 +251,14 @@ def main(argv=None) -> int:
         c["hlo"] = hlo_instruction(hlo, c["op"])
     env_steps = a.iterations * a.unroll_length  # sequential steps of every world
     record = {"command": "python benchmarks/profile_iteration.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-              "date": time.strftime("%Y-%m-%d"), "host": platform.node(), "device": jax.devices()[0].device_kind,
+              "date": records.today(), "host": platform.node(), "device": jax.devices()[0].device_kind,
               "algo": a.algo, "env": a.env, "num_envs": a.num_envs, "seeds": a.seeds, "unroll_length": a.unroll_length,
               "iterations": a.iterations, "graph_mode": a.graph_mode, "fused_substeps": FUSED[a.fused_substeps],
               "compile_s": compile_s,
               "wall_s": untraced_s, "traced_wall_s": traced_s,
               "ms_per_iteration": 1e3 * untraced_s / a.iterations, "ms_per_env_step": 1e3 * untraced_s / env_steps,
               "env_steps_per_s": a.num_envs * a.seeds * env_steps / untraced_s, "trace": trace}
-    Path(a.out).write_text(json.dumps(record, indent=2))
+    records.write_json(a.out, record)
     lines = [f"{record['device']}, {record['date']}: `{record['command']}`", "",
              f"{a.algo}, {a.env}, {a.seeds} seed(s) x {a.num_envs} worlds, {a.unroll_length}-step unroll, "
              f"graph mode {a.graph_mode}, substeps fused {a.fused_substeps}: "
@@ -268,21 +269,22 @@ def main(argv=None) -> int:
         busy = trace["busy_ns"] / 1e9
         lines += ["", f"device busy {busy:.3f} s of the traced call's {traced_s:.3f} s ({busy / traced_s:.0%}); "
                       f"{trace['kernel_launches'] / env_steps:.0f} kernel launches per env step "
-                      f"({trace['distinct_kernels']} distinct)", "",
-                  "| group | launches per env step | share of kernel time |", "|---|---|---|"]
+                      f"({trace['distinct_kernels']} distinct)", ""]
         total = max(trace["kernel_ns_sum"], 1)
-        for g, v in trace["groups"].items():
-            lines.append(f"| {g} | {v['launches'] / env_steps:.1f} | {v['ns'] / total:.1%} |")
-        lines += ["", "| kernel | group | launches | ms | share |", "|---|---|---|---|---|"]
-        for k in trace["top_kernels"][:20]:
-            lines.append(f"| `{k['name'][:70]}` | {k['group']} | {k['launches']} | {k['ns'] / 1e6:.2f} | "
-                         f"{k['ns'] / total:.1%} |")
+        lines.append(records.markdown_table(
+            ["group", "launches per env step", "share of kernel time"],
+            [[g, f"{v['launches'] / env_steps:.1f}", f"{v['ns'] / total:.1%}"] for g, v in trace["groups"].items()]))
+        lines += ["", records.markdown_table(
+            ["kernel", "group", "launches", "ms", "share"],
+            [[f"`{k['name'][:70]}`", k["group"], k["launches"], f"{k['ns'] / 1e6:.2f}", f"{k['ns'] / total:.1%}"]
+             for k in trace["top_kernels"][:20]])]
         if trace["copies"]:
             lines += ["", "Copies by the op that issued them (bytes as the trace records them; 0 where it does not):",
-                      "", "| copy | op | per env step | µs each | bytes each |", "|---|---|---|---|---|"]
-            for c in trace["copies"][:20]:
-                lines.append(f"| `{c['copy']}` | `{c['op']}` | {c['count'] / env_steps:.1f} | "
-                             f"{c['ns'] / max(c['count'], 1) / 1e3:.1f} | {c['bytes'] / max(c['count'], 1):,.0f} |")
+                      "", records.markdown_table(
+                          ["copy", "op", "per env step", "µs each", "bytes each"],
+                          [[f"`{c['copy']}`", f"`{c['op']}`", f"{c['count'] / env_steps:.1f}",
+                            f"{c['ns'] / max(c['count'], 1) / 1e3:.1f}", f"{c['bytes'] / max(c['count'], 1):,.0f}"]
+                           for c in trace["copies"][:20]])]
             lines += ["", "Their HLO instructions:", ""]
             lines += [f"- `{c['op']}`: `{(c.get('hlo') or '(not found)')[:300]}`" for c in trace["copies"][:20]]
             lines += ["", "The slowest copies' stats, and what ran before them on their stream (gap in µs per copy):",
@@ -294,14 +296,14 @@ def main(argv=None) -> int:
         lines += ["", "(no device plane in the trace: a CPU run)"]
     if trace.get("host_top"):
         lines += ["", "Host events by total time (nested events each count; ms per env step):", "",
-                  "| event | per env step | ms per env step |", "|---|---|---|"]
-        lines += [f"| `{h['name'][:80]}` | {h['count'] / env_steps:.1f} | {h['ns'] / env_steps / 1e6:.3f} |"
-                  for h in trace["host_top"][:15]]
+                  records.markdown_table(["event", "per env step", "ms per env step"],
+                                         [[f"`{h['name'][:80]}`", f"{h['count'] / env_steps:.1f}",
+                                           f"{h['ns'] / env_steps / 1e6:.3f}"] for h in trace["host_top"][:15]])]
     if trace.get("host_lines"):
         lines += ["", "Host threads (trace lines) by their events' total time:", "",
-                  "| plane / line | events per env step | ms per env step |", "|---|---|---|"]
-        lines += [f"| `{h['line'][:80]}` | {h['count'] / env_steps:.1f} | {h['ns'] / env_steps / 1e6:.3f} |"
-                  for h in trace["host_lines"][:10]]
+                  records.markdown_table(["plane / line", "events per env step", "ms per env step"],
+                                         [[f"`{h['line'][:80]}`", f"{h['count'] / env_steps:.1f}",
+                                           f"{h['ns'] / env_steps / 1e6:.3f}"] for h in trace["host_lines"][:10]])]
     Path(a.out).with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

@@ -19,7 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+from door_rl.io import records
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -78,7 +78,8 @@ def main(argv=None):
         rows.append({"backend": backend, "steps": r.steps, "end_reason": r.end_reason,
                      "latency_median_us": r.latency_median_s * 1e6, "latency_p99_us": r.latency_p99_s * 1e6,
                      "overruns": r.overruns})
-    record = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.processor() or platform.machine()}, one core",
+    # "one core", not records.machine()'s CPU count: the runner's latency is one core's.
+    record = {"date": records.today(), "machine": f"{platform.processor() or platform.machine()}, one core",
               "cpu_count": os.cpu_count(), "policy": a.policy,
               "network": {"hidden": policy.spec["architecture"]["hidden"], "obs": policy.observation_size,
                           "act": policy.action_size},
@@ -87,7 +88,7 @@ def main(argv=None):
     print(json.dumps(record, indent=2))
     if a.out:
         Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.out).write_text(json.dumps(record, indent=2))
+        records.write_json(a.out, record)
 
 
 if __name__ == "__main__":

@@ -19,12 +19,13 @@ import collections
 import glob
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from door_rl.io import records
 
 ROOT = Path(__file__).resolve().parent.parent
 TEST_COMMAND = ["-m", "pytest", "-q", "-n", "2", "--dist", "loadfile"]
@@ -86,10 +87,6 @@ def markdown(files: dict[str, dict], tests: dict[str, dict], meta: dict, top: in
     return "\n".join(lines) + "\n"
 
 
-def machine() -> str:
-    return f"{platform.machine()}, {os.cpu_count()} CPUs"
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", required=True, help="folder for suite_time.md and suite_time.json")
@@ -116,15 +113,14 @@ def main(argv=None) -> int:
     files = per_file(tests)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     outcomes = collections.Counter(t["outcome"] for t in tests.values())
-    meta = {"command": command, "machine": machine(), "date": time.strftime("%Y-%m-%d", time.gmtime()),
-            "commit": commit or "?", "passed": outcomes.get("passed", 0), "skipped": outcomes.get("skipped", 0),
+    meta = {**records.provenance(command), "commit": commit or "?", "passed": outcomes.get("passed", 0), "skipped": outcomes.get("skipped", 0),
             "failed": outcomes.get("failed", 0),
             "wall_s": wall if wall is not None else max(sum(t["wall_s"] for t in tests.values() if t["worker"] == w)
                                                         for w in {t["worker"] for t in tests.values()}),
             "compiles": sum(f["compiles"] for f in files.values()),
             "compile_s": sum(f["compile_s"] for f in files.values()),
             "trace_lower_s": sum(f["trace_lower_s"] for f in files.values())}
-    (out / "suite_time.json").write_text(json.dumps({"meta": meta, "files": files, "tests": tests}, indent=1))
+    records.write_json(out / "suite_time.json", {"meta": meta, "files": files, "tests": tests})
     (out / "suite_time.md").write_text(markdown(files, tests, meta))
     print(markdown(files, tests, meta))
     return 0

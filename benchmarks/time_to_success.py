@@ -37,6 +37,8 @@ sys.path.insert(0, str(ROOT / "experiments"))
 
 from learners_door_reach import rows_by_chunk, time_to  # noqa: E402
 
+from door_rl.io import records  # noqa: E402
+
 
 def train_command(a, run_dir: Path) -> list[str]:
     cmd = [sys.executable, "-m", "door_rl.cli", "train", "--algo", a.algo, "--env", a.env,
@@ -123,22 +125,24 @@ def main(argv=None) -> int:
         rows.append(one(a, jax_cache, label))
         print(json.dumps(rows[-1]), flush=True)
     command = "python benchmarks/time_to_success.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    record = {"command": command, "date": time.strftime("%Y-%m-%d"), "host": platform.node(), "cpus": os.cpu_count(),
+    record = {"command": command, "date": records.today(), "host": platform.node(), "cpus": os.cpu_count(),
               "warp_cache": os.environ.get("WARP_CACHE_PATH", ""), "algo": a.algo, "env": a.env,
               "num_envs": a.num_envs, "seeds": a.seeds, "threshold": a.threshold, "rows": rows,
               "jax_cache_bytes": sum(f.stat().st_size for f in Path(jax_cache).rglob("*") if f.is_file())}
-    Path(a.out).write_text(json.dumps(record, indent=2))
+    records.write_json(a.out, record)
     pct = f"{a.threshold:.0%}"
-    lines = [f"{rows[0]['device']}, {record['date']}: `{command}`", "",
-             f"| run | env steps to {pct} | wall s to {pct} (run clock) | compile s | Warp prebuild s | "
-             "s to the state | s to first chunk | imports s | eval success |", "|---|---|---|---|---|---|---|---|---|"]
+    table = []
     for r in rows:
         steps = f"{r['env_steps_to_threshold']:,}" if r["env_steps_to_threshold"] is not None else "not reached"
         wall = f"{r['wall_s_to_threshold']:.1f}" if r["wall_s_to_threshold"] is not None else "—"
         pre = f"{r['prebuild_s']:.1f}" if r["prebuild_s"] is not None else "—"
         state = f"{r['to_state_s']:.1f}" if r.get("to_state_s") is not None else "—"
-        lines.append(f"| {r['run']} | {steps} | {wall} | {r['compile_s']:.1f} | {pre} | {state} | "
-                     f"{r['to_first_chunk_s']:.1f} | {r['process_s'] - r['run_wall_s']:.1f} | {r['eval_success']:.3f} |")
+        table.append([r["run"], steps, wall, f"{r['compile_s']:.1f}", pre, state, f"{r['to_first_chunk_s']:.1f}",
+                      f"{r['process_s'] - r['run_wall_s']:.1f}", f"{r['eval_success']:.3f}"])
+    lines = [f"{rows[0]['device']}, {record['date']}: `{command}`", "",
+             records.markdown_table(["run", f"env steps to {pct}", f"wall s to {pct} (run clock)", "compile s",
+                                     "Warp prebuild s", "s to the state", "s to first chunk", "imports s",
+                                     "eval success"], table)]
     Path(a.out).with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

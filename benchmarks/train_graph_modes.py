@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 
 from door_rl.envs.config import WARP_GRAPH_MODES
+from door_rl.io import records
 
 
 def one(a: argparse.Namespace, mode: str) -> dict:
@@ -75,23 +76,24 @@ def main(argv=None) -> int:
         rows.append(one(a, mode))
         print(json.dumps(rows[-1]), flush=True)
         record = {"command": "python benchmarks/train_graph_modes.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-                  "date": time.strftime("%Y-%m-%d"), "host": platform.node(), "algo": a.algo, "env": a.env,
+                  "date": records.today(), "host": platform.node(), "algo": a.algo, "env": a.env,
                   "num_envs": a.num_envs, "seeds": a.seeds, "unroll_length": a.unroll_length, "rows": rows}
-        Path(a.out).write_text(json.dumps(record, indent=2))  # after every row: a killed call keeps what it measured
+        records.write_json(a.out, record)  # after every row: a killed call keeps what it measured
     device = next((r["device"] for r in rows if r.get("device")), "?")
     lines = [f"{device}, {record['date']}: `{record['command']}`", "",
              f"{a.algo}, {a.env}, {a.seeds} seeds x {a.num_envs} worlds, {a.unroll_length}-step unrolls, "
-             f"chunks of {a.chunk_iterations} iterations", "",
-             "| graph mode | compile s | s to first chunk | later chunk s | ms per env step | env steps/s |",
-             "|---|---|---|---|---|---|"]
+             f"chunks of {a.chunk_iterations} iterations", ""]
+    table = []
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['graph_mode']} | failed: {r['error'][-200:]!r} | | | | |")
+            table.append([r["graph_mode"], f"failed: {r['error'][-200:]!r}", "", "", "", ""])
             continue
         ms = f"{r['ms_per_env_step']:.2f}" if r["ms_per_env_step"] else "—"
         sps = f"{r['env_steps_per_s']:,.0f}" if r["env_steps_per_s"] else "—"
-        lines.append(f"| {r['graph_mode']} | {r['compile_s']:.1f} | {r['to_first_chunk_s']:.1f} | "
-                     f"{r['later_chunk_median_s']:.2f} | {ms} | {sps} |")
+        table.append([r["graph_mode"], f"{r['compile_s']:.1f}", f"{r['to_first_chunk_s']:.1f}",
+                      f"{r['later_chunk_median_s']:.2f}", ms, sps])
+    lines.append(records.markdown_table(["graph mode", "compile s", "s to first chunk", "later chunk s",
+                                         "ms per env step", "env steps/s"], table))
     Path(a.out).with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import json
 import platform
 import time
 
@@ -29,6 +28,7 @@ import jax.numpy as jnp
 from door_rl import compat, training
 from door_rl.algos import rollout
 from door_rl.algos.config import PPOConfig
+from door_rl.io import records
 
 
 BRAX_EPOCHS = 4
@@ -151,14 +151,13 @@ def main() -> None:
                        value_hidden=hidden)
     device = jax.devices()[0]
     result = {"meta": {"device": device.device_kind, "platform": device.platform, "jax": jax.__version__,
-                       "python": platform.python_version(), "date": time.strftime("%Y-%m-%d")},
+                       "python": platform.python_version(), "date": records.today()},
               "config": config.to_dict(), "iterations": args.iterations}
     print(f"device: {device.device_kind}; {args.env}, {args.num_envs} worlds x {args.unroll_length} steps, "
           f"{args.num_minibatches} minibatches x {args.update_epochs} epochs, hidden {hidden}")
 
     def save():
-        with open(args.out, "w") as f:
-            json.dump(result, f, indent=2)
+        records.write_json(args.out, result)
 
     ours = measure_ours(config, args.iterations)
     learner, ts = ours.pop("learner"), ours.pop("state")

@@ -22,12 +22,13 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
-import json
 import os
 import platform
 import sys
 import time
 from pathlib import Path
+
+from door_rl.io import records
 
 
 def _modules(task: str) -> dict:
@@ -94,7 +95,7 @@ def main(argv=None) -> int:
     files = [f for f in Path(a.cache_dir).rglob("*") if f.is_file()]
     binaries = [f for f in files if f.name.endswith((f".sm{a.arch}.cubin", f".sm{a.arch}.ptx"))]
     rows.sort(key=lambda r: -r["compile_s"])
-    record = {"date": time.strftime("%Y-%m-%d"), "host": platform.node(), "cpus": os.cpu_count(),
+    record = {"date": records.today(), "host": platform.node(), "cpus": os.cpu_count(),
               "warp": wp.config.version, "arch": a.arch, "tasks": a.tasks, "workers": a.workers,
               "modules": len(rows), "record_s": record_s, "build_s": build_s,
               "compile_s_sum": sum(r["compile_s"] for r in rows), "binaries": len(binaries),
@@ -105,7 +106,7 @@ def main(argv=None) -> int:
           f"{len(binaries)} binaries, {record['binary_bytes'] / 1e6:.1f} MB ({record['cache_bytes'] / 1e6:.1f} MB "
           f"with sources) in {a.cache_dir}")
     if a.out:
-        Path(a.out).write_text(json.dumps(record, indent=2))
+        records.write_json(a.out, record)
     return 0
 
 

@@ -33,6 +33,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from door_rl.io import records
+
 HERE = Path(__file__).resolve().parent
 
 VARIANTS = {
@@ -104,17 +106,17 @@ def choose(rows: list[dict], tolerance: float) -> dict:
             "default_compile_s_sum": sum(r["compile_s"] for r in base.values()), "tolerance": tolerance}
 
 
-def table(rows: list[dict]) -> list[str]:
-    lines = ["| algorithm | variant | XLA_FLAGS | compile s | ms per env step | matmul share | process s |",
-             "|---|---|---|---|---|---|---|"]
+def table(rows: list[dict]) -> str:
+    cells = []
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['algo']} | {r['variant']} | `{r['flags']}` | failed: {r['error'][-120:]!r} | | | |")
+            cells.append([r["algo"], r["variant"], f"`{r['flags']}`", f"failed: {r['error'][-120:]!r}", "", "", ""])
             continue
         share = f"{r['matmul_share']:.1%}" if r["matmul_share"] is not None else "-"
-        lines.append(f"| {r['algo']} | {r['variant']} | `{r['flags'] or '(none)'}` | {r['compile_s']:.1f} | "
-                     f"{r['ms_per_env_step']:.2f} | {share} | {r['process_s']:.0f} |")
-    return lines
+        cells.append([r["algo"], r["variant"], f"`{r['flags'] or '(none)'}`", f"{r['compile_s']:.1f}",
+                      f"{r['ms_per_env_step']:.2f}", share, f"{r['process_s']:.0f}"])
+    return records.markdown_table(["algorithm", "variant", "XLA_FLAGS", "compile s", "ms per env step", "matmul share",
+                                   "process s"], cells)
 
 
 def main(argv=None) -> int:
@@ -135,24 +137,24 @@ def main(argv=None) -> int:
     if a.choose_from:
         rows = [r for f in a.choose_from for r in json.loads(Path(f).read_text())["rows"]]
         chosen = choose(rows, a.tolerance)
-        Path(a.out).write_text(json.dumps({"choose_from": a.choose_from, "chosen": chosen}, indent=2))
+        records.write_json(a.out, {"choose_from": a.choose_from, "chosen": chosen})
         print(chosen["variant"])
         return 0
     if "default" not in a.variants:
         p.error("--variants: include 'default', the speed every other variant is compared with")
     rows = []
     record = {"command": "python benchmarks/xla_flags.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-              "date": time.strftime("%Y-%m-%d"), "host": platform.node(), "rows": rows}
+              "date": records.today(), "host": platform.node(), "rows": rows}
     for algo in a.algos:
         for variant in a.variants:
             rows.append(run_variant(a, algo, variant))
-            Path(a.out).write_text(json.dumps(record, indent=2))  # a killed call keeps what it measured
-            print(" | ".join(table(rows[-1:])[-1:]), flush=True)
+            records.write_json(a.out, record)  # a killed call keeps what it measured
+            print(table(rows[-1:]).splitlines()[-1], flush=True)
     if any("error" not in r and r["variant"] == "default" for r in rows):
         record["chosen"] = choose(rows, a.tolerance)
-    Path(a.out).write_text(json.dumps(record, indent=2))
+    records.write_json(a.out, record)
     device = next((r["device"] for r in rows if "device" in r), "?")
-    lines = [f"{device}, {record['date']}: `{record['command']}`", ""] + table(rows)
+    lines = [f"{device}, {record['date']}: `{record['command']}`", "", table(rows)]
     if "chosen" in record:
         c = record["chosen"]
         lines += ["", f"chosen: {c['variant']} (`{c['flags'] or '(none)'}`): compile {c['compile_s_sum']:.1f} s "

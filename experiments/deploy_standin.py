@@ -15,6 +15,8 @@ import json
 import time
 from pathlib import Path
 
+from door_rl.io import records
+
 ROOT = Path(__file__).resolve().parent.parent
 # Every policy docs/deploy.md's tables measured; all but door_reach_ppo, door_reach_trpo, door_open_ppo
 # and door_open_ppo_world_frame are archived (trained/README.md says how to restore them), and a
@@ -68,7 +70,7 @@ def main(argv=None):
                 print(f"{name:24s} perturbed={perturbed!s:5s} envelope={label:13s} success {s['success_rate']:.2f} "
                       f"distance {s['final_distance_mean_m'] * 100:.2f} cm, door vel {s['max_door_vel_mean_rad_s']:.2f}, "
                       f"collisions {s['collision_rate']:.2f}, ends {s['end_reasons']}", flush=True)
-    record = {"date": time.strftime("%Y-%m-%d"), "machine": "CPU (this workplace's 2-core machine)",
+    record = {"date": records.today(), "machine": records.machine(),
               "command": "python experiments/deploy_standin.py " + " ".join(argv or __import__("sys").argv[1:]),
               "rows": rows}
     if a.only and (out / "standin.json").is_file():  # the other policies' rows stay, with their own date
@@ -78,14 +80,14 @@ def main(argv=None):
         rows = kept_rows + [dict(r, date=record["date"], command=record["command"]) for r in rows]
         record["rows"] = rows
     if not a.protocol_only:
-        (out / "standin.json").write_text(json.dumps(record, indent=2))
-    lines = ["| policy | perturbations | envelope | success | final distance [cm] | collision | peak door vel [rad/s] | "
-             "episodes with an intervention | ends |", "|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['policy']} | {'on' if r['perturbed'] else 'off'} | {r['envelope']} | {r['success_rate']:.2f} | "
-                     f"{r['final_distance_mean_m'] * 100:.2f} ± {r['final_distance_std_m'] * 100:.2f} | "
-                     f"{r['collision_rate']:.2f} | {r['max_door_vel_mean_rad_s']:.2f} | "
-                     f"{r['episodes_with_intervention']:.2f} | {r['end_reasons']} |")
+        records.write_json(out / "standin.json", record)
+    lines = [records.markdown_table(
+        ["policy", "perturbations", "envelope", "success", "final distance [cm]", "collision", "peak door vel [rad/s]",
+         "episodes with an intervention", "ends"],
+        [[r["policy"], "on" if r["perturbed"] else "off", r["envelope"], f"{r['success_rate']:.2f}",
+          f"{r['final_distance_mean_m'] * 100:.2f} ± {r['final_distance_std_m'] * 100:.2f}", f"{r['collision_rate']:.2f}",
+          f"{r['max_door_vel_mean_rad_s']:.2f}", f"{r['episodes_with_intervention']:.2f}", r["end_reasons"]]
+         for r in rows])]
     if not a.protocol_only:
         (out / "standin.md").write_text("\n".join(lines) + "\n")
     if a.only:
@@ -97,14 +99,13 @@ def main(argv=None):
     else:
         proto = standin_eval.paper_protocol(reach, targets=a.targets, trials=a.trials)
         proto.update(date=record["date"], machine=record["machine"], command=record["command"])
-        (out / "protocol.json").write_text(json.dumps(proto, indent=2))
+        records.write_json(out / "protocol.json", proto)
     standin_eval.plot_protocol(proto, out / "figure17_standin.png")
-    lines = ["| learner | final distance mean ± std [cm] | 10–90 % [cm] | success | episodes with an intervention |",
-             "|---|---|---|---|---|"]
-    for name, v in proto["policies"].items():
-        lines.append(f"| {name} | {v['final_distance_mean_m'] * 100:.2f} ± {v['final_distance_std_m'] * 100:.2f} | "
-                     f"{v['final_distance_p10_m'] * 100:.2f}–{v['final_distance_p90_m'] * 100:.2f} | "
-                     f"{v['success_rate']:.3f} | {v['episodes_with_intervention']:.2f} |")
+    lines = [records.markdown_table(
+        ["learner", "final distance mean ± std [cm]", "10–90 % [cm]", "success", "episodes with an intervention"],
+        [[name, f"{v['final_distance_mean_m'] * 100:.2f} ± {v['final_distance_std_m'] * 100:.2f}",
+          f"{v['final_distance_p10_m'] * 100:.2f}–{v['final_distance_p90_m'] * 100:.2f}", f"{v['success_rate']:.3f}",
+          f"{v['episodes_with_intervention']:.2f}"] for name, v in proto["policies"].items()])]
     (out / "protocol.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -29,6 +29,8 @@ sys.path.insert(0, str(HERE))
 
 from learners_door_reach import device_name, pack, rows_by_chunk, time_to  # noqa: E402
 
+from door_rl.io import records  # noqa: E402
+
 
 def point_row(run_dir: Path, sweep_name: str, point_name: str) -> dict:
     """The learner table's row of one finished point (from its run directory's files)."""
@@ -70,19 +72,20 @@ def first_chunk(r: dict) -> str:
 
 
 def write_table(out: Path, device: str, rows: list[dict], command: str) -> None:
-    (out / "learners.json").write_text(json.dumps({"device": device, "date": time.strftime("%Y-%m-%d"),
-                                                   "command": command, "rows": rows}, indent=2))
-    lines = [f"{device}, {time.strftime('%Y-%m-%d')}: `{command}`", "",
-             "| sweep | point | seeds × worlds | env steps / seed | eval success | final dist. [cm] | "
-             "steps to 95 % | wall s to 95 % (compile incl.) | env steps/s | compile s | s to first chunk "
-             "(first / later chunks) | wall s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    date = records.today()
+    records.write_json(out / "learners.json", {"device": device, "date": date, "command": command, "rows": rows})
+    table = []
     for r in rows:
         s95 = f"{r['env_steps_to_95']:,}" if r["env_steps_to_95"] else "not reached"
         w95 = f"{r['wall_s_to_95']:.0f}" if r["wall_s_to_95"] else "—"
-        lines.append(f"| {r['sweep']} | {r['point']} | {r['seeds']} × {r['num_envs']} | {r['env_steps_per_seed']:,} | "
-                     f"{r['eval_success_mean']:.3f} | {r['eval_final_distance_cm']:.2f} | {s95} | {w95} | "
-                     f"{r['sps_after_first_chunk']:,.0f} | {r['compile_s']:.0f} | {first_chunk(r)} | {r['wall_s']:.0f} |")
+        table.append([r["sweep"], r["point"], f"{r['seeds']} × {r['num_envs']}", f"{r['env_steps_per_seed']:,}",
+                      f"{r['eval_success_mean']:.3f}", f"{r['eval_final_distance_cm']:.2f}", s95, w95,
+                      f"{r['sps_after_first_chunk']:,.0f}", f"{r['compile_s']:.0f}", first_chunk(r), f"{r['wall_s']:.0f}"])
+    lines = [f"{device}, {date}: `{command}`", "",
+             records.markdown_table(["sweep", "point", "seeds × worlds", "env steps / seed", "eval success",
+                                     "final dist. [cm]", "steps to 95 %", "wall s to 95 % (compile incl.)",
+                                     "env steps/s", "compile s", "s to first chunk (first / later chunks)", "wall s"],
+                                    table)]
     (out / "learners.md").write_text("\n".join(lines) + "\n")
 
 
@@ -255,9 +258,9 @@ def main(argv=None) -> int:
                 training.keep_policy(run_dir, target, which=which)
         if kept.is_dir():
             pack(out / "kept.tar.gz", kept, skip=None)
-        (out / "progress.json").write_text(json.dumps({
+        records.write_json(out / "progress.json", {
             "device": device, "elapsed_s": time.perf_counter() - t0, "stopped_for_time": stopped_for_time,
-            "finished": [f"{r['sweep']}:{r['point']}" for r in rows]}, indent=2))
+            "finished": [f"{r['sweep']}:{r['point']}" for r in rows]})
 
     if a.concurrent > 1:
         for s in sweeps:

@@ -20,6 +20,8 @@ import json
 import jax
 import numpy as np
 
+from door_rl.io import records
+
 PERCENTILES = (5, 25, 50, 75, 95)
 
 
@@ -54,11 +56,9 @@ def main(argv=None) -> int:
                                 if x.size else None,
                                 "share_over_11mm": float(np.mean(x > 11.0)) if x.size else None,
                                 "share_over_14mm": float(np.mean(x > 14.0)) if x.size else None}
-    text = json.dumps(record, indent=1)
-    print(text)
+    print(json.dumps(record, indent=1))
     if a.out:
-        with open(a.out, "w") as f:
-            f.write(text + "\n")
+        records.write_json(a.out, record, indent=1, end="\n")
     return 0
 
 

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from door_rl.io import records
+
 HERE = Path(__file__).resolve().parent
 
 
@@ -124,9 +126,9 @@ def main(argv=None):
             from door_rl import training
 
             training.keep_policy(out / "runs" / name, Path(a.keep) / f"door_reach_{name}")
-        record = {"device": device, "date": time.strftime("%Y-%m-%d"), "results": results,
+        record = {"device": device, "date": records.today(), "results": results,
                   "command": "python experiments/learners_door_reach.py " + " ".join(argv or os.sys.argv[1:])}
-        (out / "learners_door_reach.json").write_text(json.dumps(record, indent=2))
+        records.write_json(out / "learners_door_reach.json", record)
         write_table(out, device, results)
         # One archive each (the device tool brings back few files, none deeply nested); written
         # after every run so a call cut short still returns what finished.
@@ -146,19 +148,19 @@ def pack(archive: Path, folder: Path, skip: str | None = None):
 
 
 def write_table(out: Path, device: str, results: list[dict]):
-    lines = [f"{device}, {time.strftime('%Y-%m-%d')}", "",
-             "| learner | seeds × worlds | env steps / seed | eval success (1000 ep. / seed) | final dist. [cm] | "
-             "steps to 95 % | wall s to 95 % (compile incl.) | train success last / best chunk | env steps/s | "
-             "compile s |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    table = []
     for r in results:
         s95 = f"{r['env_steps_to_95']:,}" if r["env_steps_to_95"] else "not reached"
         w95 = f"{r['wall_s_to_95']:.0f}" if r["wall_s_to_95"] else "—"
-        lines.append(f"| {r['name']} ({r['algo']}) | {r['seeds']} × {r['num_envs']} | {r['env_steps_per_seed']:,} | "
-                     f"{r['eval_success_mean']:.3f} ({', '.join(f'{v:.3f}' for v in r['eval_success_per_seed'])}) | "
-                     f"{r['eval_final_distance_cm']:.2f} | {s95} | {w95} | "
-                     f"{r['train_success_last']:.2f} / {r['train_success_best']:.2f} | "
-                     f"{r['sps_after_first_chunk']:,.0f} | {r['compile_s']:.0f} |")
+        table.append([f"{r['name']} ({r['algo']})", f"{r['seeds']} × {r['num_envs']}", f"{r['env_steps_per_seed']:,}",
+                      f"{r['eval_success_mean']:.3f} ({', '.join(f'{v:.3f}' for v in r['eval_success_per_seed'])})",
+                      f"{r['eval_final_distance_cm']:.2f}", s95, w95,
+                      f"{r['train_success_last']:.2f} / {r['train_success_best']:.2f}",
+                      f"{r['sps_after_first_chunk']:,.0f}", f"{r['compile_s']:.0f}"])
+    lines = [f"{device}, {records.today()}", "",
+             records.markdown_table(["learner", "seeds × worlds", "env steps / seed", "eval success (1000 ep. / seed)",
+                                     "final dist. [cm]", "steps to 95 %", "wall s to 95 % (compile incl.)",
+                                     "train success last / best chunk", "env steps/s", "compile s"], table)]
     (out / "learners_door_reach.md").write_text("\n".join(lines) + "\n")
 
 if __name__ == "__main__":

@@ -17,10 +17,10 @@ import argparse
 import csv
 import json
 import os
-import platform
 import sys
-import time
 from pathlib import Path
+
+from door_rl.io import records
 
 ROOT = Path(__file__).resolve().parent.parent
 CSV_FIELDS = ("door", "right_hinged", "handle_height_m", "yaw_error_start_rad", "platform_distance_m",
@@ -33,10 +33,7 @@ SETTINGS = (("off", ""), ("on", ""), ("off", "_approach"), ("on", "_approach"))
 
 
 def table(results: dict) -> str:
-    lines = ["| perturbations | doors | success | approached | aligned | handle seen | located | door at 60° | failures | "
-             "estimate error median / p90 / max [mm] | contact (of which before the opening) | peak door speed median / max [rad/s] | "
-             "time to 60° median / max [s] | s per door |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    rows = []
     for setting, r in results.items():
         s = r["summary"]
         pc = s["phase_counts"]
@@ -45,10 +42,13 @@ def table(results: dict) -> str:
                                                                         "estimate_error_max_mm"))
         v = " / ".join("-" if s[k] is None else f"{s[k]:.2f}" for k in ("peak_door_vel_rad_s_median", "peak_door_vel_rad_s_max"))
         t = " / ".join("-" if s[k] is None else f"{s[k]:.2f}" for k in ("time_to_target_s_median", "time_to_target_s_max"))
-        lines.append(f"| {setting} | {s['doors']} | {s['success_rate']:.3f} | {pc.get('approached', '—')} | "
-                     f"{pc['aligned']} | {pc['handle_seen']} | {pc['located']} | {pc['door_reached_target']} | {f} | {e} | {s['contact_episodes']} "
-                     f"({s['contact_before_open']}) | {v} | {t} | {r['wall_s'] / s['doors']:.2f} |")
-    return "\n".join(lines) + "\n"
+        rows.append([setting, s["doors"], f"{s['success_rate']:.3f}", pc.get("approached", "—"), pc["aligned"],
+                     pc["handle_seen"], pc["located"], pc["door_reached_target"], f, e,
+                     f"{s['contact_episodes']} ({s['contact_before_open']})", v, t, f"{r['wall_s'] / s['doors']:.2f}"])
+    return records.markdown_table(
+        ["perturbations", "doors", "success", "approached", "aligned", "handle seen", "located", "door at 60°", "failures",
+         "estimate error median / p90 / max [mm]", "contact (of which before the opening)",
+         "peak door speed median / max [rad/s]", "time to 60° median / max [s]", "s per door"], rows) + "\n"
 
 
 def main(argv=None) -> int:
@@ -73,9 +73,9 @@ def main(argv=None) -> int:
     def write(r):
         """The result so far: JSON, CSV and the side-by-side table (after every batch)."""
         r.update(policy=os.path.relpath(a.policy, ROOT), detector=os.path.relpath(a.detector, ROOT),
-                 machine=f"{platform.machine()}, {os.cpu_count()} CPUs", date=time.strftime("%Y-%m-%d"), command=command)
+                 **records.provenance(command))
         stem = out / f"batched_perturbations_{a.perturbations}{'_approach' if a.approach else ''}"
-        stem.with_suffix(".json").write_text(json.dumps(r, indent=1))
+        records.write_json(stem.with_suffix(".json"), r, indent=1)
         with stem.with_suffix(".csv").open("w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=CSV_FIELDS, extrasaction="ignore")
             w.writeheader()

@@ -17,11 +17,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from door_rl.io import records
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -65,22 +66,23 @@ def main(argv=None) -> int:
                                    lateral_offset_m=(-0.4, 0.4) if a.approach else None)
         r.update(policy=os.path.relpath(a.policy, ROOT), detector=os.path.relpath(a.detector, ROOT),
                  wall_s=time.perf_counter() - t0,
-                 machine=f"{platform.machine()}, {os.cpu_count()} CPUs", date=time.strftime("%Y-%m-%d"),
-                 command=" ".join(["python", "experiments/mission_standin.py"] + (argv or sys.argv[1:])))
+                 **records.provenance(" ".join(["python", "experiments/mission_standin.py"] + (argv or sys.argv[1:]))))
         suffix = ("_true_target" if a.target == "true" else "") + ("_approach" if a.approach else "")
-        (out / f"standin_{opener}_perturbations_{setting}{suffix}.json").write_text(json.dumps(r, indent=1))
+        records.write_json(out / f"standin_{opener}_perturbations_{setting}{suffix}.json", r, indent=1)
         results[(opener, setting)] = r
         print(opener, setting, json.dumps(r["summary"], indent=1))
-    lines = ["| opened by | perturbations | doors | success | aligned | located | opened (sensed) | failures | estimate error median / p90 / max [mm] | panel contact | s per door |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    table = []
     for (opener, setting), r in results.items():
         s = r["summary"]
         f = ", ".join(f"{k} {v}" for k, v in s["failures"].items()) or "none"
         e = "/".join("-" if s[k] is None else f"{s[k]:.1f}" for k in ("estimate_error_median_mm", "estimate_error_p90_mm",
                                                                       "estimate_error_max_mm"))
         pc = s["phase_counts"]
-        lines.append(f"| {opener} | {setting} | {s['doors']} | {s['success_rate']:.3f} | {pc['aligned']} | {pc['located']} | "
-                     f"{pc['opened']} | {f} | {e} | {s['panel_contact']} | {s['wall_s_median']:.1f} |")
+        table.append([opener, setting, s["doors"], f"{s['success_rate']:.3f}", pc["aligned"], pc["located"],
+                      pc["opened"], f, e, s["panel_contact"], f"{s['wall_s_median']:.1f}"])
+    lines = [records.markdown_table(["opened by", "perturbations", "doors", "success", "aligned", "located",
+                                     "opened (sensed)", "failures", "estimate error median / p90 / max [mm]",
+                                     "panel contact", "s per door"], table)]
     name = "standin" + ("_true_target" if a.target == "true" else "") + ("_approach" if a.approach else "")
     (out / f"{name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

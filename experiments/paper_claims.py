@@ -20,11 +20,10 @@ import math
 import shutil
 import tarfile
 import tempfile
-import time
 from pathlib import Path
 
+from door_rl.io import records
 from door_rl.training import paper_claims as pc
-from door_rl.training.sweep_plots import sweep_points
 from door_rl.validation import read_json
 
 EVAL_KEYS = ("eval/action_change_sq_mean", "eval/joint_accel_sq_mean", "eval/final_distance_mean_m")
@@ -201,11 +200,12 @@ def main(argv=None) -> int:
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     sources = {k: v for k, v in vars(a).items() if k != "out" and v}
-    (out / "claims.json").write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "sources": sources, "claims": rows,
-                                                 "not_run": missing}, indent=2, default=float))
-    lines = [f"Claims judged on {time.strftime('%Y-%m-%d')} from {', '.join(f'{k} = `{v}`' for k, v in sources.items())}", "",
-             "| claim | case | verdict | numbers (95 % bootstrap intervals over seeds) |", "|---|---|---|---|"]
-    lines += [f"| {r['claim']} | {r['case']} | {r['verdict']} | {r['line']} |" for r in rows]
+    date = records.today()
+    records.write_json(out / "claims.json", {"date": date, "sources": sources, "claims": rows, "not_run": missing},
+                       default=float)
+    lines = [f"Claims judged on {date} from {', '.join(f'{k} = `{v}`' for k, v in sources.items())}", "",
+             records.markdown_table(["claim", "case", "verdict", "numbers (95 % bootstrap intervals over seeds)"],
+                                    [[r["claim"], r["case"], r["verdict"], r["line"]] for r in rows])]
     if missing:
         lines += ["", "Not run yet: " + "; ".join(missing) + "."]
     (out / "claims.md").write_text("\n".join(lines) + "\n")

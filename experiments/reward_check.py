@@ -13,10 +13,8 @@ return stops accumulating at the episode's end (success under the strict rule en
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -26,7 +24,8 @@ import numpy as np
 from door_rl import envs
 from door_rl.envs import scripted
 from door_rl.expert import plan as expert
-from door_rl.training import env_spec, kept, loop, run_dir
+from door_rl.io import records
+from door_rl.training import env_spec, kept, run_dir
 
 ROBOT_WEIGHTS = {"door_overspeed": 1.0, "grasp_overspeed": 1.0, "action_rate": 0.01}
 OLD_POLICY = "trained/door_open_ppo_world_frame"
@@ -87,9 +86,8 @@ def main(argv=None) -> int:
                   f"strict success {success:.2f}", flush=True)
     if a.out:
         Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.out).write_text(json.dumps({"command": "python experiments/reward_check.py " + " ".join(argv),
-                                           "date": time.strftime("%Y-%m-%d"), "worlds": a.worlds, "steps": steps,
-                                           "rows": rows}, indent=2))
+        records.write_json(a.out, {"command": "python experiments/reward_check.py " + " ".join(argv),
+                                   "date": records.today(), "worlds": a.worlds, "steps": steps, "rows": rows})
     return 0
 
 

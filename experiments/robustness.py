@@ -16,6 +16,8 @@ import json
 import time
 from pathlib import Path
 
+from door_rl.io import records
+
 # name -> (what it is, EnvConfig overrides, Randomization overrides)
 CONDITIONS = {
     "nominal": ("the training ranges", {}, {}),
@@ -62,31 +64,30 @@ def main(argv=None) -> int:
 
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    records = {}
+    evaluated = {}
     for name in a.conditions:
         what, env, ranges = CONDITIONS[name]
         t0 = time.perf_counter()
         rec = training.evaluate_run(a.run, episodes=a.episodes, seed=a.seed, env_overrides=env,
                                     randomization_overrides=ranges, log=lambda line: None)
         rec["condition"], rec["wall_s"] = what, time.perf_counter() - t0
-        records[name] = rec
+        evaluated[name] = rec
         m = rec["mean_over_seeds"]
         print(f"{name}: success {m['eval/success_rate']:.3f} ({rec['wall_s']:.0f} s)", flush=True)
-        (out / "robustness.json").write_text(json.dumps(
-            {"run": str(a.run), "episodes_per_seed": a.episodes, "seed": a.seed, "date": time.strftime("%Y-%m-%d"),
-             "device": jax.devices()[0].device_kind, "conditions": records}, indent=2, default=float))
+        records.write_json(out / "robustness.json",
+                           {"run": str(a.run), "episodes_per_seed": a.episodes, "seed": a.seed, "date": records.today(),
+                            "device": jax.devices()[0].device_kind, "conditions": evaluated}, default=float)
     from door_rl.training import env_spec
 
     trained_on = env_spec.training_ranges(training.load_configs(a.run)[0])
     note = (f"; the run trains on other ranges than the defaults the conditions name: "
             f"{json.dumps(trained_on, separators=(', ', ': '))}" if trained_on else "")
-    lines = [f"`python experiments/robustness.py {a.run} --episodes {a.episodes}`, {time.strftime('%Y-%m-%d')}, "
+    lines = [f"`python experiments/robustness.py {a.run} --episodes {a.episodes}`, {records.today()}, "
              f"{jax.devices()[0].device_kind}; mean over the run's seeds{note}", "",
-             "| condition | " + " | ".join(c for c, _, _ in COLUMNS) + " |", "|---" * (len(COLUMNS) + 1) + "|"]
-    for name, rec in records.items():
-        m = rec["mean_over_seeds"]
-        cells = [cell(m, k, fmt) for _, k, fmt in COLUMNS]
-        lines.append(f"| {name}: {rec['condition']} | " + " | ".join(cells) + " |")
+             records.markdown_table(["condition"] + [c for c, _, _ in COLUMNS],
+                                    [[f"{name}: {rec['condition']}"] + [cell(rec["mean_over_seeds"], k, fmt)
+                                                                         for _, k, fmt in COLUMNS]
+                                     for name, rec in evaluated.items()])]
     (out / "robustness.md").write_text("\n".join(lines) + "\n")
     print((out / "robustness.md").read_text())
     return 0

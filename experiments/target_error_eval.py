@@ -11,8 +11,6 @@ Writes `target_error.json` (every evaluation's record) and `target_error.md` (th
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import sys
 import time
 from pathlib import Path
@@ -37,11 +35,12 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
 
     from door_rl import training
+    from door_rl.io import records
     from door_rl.training.run_dir import load_configs
 
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    records = []
+    evaluated = []
     for name in a.policies:
         run = ROOT / "trained" / name
         if a.policies == POLICIES and not run.is_dir():
@@ -52,26 +51,27 @@ def main(argv=None) -> int:
         for setting, fields in (("exact", EXACT), ("estimated", ESTIMATED)):
             t0 = time.perf_counter()
             r = training.evaluate_run(run, episodes=a.episodes, env_overrides=fields, log=lambda m: None)
-            records.append({"policy": name, "env": config.env_name, "trained_with": trained_with, "target": setting,
-                            "env_overrides": fields, "episodes": a.episodes, "wall_s": time.perf_counter() - t0,
-                            "mean_over_seeds": r["mean_over_seeds"], "checkpoint": r["checkpoint"]})
+            evaluated.append({"policy": name, "env": config.env_name, "trained_with": trained_with, "target": setting,
+                              "env_overrides": fields, "episodes": a.episodes, "wall_s": time.perf_counter() - t0,
+                              "mean_over_seeds": r["mean_over_seeds"], "checkpoint": r["checkpoint"]})
             m = r["mean_over_seeds"]
             print(f"{name} {setting}: success {m['eval/success_rate']:.3f}, final distance "
                   f"{m['eval/final_distance_mean_m'] * 100:.2f} cm ({time.perf_counter() - t0:.0f} s)", flush=True)
     command = "python experiments/target_error_eval.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    machine = f"{platform.machine()}, {platform.processor() or 'CPU'}"
-    (out / "target_error.json").write_text(json.dumps({"command": command, "date": time.strftime("%Y-%m-%d"),
-                                                       "machine": machine, "records": records}, indent=1))
-    lines = [f"`{command}`, {time.strftime('%Y-%m-%d')}, {machine}; {a.episodes} episodes per seed and row, "
-             "success by each policy's own rule", "",
-             "| policy | env | trained with target error / noise [mm] | target observed | "
-             + " | ".join(c[1] for c in COLUMNS) + " |", "|---|---|---|---|" + "---|" * len(COLUMNS)]
-    for r in records:
+    stamp = records.provenance(command)
+    records.write_json(out / "target_error.json", {"command": command, "date": stamp["date"],
+                                                   "machine": stamp["machine"], "records": evaluated}, indent=1)
+    table = []
+    for r in evaluated:
         m = r["mean_over_seeds"]
         tw = r["trained_with"]
-        vals = [fmt.format(m[k] * (100 if "distance" in k else 1)) for k, _, fmt in COLUMNS]
-        lines.append(f"| {r['policy']} | {r['env']} | {tw['obs_target_error_std_m'] * 1000:.2f} / "
-                     f"{tw['obs_target_noise_std_m'] * 1000:.1f} | {r['target']} | " + " | ".join(vals) + " |")
+        table.append([r["policy"], r["env"],
+                      f"{tw['obs_target_error_std_m'] * 1000:.2f} / {tw['obs_target_noise_std_m'] * 1000:.1f}", r["target"]]
+                     + [fmt.format(m[k] * (100 if "distance" in k else 1)) for k, _, fmt in COLUMNS])
+    lines = [f"`{command}`, {stamp['date']}, {stamp['machine']}; {a.episodes} episodes per seed and row, "
+             "success by each policy's own rule", "",
+             records.markdown_table(["policy", "env", "trained with target error / noise [mm]", "target observed"]
+                                    + [c[1] for c in COLUMNS], table)]
     (out / "target_error.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

@@ -72,7 +72,13 @@ class EpisodeResult:
 
 
 def jsonable(x):
-    """Lists of floats with NaN / Inf as null (the log must stay valid JSON)."""
+    """Lists of floats with NaN / Inf as null (the log must stay valid JSON).
+
+    door_rl.io.records.to_jsonable(x, nan_to_null=True) is the package's converter; deploy keeps
+    this copy because it may import door_rl.validation only (tests/test_architecture.py). The two
+    agree on numbers, numpy arrays, lists, tuples and str-keyed dicts (tests/test_records.py);
+    this one keeps non-str dict keys as they are and writes a dataclass as its str.
+    """
     if x is None or isinstance(x, (bool, str)):
         return x
     if isinstance(x, dict):

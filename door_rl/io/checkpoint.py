@@ -22,7 +22,7 @@ here too, for both kinds of run (a policy's, `door_rl.training.loop`; the detect
 `door_rl.perception.train_detector`), and so does keeping a
 run (`keep_run`: its record files and a parameters-only checkpoint marked `"kept": true`).
 
-Layer: io (imports nothing of door_rl; jax and numpy for the pytrees, orbax for the arrays).
+Layer: io (imports nothing of door_rl outside door_rl.io; jax and numpy for the pytrees, orbax for the arrays).
 """
 
 from __future__ import annotations
@@ -40,6 +40,8 @@ from typing import Any, Callable
 
 import jax
 import numpy as np
+
+from door_rl.io import records
 
 STEP_DIR = re.compile(r"^step_(\d{9,})$")
 _TMP_PREFIX = ".tmp-"
@@ -356,10 +358,5 @@ def keep_run(run_dir, dest, tree, step: int, source, meta: dict | None = None, w
     return dest
 
 
-def write_json(path, record, **dumps) -> Path:
-    """Writes `record` as JSON to `path` atomically (a temporary file renamed into place)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(record, indent=2, **dumps))
-    tmp.replace(path)
-    return path
+# The one atomic JSON writer (door_rl.io.records), under the name the run folders' writers call.
+write_json = records.write_json

@@ -13,13 +13,14 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-import json
 from pathlib import Path
 
 import numpy as np
 
 from door_rl.deploy import load_policy
-from door_rl.deploy.runner import Runner
+# The runner's JSON conversion: sim may not import door_rl.io (tests/test_architecture.py), and the
+# configs converted here hold finite numbers only, where it and door_rl.io.records.to_jsonable agree.
+from door_rl.deploy.runner import Runner, jsonable
 from door_rl.deploy.safety import SafetyConfig
 from door_rl.sim.standin import StandInConfig, StandInDriver
 from door_rl.validation import check_int
@@ -72,8 +73,8 @@ def evaluate(policy_dir, episodes: int = 100, seed: int = 0, perturbed: bool = T
         if (k + 1) % max(1, episodes // 10) == 0:
             log(f"{k + 1}/{episodes} episodes, success so far {np.mean([r['success'] for r in rows]):.3f}")
     return {"policy": str(policy_dir), "task": policy.spec["env"]["name"], "algo": policy.spec["training"]["algo"],
-            "perturbed": perturbed, "standin": _jsonable(dataclasses.asdict(driver.config)),
-            "safety": _jsonable(dataclasses.asdict(safety)), "seed": seed, "summary": summarize(rows),
+            "perturbed": perturbed, "standin": jsonable(dataclasses.asdict(driver.config)),
+            "safety": jsonable(dataclasses.asdict(safety)), "seed": seed, "summary": summarize(rows),
             "episodes": rows}
 
 
@@ -167,7 +168,3 @@ def plot_protocol(record: dict, path) -> Path:
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
-
-
-def _jsonable(x):
-    return json.loads(json.dumps(x, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from door_rl.algos import registry
-from door_rl.io import checkpoint
+from door_rl.io import records
 from door_rl.training import env_spec
 from door_rl.io.checkpoint import CONFIG_FILE
 from door_rl.training.config import RunConfig
@@ -52,19 +52,11 @@ def config_record(config, run_config: RunConfig, env) -> dict:
         "algo": registry.name_of(config),
         "learner": config.to_dict(),
         "run": dataclasses.asdict(run_config),
-        "env": {"name": config.env_name, "config": _jsonable(dataclasses.asdict(env.config)),
+        "env": {"name": config.env_name, "config": records.to_jsonable(dataclasses.asdict(env.config)),
                 "observation_size": env.observation_size, "action_size": env.action_size,
                 "observation_layout": env.obs_layout.describe()},
         "versions": {"python": platform.python_version(), "jax": jax.__version__, "numpy": np.__version__},
     }
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    return x
 
 
 def config_hash(config, run_config: RunConfig) -> str:
@@ -125,7 +117,7 @@ def change_env_fields(out_dir, fields: dict) -> None:
     section["env_overrides"] = dict(section.get("env_overrides", {})) | dict(fields)
     record["env"]["config"] = dict(record["env"]["config"]) | dict(fields)
     record["changed_after_training"] = {"env_overrides": dict(fields)}
-    checkpoint.write_json(path, record)
+    records.write_json(path, record)
 
 
 def keep_one_seed(out_dir, seed_index: int, of_seeds: int) -> None:
@@ -134,7 +126,7 @@ def keep_one_seed(out_dir, seed_index: int, of_seeds: int) -> None:
     record, path = read_record(out_dir)
     record["run"] = dict(record["run"]) | {"seeds": 1}
     record["kept_seed"] = {"seed_index": int(seed_index), "of_seeds": int(of_seeds)}
-    checkpoint.write_json(path, record)
+    records.write_json(path, record)
 
 
 def old_env_fields(record: dict, section: dict) -> dict:
