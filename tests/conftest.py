@@ -45,7 +45,7 @@ FILE_SECONDS = {
     "test_obs_perturbation.py": 40, "test_reset_refresh.py": 39, "test_learners_cli.py": 38, "test_video.py": 36,
     "test_trpo.py": 33, "test_mission.py": 32, "test_detector_training.py": 25, "test_chunks.py": 24, "test_warm_start.py": 23,
     "test_physics_fidelity.py": 60, "test_sweep.py": 55, "test_kept_models.py": 45, "test_brax_optional.py": 20,
-    "test_cross_checks.py": 18,
+    "test_cross_checks.py": 18, "test_cli_user.py": 50, "test_cli_output.py": 35,
 }
 
 

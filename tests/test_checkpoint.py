@@ -176,16 +176,16 @@ INTERRUPTED_IN_SECOND_CHUNK = textwrap.dedent("""
         return fn
 
     training.Trainer.chunk_fn = interrupted
-    cli.main(["train", *sys.argv[2:], "--out", sys.argv[1]])
+    sys.exit(cli.main(["train", *sys.argv[2:], "--out", sys.argv[1]]))
 """)
 
 
 def test_resume_in_a_new_process_equals_the_uninterrupted_run(uninterrupted, tmp_path):
     full, _ = uninterrupted
     out = tmp_path / "split"
-    # Ctrl-C during a chunk: that chunk ends, is saved, and the run stops with KeyboardInterrupt.
+    # Ctrl-C during a chunk: that chunk ends, is saved, and the run stops with exit code 130 and no traceback.
     first = _python("-c", INTERRUPTED_IN_SECOND_CHUNK, str(out), *TRAIN)
-    assert first.returncode != 0 and "KeyboardInterrupt" in first.stderr, first.stderr[-3000:]
+    assert first.returncode == 130 and "Traceback" not in first.stderr, first.stderr[-3000:]
     assert "continue with resume" in first.stdout, first.stdout[-3000:]
     assert checkpoint.list_steps(out / "checkpoints")[-1] == 6 < checkpoint.list_steps(full / "checkpoints")[-1]
     second = _cli("train", "--resume", str(out))

@@ -29,14 +29,30 @@ from door_rl.cli import detect, robot, scripted, train
 from door_rl.cli.options import Parser, algo_in
 
 
+VERBOSE_HELP = ("keep the libraries' own output (MuJoCo Warp's module loads, Warp's banner), which is "
+                "left out by default; DOOR_RL_VERBOSE=1 does the same")
+
+
 def build_parser(algo: str = "ppo") -> argparse.ArgumentParser:
     parser = Parser(prog="door-rl", description=__doc__.split("\n")[0])
+    parser.add_argument("--verbose", action="store_true", help=VERBOSE_HELP)
     sub = parser.add_subparsers(dest="command", required=True)
     scripted.add_parser(sub)
     train.add_parsers(sub, algo)
     robot.add_parsers(sub)
     detect.add_parser(sub)
+    add_verbose_to_subcommands(parser)
     return parser
+
+
+def add_verbose_to_subcommands(parser: argparse.ArgumentParser) -> None:
+    """`door-rl eval RUN --verbose` as well as `door-rl --verbose eval RUN`: every subcommand's
+    parser takes it too, defaulting to nothing so that it never undoes the one given first."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in dict.fromkeys(action.choices.values()):  # aliases map to one parser
+                child.add_argument("--verbose", action="store_true", default=argparse.SUPPRESS, help=VERBOSE_HELP)
+                add_verbose_to_subcommands(child)
 
 
 def checkpoint_error():
@@ -45,18 +61,60 @@ def checkpoint_error():
     return CheckpointError
 
 
-def quiet_libraries() -> None:
+def quiet_libraries(verbose: bool = False) -> None:
     """MuJoCo Warp's kernel loads ("Module ... load on device 'cpu' took 0.20 ms (cached)") and
     Warp's banner go to stdout by the hundred; the command's own progress is what a user reads.
-    DOOR_RL_VERBOSE=1 keeps them."""
-    if os.environ.get("DOOR_RL_VERBOSE"):
+    `verbose` (`--verbose`) or DOOR_RL_VERBOSE=1 keeps them."""
+    if verbose or os.environ.get("DOOR_RL_VERBOSE"):
         return
     try:
         import warp
-
-        warp.config.quiet = True
     except ImportError:
-        pass
+        return
+    # Warp 1.20 reads a log level (its banner and module loads are INFO) and ignores `quiet`, the
+    # setting of the versions before it.
+    warp.config.log_level = warp.LOG_WARNING
+    warp.config.quiet = True
+    if not cuda_driver_loads():
+        init_warp_without_driver_notice(warp)
+
+
+# What Warp's native code prints to the process's stderr as it initializes on a machine without
+# the NVIDIA driver: no setting silences it, and on such a machine the CPU is what is meant.
+NO_DRIVER_NOTICE = "Could not find or load the NVIDIA CUDA driver"
+
+
+def cuda_driver_loads() -> bool:
+    """Whether the CUDA driver library loads here, as Warp loads it."""
+    import ctypes
+
+    for name in ("libcuda.so", "libcuda.so.1"):
+        try:
+            ctypes.CDLL(name)
+            return True
+        except OSError:
+            continue
+    return False
+
+
+def init_warp_without_driver_notice(warp) -> None:
+    """`warp.init()` (25 ms on a CPU) with the file descriptor 2 caught, passed on without
+    NO_DRIVER_NOTICE. Only where no driver loads: on a GPU Warp initializes when MJX first needs
+    it, in the order the two libraries were tested in."""
+    import tempfile
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as caught:
+        os.dup2(caught.fileno(), 2)
+        try:
+            warp.init()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        caught.seek(0)
+        text = caught.read().decode(errors="replace")
+    sys.stderr.write("".join(line for line in text.splitlines(keepends=True) if NO_DRIVER_NOTICE not in line))
 
 
 def out_of_device_memory(err: BaseException, args: argparse.Namespace) -> str | None:
@@ -106,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser(algo).parse_args(argv)
     find_kept_models(args)
     if args.command != "scripted":
-        quiet_libraries()
+        quiet_libraries(args.verbose)
     if args.command not in ("scripted", "run"):  # `run` (the robot runner) must work without jax
         from door_rl.training import compile_cache
 
@@ -116,6 +174,11 @@ def main(argv: list[str] | None = None) -> int:
     saved_format, warnings.formatwarning = warnings.formatwarning, one_line_warning  # one line, like an error
     try:
         return args.func(args)
+    except KeyboardInterrupt:
+        # Ctrl-C: `train` has saved and said how to go on; a traceback from wherever the
+        # interrupt landed tells a user nothing. 130 = 128 + SIGINT, as shells report it.
+        print("door-rl: interrupted", file=sys.stderr)
+        return 130
     except (ValueError, checkpoint_error()) as err:
         # Bad input (a parameter out of range, a broken MJCF file): one clear line, no traceback.
         print(f"door-rl: error: {err}", file=sys.stderr)

@@ -73,6 +73,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     driver = StandInDriver(standin_eval.standin_config(policy, args.perturbations == "on"), seed=args.seed)
     filmed = None
+    video_lines = []  # the video's own lines, said after the episodes' table rather than inside it
     if args.video:
         from door_rl.sim import video
 
@@ -93,17 +94,18 @@ def cmd_run(args: argparse.Namespace) -> int:
               f"{row['stepped_in']} time(s)")
         if filmed is not None and k == 0:
             title = (f"{policy.spec['env']['name']} / {policy.spec['training']['algo']} on the stand-in",)
-            try:
-                path = video.render_rollout(video.rollout_from_standin(filmed, title=title), out / "episode_0000.mp4",
-                                            log=print)
-                print(f"    wrote {path}")
+            try:  # its log says "wrote PATH (frames, size, speed)"
+                video.render_rollout(video.rollout_from_standin(filmed, title=title), out / "episode_0000.mp4",
+                                     log=video_lines.append)
             except video.RenderUnavailable as err:
-                print(f"rendering unavailable ({err}); no video written")
+                video_lines.append(f"rendering unavailable ({err}); no video written")
             filmed = None  # one filmed episode is enough
     summary = standin_eval.summarize(rows)
     (out / "summary.json").write_text(json.dumps({"policy": args.policy, "perturbations": args.perturbations,
                                                   "seed": args.seed, "summary": summary, "episodes": rows}, indent=2))
     print(f"success {summary['success_rate']:.3f} over {len(rows)} episode(s); logs and summary.json in {out}")
+    for line in video_lines:
+        print(line)
     return 0
 
 
@@ -118,12 +120,15 @@ def cmd_demo(args: argparse.Namespace) -> int:
     reason = video.gl_unavailable_reason()
     if reason is not None:
         raise ValueError(f"door-rl demo films the robot's cameras and needs OpenGL, unavailable here: {reason}")
-    policy = Path(args.policy)
-    if not (policy / "policy.json").is_file():  # a kept policy or run: exported first
-        policy = export.export_policy(policy, Path(tempfile.mkdtemp(prefix="door_rl_demo_")) / "policy", onnx=False)
-    mission.demo(args.out, policy, detector_dir=args.detector, door=args.door, seed=args.seed,
-                 perturbed=args.perturbations == "on", open_with=args.open_with, every=args.every,
-                 approach_from_m=args.approach_from)
+    policy, source = Path(args.policy), None
+    with tempfile.TemporaryDirectory(prefix="door_rl_demo_") as tmp:
+        if not (policy / "policy.json").is_file():  # a kept policy or run: exported for this demo only
+            print(f"demo: exporting the policy of {policy}")
+            source, policy = policy, export.export_policy(policy, Path(tmp) / "policy", onnx=False)
+        # The summary names `source`, the folder that stays, not the temporary export.
+        mission.demo(args.out, policy, detector_dir=args.detector, door=args.door, seed=args.seed,
+                     perturbed=args.perturbations == "on", open_with=args.open_with, every=args.every,
+                     approach_from_m=args.approach_from, policy_source=source)
     return 0
 
 

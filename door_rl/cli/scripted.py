@@ -52,7 +52,7 @@ def cmd_scripted(args: argparse.Namespace) -> int:
             print(f"rendering unavailable ({reason}); no video will be written")
             video = None
 
-    summaries = []
+    summaries, video_lines = [], []
     print(f"{'ep':>3} {'hinge':>5} {'handle_h':>8} {'dist':>5} {'door_deg':>8} {'handle_deg':>10} "
           f"{'collisions':>10} {'wall_s':>6}  ok")
     for ep in range(args.episodes):
@@ -73,11 +73,10 @@ def cmd_scripted(args: argparse.Namespace) -> int:
         if s.frames:
             rollout = video.rollout_from_scene_frames(s.frames, config=ExpertConfig(), target_angle_rad=target,
                                                       title=("scripted expert",))
-            try:
-                path = video.render_rollout(rollout, out / "episode_000.mp4", log=print)
-                print(f"    wrote {path}")
+            try:  # its lines after the table, once (render_rollout says what it wrote)
+                video.render_rollout(rollout, out / "episode_000.mp4", log=video_lines.append)
             except video.RenderUnavailable as err:
-                print(f"rendering unavailable ({err}); no video written")
+                video_lines.append(f"rendering unavailable ({err}); no video written")
 
     n_ok = sum(s.success for s in summaries)
     result = {
@@ -91,6 +90,8 @@ def cmd_scripted(args: argparse.Namespace) -> int:
     print(f"success {n_ok}/{len(summaries)} (door >= {args.target_deg:g} deg), mean final door angle "
           f"{mean_door:.1f} deg, sim time {summaries[0].sim_time_s if summaries else 0:.1f} s per episode; "
           f"summary in {out / 'summary.json'}")
+    for line in video_lines:
+        print(line)
     return 0 if n_ok == len(summaries) else 1
 
 

@@ -41,6 +41,40 @@ def config_file(path) -> tuple[str | None, dict, dict]:
     return algo, base, run_base
 
 
+# Env steps per second (all seeds together) a training run reaches on a CPU, for the estimate
+# below: docs/benchmarks.md, "Environment throughput on the CPU" (the door tasks' envs alone at
+# 256 worlds, so an upper bound for training; PointReach, without physics, a default-size run).
+CPU_ENV_STEPS_PER_S = {"DoorReach": 924, "DoorOpen": 757, "PointReach": 40_000}
+LONG_RUN_S = 300.0  # a run expected to take longer than this on a CPU is announced with how to shrink it
+
+
+def cpu_run_seconds(env_name: str, env_steps_per_seed: int, seeds: int) -> float | None:
+    """Seconds a run of `seeds` x `env_steps_per_seed` env steps takes on a CPU at the rate
+    measured for `env_name` (CPU_ENV_STEPS_PER_S), compile not included; None for an env not measured."""
+    rate = CPU_ENV_STEPS_PER_S.get(env_name)
+    return None if rate is None else seeds * env_steps_per_seed / rate
+
+
+def duration_text(seconds: float) -> str:
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} minutes"
+    return f"{seconds / 3600:.1f} hours"
+
+
+def cpu_size_warning(env_name: str, env_steps_per_seed: int, seeds: int, num_envs: int, platform: str) -> str | None:
+    """The line to print before a run on a CPU that will take longer than LONG_RUN_S: how long,
+    from what rate, and the options that make it small; None on an accelerator or for a short run."""
+    seconds = cpu_run_seconds(env_name, env_steps_per_seed, seeds)
+    if platform != "cpu" or seconds is None or seconds <= LONG_RUN_S:
+        return None
+    rate = CPU_ENV_STEPS_PER_S[env_name]
+    return (f"door-rl: warning: no GPU: {seeds} seed(s) x {env_steps_per_seed:,} env steps of {env_name} take about "
+            f"{duration_text(seconds)} on a CPU (at {rate:,} env steps/s, as measured on one); for a short run give "
+            f"fewer steps and worlds, e.g. --total-steps 50000 --num-envs 64 (now {env_steps_per_seed:,} and {num_envs:,})")
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from door_rl import training as train
     from door_rl.algos import registry
@@ -53,7 +87,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         import jax
 
         jax.distributed.initialize()  # reads JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID
-    parallel.select_devices(args.devices)
+    devices = parallel.select_devices(args.devices)
     if args.resume:
         if args.out or args.config:
             raise ValueError("--resume continues a run with its own config.json: give no --out or --config with it")
@@ -86,6 +120,16 @@ def cmd_train(args: argparse.Namespace) -> int:
     # An --out that already holds a run is refused by train.run, before anything is built or written.
     if Path(args.out).exists() and not Path(args.out).is_dir():
         raise ValueError(f"--out {args.out} exists and is not a directory")
+    from door_rl.algos import on_policy
+
+    # Said before the environment is built and compiled (minutes on a CPU), so that a run too large
+    # for the machine can be stopped and shrunk at once.
+    warning = cpu_size_warning(config.env_name, on_policy.env_steps(config, config.num_iterations), run_config.seeds,
+                               config.num_envs, devices[0].platform)
+    if warning:
+        import sys
+
+        print(warning, file=sys.stderr, flush=True)
     train.run(config, run_config, args.out, stop_after_chunks=args.stop_after_chunks, devices=args.devices)
     return 0
 
@@ -121,29 +165,20 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     overrides = parse_assignments(args.env_set, "--env-set")
     ranges = parse_assignments(args.randomization_set, "--randomization-set")
-    train.load_configs(args.run)  # a missing or damaged config.json is named before anything runs
-    from door_rl.training import env_spec
+    config, run_config = train.load_configs(args.run)  # a missing or damaged config.json is named before anything runs
+    from door_rl.training import env_spec, evaluate
 
     env_spec.randomization(ranges)  # a bad range is named before anything is built
-    record = train.evaluate_run(args.run, episodes=args.episodes, seed=args.seed, env_overrides=overrides,
-                                randomization_overrides=ranges, which=args.checkpoint)
+    with evaluate.reporting(evaluate.EvalProgress(run_config.seeds)):  # a minute on a CPU: show it moving
+        record = train.evaluate_run(args.run, episodes=args.episodes, seed=args.seed, env_overrides=overrides,
+                                    randomization_overrides=ranges, which=args.checkpoint)
     tag = "_best" if args.checkpoint == "best" else ""
     tag += "".join(f"_{k}={json.dumps(v, separators=(',', ':'))}" for k, v in sorted({**overrides, **ranges}.items()))
     out = write_result(args.run, args.out, f"{args.episodes}x_seed{args.seed}{tag}", record)
     m = record["mean_over_seeds"]
-    if args.video:
-        from door_rl.sim import video
-        from door_rl.training import video_eval
+    from door_rl.training.loop import eval_line
 
-        try:
-            for path in video_eval.record_eval_videos(args.run, args.video, episodes=args.video_episodes,
-                                                      seed=args.seed, env_overrides=overrides, log=lambda line: None,
-                                                      which=args.checkpoint):
-                print(f"wrote {path}")
-        except video.RenderUnavailable as err:
-            print(f"rendering unavailable ({err}); no video written")
-    print(f"success {m['eval/success_rate']:.3f}, final distance {m['eval/final_distance_mean_m'] * 100:.2f} "
-          f"± {m['eval/final_distance_std_m'] * 100:.2f} cm (mean over seeds); written to {out}")
+    print(f"{eval_line(config.env_name, m)} (mean over seeds); written to {out}")
     if "eval/failure_door_not_at_target_rate" in m:
         print(f"failed: door never at its target {m['eval/failure_door_not_at_target_rate']:.3f}, at the target but "
               f"with a violation {m['eval/failure_at_target_with_violation_rate']:.3f} (contact "
@@ -160,10 +195,38 @@ def cmd_eval(args: argparse.Namespace) -> int:
         print(f"latch released in {m['eval/latch_released_rate']:.3f} of the episodes: the handle held until then "
               f"{m['eval/grasp_held_until_unlatch_rate']:.3f}, never grasped before {m['eval/unlatched_without_grasp_rate']:.3f}, "
               f"grasped and let go before {m['eval/unlatched_after_letting_go_rate']:.3f}")
+    if args.video:
+        from door_rl.sim import video
+        from door_rl.training import video_eval
+
+        try:
+            for path in video_eval.record_eval_videos(args.run, args.video, episodes=args.video_episodes,
+                                                      seed=args.seed, env_overrides=overrides, log=lambda line: None,
+                                                      which=args.checkpoint):
+                print(f"wrote {path}")
+        except video.RenderUnavailable as err:
+            print(f"rendering unavailable ({err}); no video written")
     return 0
 
 
+def check_folder_creatable(path) -> None:
+    """ValueError "cannot create the folder PATH: why" unless `path` is a folder or can be made one,
+    found out by making it (and its missing parents) and removing what was made: the one test
+    that holds for every reason a folder cannot be made (a file in the way, no permission, /proc)."""
+    path = Path(path)
+    if path.is_dir():
+        return
+    missing = [p for p in (path, *path.parents) if not p.exists()]  # deepest first
+    try:
+        path.mkdir(parents=True)
+    except OSError as err:
+        raise ValueError(f"cannot create the folder {path}: {err.strerror or err}") from None
+    for p in missing:
+        p.rmdir()
+
+
 def cmd_export(args: argparse.Namespace) -> int:
+    check_folder_creatable(args.out)  # before the run is loaded (seconds) and exported
     from door_rl.training import export
 
     out = export.export_policy(args.run, args.out, seed_index=args.seed_index, onnx=not args.no_onnx)
@@ -187,9 +250,16 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from door_rl.training import sweep_plots
+    from door_rl.io.checkpoint import CONFIG_FILE
 
-    paths = sweep_plots.plot_sweep(args.sweep_dir)
+    if (Path(args.sweep_dir) / CONFIG_FILE).is_file():  # one run's folder, not a sweep's
+        from door_rl.training import plotting
+
+        paths = [plotting.plot_run(args.sweep_dir)]
+    else:
+        from door_rl.training import sweep_plots
+
+        paths = sweep_plots.plot_sweep(args.sweep_dir)
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
 
@@ -256,8 +326,10 @@ def add_parsers(sub, algo: str) -> None:
                    help="local: points one after another here; ray: one Ray task per point (the [ray] extra)")
     p.set_defaults(func=cmd_sweep)
 
-    p = sub.add_parser("plot", help="a sweep's learning curves (IQM, 95 %% bootstrap CIs) and final distances")
-    p.add_argument("sweep_dir", help="sweep folder written by door-rl sweep")
+    p = sub.add_parser("plot", help="a sweep's learning curves (IQM, 95 %% bootstrap CIs) and final distances, "
+                                    "or one run's learning curves (its seeds' mean and range)")
+    p.add_argument("sweep_dir", metavar="DIR", help="sweep folder written by door-rl sweep, or a run folder "
+                                                     "(door-rl train; its plot goes to DIR/plots/learning_curves.png)")
     p.set_defaults(func=cmd_plot)
 
     p = sub.add_parser("export", help="write a run's policy as policy.npz / policy.json / policy.onnx for the "

@@ -43,6 +43,7 @@ Layer: mission (the top: may import every layer but the command line).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import time
 from pathlib import Path
@@ -1005,14 +1006,64 @@ def _inset(frame: np.ndarray, rgb: np.ndarray, box_px, height_px: int, label: st
     return out
 
 
+def phase_done_line(name: str, seconds: float) -> str:
+    return f"demo: {name} done in {seconds:.1f} s"
+
+
+class PhaseProgress:
+    """The demo's progress: a line as each phase of the mission ends. `run_mission` tells each
+    phase as it starts (`start`); a phase ends when the next one starts, the last one when the
+    mission returns (`end`)."""
+
+    def __init__(self, log, clock=time.perf_counter):
+        self.log, self.clock = log, clock
+        self.name, self.t_start = None, 0.0
+
+    def start(self, name: str) -> None:
+        self.end()
+        self.name, self.t_start = name, self.clock()
+
+    def end(self) -> None:
+        if self.name is not None:
+            self.log(phase_done_line(self.name, self.clock() - self.t_start))
+            self.name = None
+
+
+def policy_numbers_sha256(policy) -> str:
+    """A digest of an exported policy's numbers (layers, normaliser, log std, as float32, with
+    their shapes): the same for every export of one checkpoint and seed, whenever it was made
+    (policy.npz's own bytes are not: the zip archive stamps the time of writing)."""
+    digest = hashlib.sha256()
+    for a in (*policy.kernels, *policy.biases, policy.obs_mean, policy.obs_std, policy.log_std):
+        a = np.ascontiguousarray(a, np.float32)
+        digest.update(repr(a.shape).encode())
+        digest.update(a.tobytes())
+    return digest.hexdigest()
+
+
+def demo_policy_record(policy, policy_dir, source=None) -> dict:
+    """The summary's record of the policy a demo ran. `source`: the kept policy or run that
+    `policy_dir` was exported from for this demo only (a temporary folder, gone afterwards), named
+    instead of it; None: `policy_dir` is an export that stays. With where the export came from
+    (its run, checkpoint, iteration, seed) and a digest of its numbers."""
+    training = policy.spec.get("training", {})
+    return {"policy": str(source if source is not None else policy_dir),
+            "policy_export": {"exported_for_the_demo": source is not None,
+                              **{k: training.get(k) for k in ("run_dir", "checkpoint", "iteration", "seed_index",
+                                                             "config_hash")},
+                              "numbers_sha256": policy_numbers_sha256(policy)}}
+
+
 def demo(out_dir, policy_dir, detector_dir="trained/handle_detector", door: int = 0, seed: int = 0,
          perturbed: bool = True, open_with: str = "policy", every: int = 2, approach_from_m: float | None = None,
-         log=print) -> dict:
+         log=print, policy_source=None) -> dict:
     """One door opened on the stand-in robot, filmed: `demo.gif` (or .mp4 with the `[video]`
     extra) with the phase on every frame and the wrist camera's last image in the corner, and
     `summary.json` (outcome, phases, the estimate's error against the stand-in's truth).
     `approach_from_m`: the platform starts this far from the door, 0.3 m off the handle's axis,
-    and drives in first (`approach`)."""
+    and drives in first (`approach`). `policy_source`: the kept policy or run `policy_dir` was
+    exported from for this demo (`demo_policy_record`). `log` hears each phase as it ends and the
+    rendering's progress."""
     import json
 
     from door_rl.deploy import load_policy
@@ -1030,17 +1081,20 @@ def demo(out_dir, policy_dir, detector_dir="trained/handle_detector", door: int 
     truth = true_grasp_in_door(driver)
     recorder = video.StandInRecorder(driver, every=every)
     marks, images = [], []  # (snapshot index, phase), (snapshot index, look, rgb, box)
+    progress = PhaseProgress(log)
 
     def on_event(kind, info):
         n = len(recorder.episodes[-1]) if recorder.episodes else 0
         if kind == "phase":
             marks.append((n, info["name"]))
+            progress.start(info["name"])
         else:
             images.append((n, info["look"], info["rgb"], info["box_px"]))
 
     t0 = time.perf_counter()
     result = run_mission(recorder, policy, load_detector(detector_dir), open_with=open_with, on_event=on_event,
                          approach_first=approach_from_m is not None)
+    progress.end()
     status = driver.status()
     est = result.phases.get("locate", {}).get("grasp_in_door_m")
     err = None if est is None else float(np.linalg.norm(np.asarray(est) - truth))
@@ -1063,10 +1117,14 @@ def demo(out_dir, policy_dir, detector_dir="trained/handle_detector", door: int 
              f"opened by the {open_with}" + (" (exported, through the runner)" if open_with == "policy" else " (§2.4)"))
     rollout = video.Rollout(snaps, mobile_base=True, frame_dt_s=driver.config.control_dt_s * every, title=title)
     path = out / "demo.gif"
+    n_frames, t_render = len(rollout.frames), time.perf_counter()
+    log(f"demo: rendering {n_frames} frames")
     with video.VideoRenderer() as renderer:
         def frames():
             renderer.scene_for(rollout.frames, True)  # one door: one scene, the camera framed for all of it
             for i, sn in enumerate(rollout.frames):
+                if i and i % max(1, n_frames // 4) == 0:  # the rendering is most of the demo's time
+                    log(f"demo: rendered {i}/{n_frames} frames in {time.perf_counter() - t_render:.1f} s")
                 f = renderer.render_snapshot(sn, True, rollout=rollout)
                 if image_of[i] is not None:
                     _, look, rgb, box = image_of[i]
@@ -1077,8 +1135,8 @@ def demo(out_dir, policy_dir, detector_dir="trained/handle_detector", door: int 
             n = video.write_mp4(frames(), path, rollout.fps, int(rollout.fps))
         else:
             n = video.write_gif(frames(), path, rollout.fps, int(rollout.fps))
-    summary = {"door": door, "seed": seed, "perturbed": perturbed, "open_with": open_with, "policy": str(policy_dir),
-               "approach_from_m": approach_from_m,
+    summary = {"door": door, "seed": seed, "perturbed": perturbed, "open_with": open_with,
+               **demo_policy_record(policy, policy_dir, policy_source), "approach_from_m": approach_from_m,
                "outcome": result.outcome, "failure": failure, "success": failure is None,
                "estimate_error_m": err, "door_angle_rad": status["door_angle_rad"],
                "panel_contact": status["panel_contact"], "video": str(path), "frames": n,
@@ -1103,12 +1161,14 @@ __all__ = [
     "OPENERS",
     "OUTCOMES",
     "PIVOT_FROM_GRASP_DOOR_M",
+    "PhaseProgress",
     "RobotGeometry",
     "WRIST_CAMERA",
     "ahead_on_plane",
     "align",
     "approach",
     "demo",
+    "demo_policy_record",
     "estimated_scene_state",
     "failure_kind",
     "MissionFacts",
@@ -1120,7 +1180,9 @@ __all__ = [
     "look_pose",
     "measure_aim",
     "mission_record",
+    "phase_done_line",
     "plane_in_frame0",
+    "policy_numbers_sha256",
     "run_mission",
     "scripted_open",
     "search_aim",

@@ -17,22 +17,67 @@ overspeed) the episode saw: the summaries break the failures down by them; with 
 the number of steps whose base velocity command changed faster than `EnvConfig.base_accel_limit`
 (the steps a runner's envelope would clamp; the first step's change is from standstill).
 
+Inside `reporting(report)` an evaluator tells `report` how far it has got after each chunk of
+steps; `EvalProgress` turns that into `door-rl eval`'s progress lines.
+
 Layer: training (may import door_rl.algos, door_rl.envs, door_rl.expert, door_rl.robot, door_rl.validation).
 """
 
 from __future__ import annotations
 
-from typing import Callable
+import contextlib
+import contextvars
+import dataclasses
+import math
+import time
+from typing import Callable, Iterator
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+# The chunks an evaluation's steps run in while its progress is reported: a tick per chunk, not
+# a host round trip per step.
+PROGRESS_CHUNKS = 20
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalTick:
+    """Where one evaluation call stands: `step` of `horizon` steps run, `ended` of `episodes`
+    episodes over; `finished` on the call's last tick."""
+
+    step: int
+    horizon: int
+    ended: int
+    episodes: int
+    finished: bool
+
+
+# Who hears an evaluation's ticks (`reporting`); nobody by default, and the steps then run as one
+# compiled loop, with no host round trip inside.
+_REPORT: contextvars.ContextVar[Callable[[EvalTick], None] | None] = contextvars.ContextVar("eval_report",
+                                                                                            default=None)
+
+
+@contextlib.contextmanager
+def reporting(report: Callable[[EvalTick], None]) -> Iterator[None]:
+    """Every evaluator called inside the block tells `report` its progress (an `EvalTick` after
+    each chunk of steps): how `door-rl eval` shows a long evaluation moving without threading a
+    callback through `evaluate_run`."""
+    token = _REPORT.set(report)
+    try:
+        yield
+    finally:
+        _REPORT.reset(token)
+
 
 def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int | None = None) -> Callable:
-    """A jitted `evaluate(params, obs_stats, key) -> per-episode arrays` for `num_episodes` worlds.
+    """`evaluate(params, obs_stats, key) -> per-episode arrays` for `num_episodes` worlds, built
+    from jitted pieces (the reset, the steps, the summaries).
 
-    policy(params, obs_stats, obs [B, obs]) -> actions [B, act] (deterministic).
+    policy(params, obs_stats, obs [B, obs]) -> actions [B, act] (deterministic). Inside
+    `reporting(report)` the steps run in `PROGRESS_CHUNKS` chunks, each followed by a tick to
+    `report`; the results are the same as in one call.
     """
     if num_episodes < 1:
         raise ValueError(f"num_episodes must be >= 1, got {num_episodes}")
@@ -47,7 +92,7 @@ def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int
         flag = m["reward/success"] if "reward/success" in m else m["reward/task"]
         return flag > 0.5
 
-    def evaluate(params, obs_stats, key):
+    def start(key):
         state = reset(jax.random.split(key, num_episodes))
         sig0 = signals(state)
         zeros = jnp.zeros(num_episodes)
@@ -77,57 +122,66 @@ def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int
                           violations=sig0["violations"])
         if base:
             carry0["base_overaccel_steps"] = zeros
+        return carry0
 
-        def body(c, t):
-            action = jnp.clip(policy(params, obs_stats, c["state"].obs), -1.0, 1.0)
-            nxt = step(c["state"], action)
-            sig = signals(nxt)
-            alive = c["alive"]
-            a = alive.astype(jnp.float32)
-            change = jnp.sum((action - c["prev_action"]) ** 2, axis=-1) * (t > 0)
-            accel = jnp.sum(((sig["joint_vel"] - c["prev_joint_vel"]) / dt) ** 2, axis=-1)
-            first_success = alive & success_of(nxt) & ~c["success"]
-            out = {
-                "time_to_success": jnp.where(first_success, (c["length"] + 1.0) * dt, c["time_to_success"]),
-                "saturated": c["saturated"] + a * jnp.mean((jnp.abs(action) >= 0.99).astype(jnp.float32), axis=-1),
-            }
-            if door:
-                out.update(peak_door_speed=jnp.where(alive, jnp.maximum(c["peak_door_speed"], sig["door_speed"]),
-                                                     c["peak_door_speed"]),
-                           peak_grasp_speed=jnp.where(alive, jnp.maximum(c["peak_grasp_speed"], sig["grasp_speed"]),
-                                                      c["peak_grasp_speed"]),
-                           contact_steps=c["contact_steps"] + a * sig["contact"],
-                           base_contact_steps=c["base_contact_steps"] + a * sig["base_contact"])
-            if latch:
-                before = alive & ~c["released"]  # a step that starts with the latch engaged
-                let_go = before & c["grasped"] & ~sig["fingers_closed"] & ~sig["latch_released"]
-                out.update(released=c["released"] | (alive & sig["latch_released"]),
-                           grasped=c["grasped"] | (before & sig["fingers_closed"]),
-                           grasp_broken=c["grasp_broken"] | let_go,
-                           at_target=c["at_target"] | (alive & sig["door_at_target"]),
-                           violations={k: v | (alive & sig["violations"][k]) for k, v in c["violations"].items()})
-            if base:
-                # The env's own term of this step (on the action sent, from standstill at the first).
-                over = nxt.metrics["reward/base_overaccel"] > 0.0
-                out["base_overaccel_steps"] = c["base_overaccel_steps"] + a * over
-            return {
-                **out,
-                "state": nxt,
-                "alive": alive & (nxt.done < 0.5),
-                "success": c["success"] | (alive & success_of(nxt)),
-                "length": c["length"] + a,
-                "final_distance": jnp.where(alive, sig["distance_m"], c["final_distance"]),
-                "prev_action": action,
-                "prev_joint_vel": sig["joint_vel"],
-                "action_change_sq": c["action_change_sq"] + a * change,
-                "joint_accel_sq": c["joint_accel_sq"] + a * accel,
-            }
+    def step_all(params, obs_stats, c, t):
+        """One step of every world, its records masked by `alive`."""
+        # Which task's records the carry holds (`start` adds them): the door's, the latch's, the base's.
+        door, latch, base = "peak_door_speed" in c, "released" in c, "base_overaccel_steps" in c
+        action = jnp.clip(policy(params, obs_stats, c["state"].obs), -1.0, 1.0)
+        nxt = step(c["state"], action)
+        sig = signals(nxt)
+        alive = c["alive"]
+        a = alive.astype(jnp.float32)
+        change = jnp.sum((action - c["prev_action"]) ** 2, axis=-1) * (t > 0)
+        accel = jnp.sum(((sig["joint_vel"] - c["prev_joint_vel"]) / dt) ** 2, axis=-1)
+        first_success = alive & success_of(nxt) & ~c["success"]
+        out = {
+            "time_to_success": jnp.where(first_success, (c["length"] + 1.0) * dt, c["time_to_success"]),
+            "saturated": c["saturated"] + a * jnp.mean((jnp.abs(action) >= 0.99).astype(jnp.float32), axis=-1),
+        }
+        if door:
+            out.update(peak_door_speed=jnp.where(alive, jnp.maximum(c["peak_door_speed"], sig["door_speed"]),
+                                                 c["peak_door_speed"]),
+                       peak_grasp_speed=jnp.where(alive, jnp.maximum(c["peak_grasp_speed"], sig["grasp_speed"]),
+                                                  c["peak_grasp_speed"]),
+                       contact_steps=c["contact_steps"] + a * sig["contact"],
+                       base_contact_steps=c["base_contact_steps"] + a * sig["base_contact"])
+        if latch:
+            before = alive & ~c["released"]  # a step that starts with the latch engaged
+            let_go = before & c["grasped"] & ~sig["fingers_closed"] & ~sig["latch_released"]
+            out.update(released=c["released"] | (alive & sig["latch_released"]),
+                       grasped=c["grasped"] | (before & sig["fingers_closed"]),
+                       grasp_broken=c["grasp_broken"] | let_go,
+                       at_target=c["at_target"] | (alive & sig["door_at_target"]),
+                       violations={k: v | (alive & sig["violations"][k]) for k, v in c["violations"].items()})
+        if base:
+            # The env's own term of this step (on the action sent, from standstill at the first).
+            over = nxt.metrics["reward/base_overaccel"] > 0.0
+            out["base_overaccel_steps"] = c["base_overaccel_steps"] + a * over
+        return {
+            **out,
+            "state": nxt,
+            "alive": alive & (nxt.done < 0.5),
+            "success": c["success"] | (alive & success_of(nxt)),
+            "length": c["length"] + a,
+            "final_distance": jnp.where(alive, sig["distance_m"], c["final_distance"]),
+            "prev_action": action,
+            "prev_joint_vel": sig["joint_vel"],
+            "action_change_sq": c["action_change_sq"] + a * change,
+            "joint_accel_sq": c["joint_accel_sq"] + a * accel,
+        }
 
+    def advance(params, obs_stats, t, c, t_stop):
+        """Steps from step `t` to `t_stop` (or until every episode has ended); returns (t, carry)."""
         # Stop once every episode has ended: every record above is masked by `alive`, so the steps
         # a fixed-length scan would add after that change nothing (DoorReach's kept policy ends
         # its episodes in 18 of 200 steps on average).
-        _, c = jax.lax.while_loop(lambda tc: (tc[0] < horizon) & jnp.any(tc[1]["alive"]),
-                                  lambda tc: (tc[0] + 1, body(tc[1], tc[0])), (jnp.int32(0), carry0))
+        return jax.lax.while_loop(lambda tc: (tc[0] < t_stop) & jnp.any(tc[1]["alive"]),
+                                  lambda tc: (tc[0] + 1, step_all(params, obs_stats, tc[1], tc[0])), (t, c))
+
+    def finish(c):
+        door, latch, base = "peak_door_speed" in c, "released" in c, "base_overaccel_steps" in c
         n = jnp.maximum(c["length"], 1.0)
         extra = {"time_to_success_s": c["time_to_success"],
                  "saturated_action_share": c["saturated"] / n}
@@ -153,7 +207,88 @@ def make_evaluator(env, policy: Callable, num_episodes: int, episode_length: int
             **extra,
         }
 
-    return jax.jit(evaluate)
+    start, advance, finish = jax.jit(start), jax.jit(advance), jax.jit(finish)
+
+    def evaluate(params, obs_stats, key):
+        carry = start(key)
+        report = _REPORT.get()
+        if report is None:
+            _, carry = advance(params, obs_stats, jnp.int32(0), carry, jnp.int32(horizon))
+            return finish(carry)
+        chunk = max(1, math.ceil(horizon / PROGRESS_CHUNKS))
+        t, done = jnp.int32(0), 0
+        report(EvalTick(0, horizon, 0, num_episodes, False))
+        while True:
+            t, carry = advance(params, obs_stats, t, carry, jnp.int32(min(done + chunk, horizon)))
+            done, alive = int(t), int(jnp.sum(carry["alive"]))
+            over = done >= horizon or alive == 0
+            report(EvalTick(done, horizon, num_episodes if over else num_episodes - alive, num_episodes, over))
+            if over:
+                return finish(carry)
+
+    return evaluate
+
+
+def _duration(s: float) -> str:
+    """`s` seconds as the sweep's progress line writes them ("1m05s", "2h03m", "--" when unknown)."""
+    if not math.isfinite(s):
+        return "--"
+    s = int(round(s))
+    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
+
+
+def _bar(fraction: float, width: int = 24) -> str:
+    filled = int(round(min(max(fraction, 0.0), 1.0) * width))
+    return "#" * filled + "." * (width - filled)
+
+
+def eval_progress_line(seed: int, seeds: int, tick: EvalTick, elapsed_s: float, left_s: float) -> str:
+    """One progress line of `door-rl eval`: seed `seed` (0-based) of `seeds`, at `tick`."""
+    done = (seed + (1.0 if tick.finished else tick.step / max(tick.horizon, 1))) / max(seeds, 1)
+    return (f"eval [{_bar(done)}] seed {seed + 1}/{seeds}: step {tick.step:>{len(str(tick.horizon))}d}/{tick.horizon}, "
+            f"{tick.ended}/{tick.episodes} episodes over | {_duration(elapsed_s)} so far, at most {_duration(left_s)} left")
+
+
+class EvalProgress:
+    """`door-rl eval`'s progress, told by the evaluator's ticks (`reporting`): a line when an
+    evaluation starts compiling, then one every `every_s` seconds and one as each seed's
+    evaluation ends. The time left is a bound: the steps left at the rate measured after the first
+    chunk (which includes the compilation), and an evaluation stops early once all its episodes
+    are over (most end at their success)."""
+
+    def __init__(self, seeds: int, log: Callable[[str], None] = print, every_s: float = 5.0,
+                 clock: Callable[[], float] = time.perf_counter):
+        self.seeds, self.log, self.every_s, self.clock = seeds, log, every_s, clock
+        self.t_start = clock()
+        self.seed = 0  # evaluations (seeds) over
+        self.step = 0  # the step the running evaluation is at
+        self.steps_run = 0  # steps run in all evaluations so far
+        self.rate_from: tuple[float, int] | None = None  # (time, steps run) once the first chunk ran
+        self.t_line = -math.inf
+
+    def __call__(self, tick: EvalTick) -> None:
+        now = self.clock()
+        self.steps_run += tick.step - self.step
+        self.step = tick.step
+        if tick.step == 0 and self.seed == 0:
+            self.log(f"eval: {tick.episodes} episodes x {self.seeds} seed(s), at most {tick.horizon} steps each; "
+                     f"compiling")
+        elif tick.finished or now - self.t_line >= self.every_s:
+            self.log(eval_progress_line(self.seed, self.seeds, tick, now - self.t_start, self.left_s(tick, now)))
+            self.t_line = now
+        if self.rate_from is None and tick.step > 0:
+            self.rate_from = (now, self.steps_run)
+        if tick.finished:
+            self.seed, self.step = self.seed + 1, 0
+
+    def left_s(self, tick: EvalTick, now: float) -> float:
+        """The most seconds left after `tick` (nan before a rate is known)."""
+        left = (0 if tick.finished else tick.horizon - tick.step) + tick.horizon * (self.seeds - self.seed - 1)
+        if left == 0:
+            return 0.0
+        if self.rate_from is None or now <= self.rate_from[0] or self.steps_run <= self.rate_from[1]:
+            return math.nan
+        return left * (now - self.rate_from[0]) / (self.steps_run - self.rate_from[1])
 
 
 def summarize(per_episode: dict) -> dict:

@@ -42,7 +42,7 @@ from door_rl.io.checkpoint import CHECKPOINTS_DIR, CONFIG_FILE, EVAL_FILE, SUMMA
 from door_rl.training.config import RunConfig
 from door_rl.training.evaluate import make_evaluator, summarize
 from door_rl.training.run_dir import config_hash, config_record, load_configs, read_record, run_env_fields, seed_keys
-from door_rl.training.run_log import RunLog
+from door_rl.training.run_log import RunLog, read_csv
 
 def init_source(source, config: OnPolicyConfig, env, template) -> tuple:
     """(params, obs_stats), seeds first, of the run or kept policy `source` (`RunConfig.init_from`)
@@ -274,6 +274,41 @@ def _chunk_rows(m: dict, config: OnPolicyConfig, chunk_index: int, iteration: in
     return rows
 
 
+def carried_wall_s(wall_values) -> float:
+    """Wall-clock seconds a run's earlier sessions took, from its metrics.csv `wall_s` column (in
+    file order): its last value, since each session continues the clock of the one before; runs
+    written before the clock was carried restart at 0 after each resume, and their sessions are
+    laid end to end. The time between a session's last checkpoint and its end is not counted
+    (its rows were never written)."""
+    offset, last = 0.0, 0.0
+    for wall in wall_values:
+        if not math.isfinite(wall):
+            continue
+        if wall < last:  # a session of an older run: its clock started again at 0
+            offset += last
+        last = wall
+    return offset + last
+
+
+def finished_summary(out_dir, config: OnPolicyConfig) -> dict | None:
+    """The summary of a run in `out_dir` that has nothing left to do (its newest checkpoint at the
+    config's last iteration and its summary.json written as finished), else None. A run stopped
+    between its last checkpoint and its summary still evaluates when resumed."""
+    out = Path(out_dir)
+    steps = checkpoint.list_steps(out / CHECKPOINTS_DIR)
+    if not steps or steps[-1] < config.num_iterations or not (out / SUMMARY_FILE).is_file():
+        return None
+    try:
+        summary = json.loads((out / SUMMARY_FILE).read_text())
+    except (OSError, ValueError):
+        return None  # a damaged summary: the resume writes it again
+    return summary if isinstance(summary, dict) and summary.get("finished") is True else None
+
+
+def resume_hint(out_dir) -> str:
+    return f"continue with resume (`door-rl train --resume {out_dir}`)"
+
+
 def _progress(done: int, total: int, rows: list, sps: float, width: int = 24) -> str:
     frac = done / max(total, 1)
     bar = "#" * int(round(frac * width)) + "." * (width - int(round(frac * width)))
@@ -337,6 +372,10 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
         saved_config, saved_run = load_configs(out)
         if (saved_config, saved_run) != (config, run_config):
             raise ValueError(f"{out} was started with another configuration; resume it with `train.resume({str(out)!r})`")
+        done = finished_summary(out, config)
+        if done is not None:  # nothing is built or written: every file of the run stays as it is
+            log(f"{out_dir} is finished ({done.get('iterations', config.num_iterations)} iterations); nothing to do")
+            return done
     elif cfg_path.exists() and lead:
         raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
     t_start = time.perf_counter()
@@ -361,8 +400,15 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
             raise ValueError(f"checkpoint {path} belongs to another configuration")
         iteration = int(meta["iteration"])
         log(f"resumed from {path} (iteration {iteration}, {on_policy.env_steps(config, iteration):,} env steps per seed)")
+    wall_before = 0.0  # the run's wall clock so far [s]: metrics.csv's wall_s and the summary carry it on
     if resume:
         runlog.truncate_after(iteration)  # rows of a log written by an older version past the checkpoint
+        if runlog.path.is_file():
+            wall_before = carried_wall_s(r.get("wall_s", math.nan) for r in read_csv(runlog.path))
+
+    def wall_s() -> float:
+        return wall_before + time.perf_counter() - t_start
+
     if ts is None:
         ts = trainer.fresh_state()
         if run_config.init_from:
@@ -424,7 +470,7 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
                 chunk_index += 1
                 chunks_this_call += 1
                 sps = run_config.seeds * n * config.batch_size / dt
-                rows = _chunk_rows(m, config, chunk_index, iteration, time.perf_counter() - t_start, sps)
+                rows = _chunk_rows(m, config, chunk_index, iteration, wall_s(), sps)
                 if run_config.eval_every and chunk_index % run_config.eval_every == 0 and iteration < total:
                     evals = trainer.evaluate(ts)
                     for r, e in zip(rows, evals):
@@ -442,22 +488,23 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
             log("interrupted: saving a checkpoint of the last finished chunk before stopping")
             save()
             runlog.close()
+            log(f"interrupted: saved at iteration {iteration} of {total}; {resume_hint(out_dir)}")
             raise
     if interrupts.requested:
         runlog.close()
-        log(f"interrupted: saved at iteration {iteration} of {total}; continue with resume")
+        log(f"interrupted: saved at iteration {iteration} of {total}; {resume_hint(out_dir)}")
         raise KeyboardInterrupt
 
     if iteration < total:
         runlog.close()
-        log(f"stopped after {chunks_this_call} chunk(s) at iteration {iteration} of {total}; continue with resume")
+        log(f"stopped after {chunks_this_call} chunk(s) at iteration {iteration} of {total}; {resume_hint(out_dir)}")
         return {"finished": False, "iterations": iteration, "env_steps_per_seed": on_policy.env_steps(config, iteration)}
     evals = trainer.evaluate(ts)
     keep_if_best(evals)
     final_rows = []
     for s, e in enumerate(evals):
         final_rows.append({"seed": s, "chunk": chunk_index, "iteration": iteration,
-                           "env_steps": on_policy.env_steps(config, iteration), "wall_s": round(time.perf_counter() - t_start, 3),
+                           "env_steps": on_policy.env_steps(config, iteration), "wall_s": round(wall_s(), 3),
                            **e})
         eval_rows.append({"seed": s, **e})
     runlog.write(final_rows)
@@ -468,7 +515,7 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
     summary = {
         "finished": True, "env": config.env_name, "algo": registry.name_of(config), "seeds": run_config.seeds, "iterations": iteration,
         "env_steps_per_seed": on_policy.env_steps(config, iteration),
-        "wall_s_total": time.perf_counter() - t_start, "compile_s": trainer.compile_s,
+        "wall_s_total": wall_s(), "compile_s": trainer.compile_s,  # all sessions' (this one's: train_s_this_session)
         "compiled_in_background": bool(trainer.compiled_in_background),
         # When this run's background compile began, on the run's clock: what came before it (the
         # env built, `init` traced) is start-up the compile cannot hide.
@@ -491,8 +538,9 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
                            "iteration_per_seed": best.iteration.tolist(), "env_steps_per_seed": best.env_steps.tolist()}
     if lead:
         (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
-    log(f"done: eval success {summary['eval']['eval/success_rate']:.3f} (mean over seeds), final distance "
-        f"{summary['eval']['eval/final_distance_mean_m'] * 100:.1f} cm; {summary['wall_s_total']:.0f} s in all "
+    log(f"done: eval success {summary['eval']['eval/success_rate']:.3f} (mean over seeds), final "
+        f"{distance_name(config.env_name)} distance {summary['eval']['eval/final_distance_mean_m'] * 100:.1f} cm; "
+        f"{summary['wall_s_total']:.0f} s in all "
         f"({trainer.compile_s:.0f} s compiling); run in {out}")
     return summary
 
@@ -501,6 +549,34 @@ def resume(out_dir, log: Callable[[str], None] = print, stop_after_chunks: int |
     """Continues the run in `out_dir` from its newest usable checkpoint (on any number of devices)."""
     config, run_config = load_configs(out_dir)
     return run(config, run_config, out_dir, resume=True, log=log, stop_after_chunks=stop_after_chunks, devices=devices)
+
+
+# What an evaluation's final distance measures in each task (the envs' `eval_signals`): the
+# point to its target; in the door tasks the gripper's grasp point to the handle's (DoorOpen's
+# too: there it tells whether the gripper still holds the handle once the door is open).
+DISTANCE_NAMES = {"PointReach": "point-to-target", "DoorReach": "gripper-to-handle", "DoorOpen": "gripper-to-handle"}
+
+
+def distance_name(env_name: str) -> str:
+    return DISTANCE_NAMES.get(env_name, "distance-to-target")
+
+
+def accel_name(env_name: str) -> str:
+    """The name of `eval/joint_accel_sq_mean` in `env_name`: the arm's joints [rad²/s⁴] in the
+    door tasks; PointReach's "joint velocities" are the point's, so there it is the point's [m²/s⁴]."""
+    return "point accel² [m²/s⁴]" if env_name == "PointReach" else "joint accel² [rad²/s⁴]"
+
+
+def eval_line(env_name: str, m: dict) -> str:
+    """Success and final distance of an evaluation's metrics `m` (a seed's or the mean over seeds)."""
+    return (f"success {m['eval/success_rate']:.3f}, final {distance_name(env_name)} distance "
+            f"{m['eval/final_distance_mean_m'] * 100:.2f} ± {m['eval/final_distance_std_m'] * 100:.2f} cm")
+
+
+def seed_eval_line(env_name: str, m: dict) -> str:
+    """`eval_line` with the two smoothness measures, as `evaluate_run` logs each seed."""
+    return (f"{eval_line(env_name, m)}, action change² {m['eval/action_change_sq_mean']:.4f}, "
+            f"{accel_name(env_name)} {m['eval/joint_accel_sq_mean']:.1f}")
 
 
 def evaluate_run(out_dir, episodes: int = 1000, seed: int = 0, log: Callable[[str], None] = print,
@@ -533,10 +609,9 @@ def evaluate_run(out_dir, episodes: int = 1000, seed: int = 0, log: Callable[[st
               "mean_over_seeds": mean, "per_seed": results}
     log(f"{config.env_name}: {episodes} episodes x {run_config.seeds} seed(s) from {path.name}")
     for s, r in enumerate(results):
-        log(f"  seed {s}: success {r['eval/success_rate']:.3f}  final distance {r['eval/final_distance_mean_m']*100:.2f}"
-            f" ± {r['eval/final_distance_std_m']*100:.2f} cm  action change² {r['eval/action_change_sq_mean']:.4f}  "
-            f"joint accel² {r['eval/joint_accel_sq_mean']:.1f}")
+        log(f"  seed {s}: {seed_eval_line(config.env_name, r)}")
     return record
 
 
-__all__ = ["RunConfig", "Trainer", "run", "resume", "evaluate_run", "CONFIG_FILE"]
+__all__ = ["RunConfig", "Trainer", "run", "resume", "evaluate_run", "CONFIG_FILE", "eval_line", "seed_eval_line",
+           "distance_name", "accel_name", "carried_wall_s", "finished_summary"]

@@ -10,8 +10,11 @@ from pathlib import Path
 
 import numpy as np
 
-from door_rl.io.checkpoint import METRICS_FILE
+from door_rl.io.checkpoint import CONFIG_FILE, METRICS_FILE
 from door_rl.training.run_log import read_csv
+from door_rl.validation import read_json
+
+PLOT_FILE = "plots/learning_curves.png"  # where `plot_run` writes, inside the run's folder
 
 
 def curves(run_dir, metric: str) -> tuple[np.ndarray, np.ndarray]:
@@ -57,3 +60,18 @@ def plot_learning_curves(runs: dict, metrics=("train/success_rate", "train/episo
         fig.savefig(out, dpi=110)
         plt.close(fig)
     return fig
+
+
+def plot_run(run_dir) -> Path:
+    """One run's learning curves (`plot_learning_curves`: its seeds' mean and range) written to
+    RUN/plots/learning_curves.png, labelled with its env and learner; returns the PNG's path."""
+    run_dir = Path(run_dir)
+    if not (run_dir / METRICS_FILE).is_file():
+        raise ValueError(f"{run_dir} has no {METRICS_FILE} yet (no chunk of it has been saved)")
+    record = read_json(run_dir / CONFIG_FILE, "run config")
+    env = record.get("env", {}).get("name", "?") if isinstance(record.get("env"), dict) else "?"
+    label = f"{env} / {record.get('algo', '?')}"
+    out = run_dir / PLOT_FILE
+    out.parent.mkdir(exist_ok=True)
+    plot_learning_curves({label: run_dir}, out=out, title=str(run_dir))
+    return out

@@ -435,8 +435,9 @@ def _run_ray(ray, todo: list, states: dict, out: Path, progress: _Progress, devi
 
 # ----------------------------------------------------------------------------- summary
 def _wall_s(rows: list[dict]) -> float:
-    """A run's wall time from its metrics.csv: wall_s restarts at 0 in every session (resume),
-    so the sessions' last values are summed."""
+    """A run's wall time from its metrics.csv: the last wall_s, which carries the clock across
+    resumes; in runs written before it did, wall_s restarts at 0 in every session, and the
+    sessions' last values are summed."""
     total, last = 0.0, 0.0
     seed0 = [r for r in rows if r.get("seed") == 0 and math.isfinite(r.get("wall_s", math.nan))]
     for r in seed0:

@@ -16,9 +16,10 @@ Written into `SWEEP_DIR/plots/`:
 The curves come from each point's metrics.csv (a row per seed and chunk: `env_steps`, `wall_s`,
 `train/episodes`, `train/episode_return`, `train/success_rate`). Episodes finished differ
 between seeds, so on that axis (and wherever the seeds' x values differ) every seed's curve is
-interpolated onto 50 common points over the range all seeds cover. `wall_s` restarts at 0 when
-a run resumes; the sessions are laid end to end (the time lost between a kill and the last
-checkpoint is not counted). Chunks in which no episode finished have no return and are left out.
+interpolated onto 50 common points over the range all seeds cover. A resumed run's `wall_s`
+carries on from its earlier sessions; in runs written before it did, it restarts at 0 when a run
+resumes, and those sessions are laid end to end (either way the time lost between a kill and the
+last checkpoint is not counted). Chunks in which no episode finished have no return and are left out.
 
 Layer: training (may import door_rl.algos, door_rl.envs, door_rl.expert, door_rl.robot,
 door_rl.validation); matplotlib (Agg) is imported on first use.
@@ -54,7 +55,8 @@ def sweep_points(sweep_dir) -> list[dict]:
         record = read_json(sweep_dir / POINTS_FILE, "sweep points")
         return [{"name": p["name"], "algo": p["algo"], "dir": sweep_dir / p["dir"]} for p in record["points"]]
     if not (sweep_dir / POINTS_DIR).is_dir():
-        raise ValueError(f"{sweep_dir} is not a sweep directory (no {POINTS_FILE} nor {POINTS_DIR}/)")
+        raise ValueError(f"{sweep_dir} is not a sweep directory (no {POINTS_FILE} nor {POINTS_DIR}/) "
+                         f"nor a run directory (no {CONFIG_FILE})")
     out = []
     for d in sorted((sweep_dir / POINTS_DIR).iterdir()):
         if (d / CONFIG_FILE).is_file():
@@ -74,7 +76,7 @@ def seed_series(run_dir) -> dict[int, dict[str, np.ndarray]]:
         mine = sorted((r for r in rows if int(r["seed"]) == seed), key=lambda r: r["iteration"])
         wall, offset, last = [], 0.0, 0.0
         for r in mine:
-            if r["wall_s"] < last:  # a new session (resume): its clock restarted
+            if r["wall_s"] < last:  # a new session of a run written before wall_s was carried on: its clock restarted
                 offset += last
             last = r["wall_s"]
             wall.append(offset + r["wall_s"])
