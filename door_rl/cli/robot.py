@@ -28,7 +28,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.video:
         choose_gl_backend()  # before MuJoCo is first imported
     from door_rl.deploy import load_policy
-    from door_rl.deploy.safety import SafetyConfig
 
     out = Path(args.out)
     if args.protocol == "paper":
@@ -69,38 +68,18 @@ def cmd_run(args: argparse.Namespace) -> int:
               f"from the log; written to {out / 'replay.jsonl'}")
         return 0
     from door_rl.sim import standin_eval
-    from door_rl.sim.standin import StandInDriver
 
-    driver = StandInDriver(standin_eval.standin_config(policy, args.perturbations == "on"), seed=args.seed)
-    filmed = None
-    video_lines = []  # the video's own lines, said after the episodes' table rather than inside it
-    if args.video:
-        from door_rl.sim import video
-
-        reason = video.gl_unavailable_reason()
-        if reason is not None:
-            print(f"rendering unavailable ({reason}); no video will be written")
-        else:
-            filmed = video.StandInRecorder(driver)
-    max_steps = int(policy.spec["env"]["episode_length"])
-    rows = []
-    for k in range(args.episodes):
-        runner = Runner(policy, filmed or driver, safety=SafetyConfig(), backend=args.backend, clock=driver.clock,
-                        sleep=driver.sleep, log_path=out / f"episode_{k:04d}.jsonl")
-        row = standin_eval.run_episode(runner, driver, max_steps, episode_seed=k)
-        rows.append(row)
+    def say(k, row):
         print(f"episode {k}: {'success' if row['success'] else 'no success'} after {row['steps']} steps "
               f"({row['end_reason']}), final distance {row['final_distance_m'] * 100:.2f} cm, envelope stepped in "
               f"{row['stepped_in']} time(s)")
-        if filmed is not None and k == 0:
-            title = (f"{policy.spec['env']['name']} / {policy.spec['training']['algo']} on the stand-in",)
-            try:  # its log says "wrote PATH (frames, size, speed)"
-                video.render_rollout(video.rollout_from_standin(filmed, title=title), out / "episode_0000.mp4",
-                                     log=video_lines.append)
-            except video.RenderUnavailable as err:
-                video_lines.append(f"rendering unavailable ({err}); no video written")
-            filmed = None  # one filmed episode is enough
-    summary = standin_eval.summarize(rows)
+
+    video_lines = []  # the video's own lines, said after the episodes' table rather than inside it
+    record = standin_eval.evaluate(args.policy, episodes=args.episodes, seed=args.seed,
+                                   perturbed=args.perturbations == "on", backend=args.backend, log_dir=out,
+                                   on_episode=say, film_first_to=out / "episode_0000.mp4" if args.video else None,
+                                   video_log=video_lines.append)
+    summary, rows = record["summary"], record["episodes"]
     (out / "summary.json").write_text(json.dumps({"policy": args.policy, "perturbations": args.perturbations,
                                                   "seed": args.seed, "summary": summary, "episodes": rows}, indent=2))
     print(f"success {summary['success_rate']:.3f} over {len(rows)} episode(s); logs and summary.json in {out}")

@@ -58,18 +58,41 @@ def run_episode(runner: Runner, driver: StandInDriver, max_steps: int, episode_s
 
 def evaluate(policy_dir, episodes: int = 100, seed: int = 0, perturbed: bool = True, backend: str = "numpy",
              safety: SafetyConfig = SafetyConfig(), max_steps: int | None = None, log_dir=None,
-             log=lambda line: None) -> dict:
-    """`episodes` stand-in episodes of the exported policy in `policy_dir`; the summary and every episode."""
+             log=lambda line: None, on_episode=None, film_first_to=None, video_log=lambda line: None) -> dict:
+    """`episodes` stand-in episodes of the exported policy in `policy_dir`; the summary and every episode.
+
+    `log_dir`: each episode's runner log as episode_KKKK.jsonl there. `on_episode(k, row)`: called
+    after each episode. `film_first_to`: the first episode filmed to this path (MP4, else GIF;
+    `door_rl.sim.video`), its lines (what was written, or why nothing was) passed to `video_log`,
+    so that a caller printing a table of episodes can say them after it."""
     check_int("episodes", episodes, 1, 1_000_000)
     policy = load_policy(policy_dir)
     driver = StandInDriver(standin_config(policy, perturbed), seed=seed)
     max_steps = int(policy.spec["env"]["episode_length"]) if max_steps is None else max_steps
+    filmed = None
+    if film_first_to is not None:
+        from door_rl.sim import video
+
+        reason = video.gl_unavailable_reason()
+        if reason is not None:
+            video_log(f"rendering unavailable ({reason}); no video will be written")
+        else:
+            filmed = video.StandInRecorder(driver)
     rows = []
     for k in range(episodes):
         log_path = None if log_dir is None else Path(log_dir) / f"episode_{k:04d}.jsonl"
-        runner = Runner(policy, driver, safety=safety, backend=backend, clock=driver.clock, sleep=driver.sleep,
-                        log_path=log_path)
+        runner = Runner(policy, filmed or driver, safety=safety, backend=backend, clock=driver.clock,
+                        sleep=driver.sleep, log_path=log_path)
         rows.append(run_episode(runner, driver, max_steps, episode_seed=k))
+        if on_episode is not None:
+            on_episode(k, rows[-1])
+        if filmed is not None:  # the first episode only
+            title = (f"{policy.spec['env']['name']} / {policy.spec['training']['algo']} on the stand-in",)
+            try:  # its log says "wrote PATH (frames, size, speed)"
+                video.render_rollout(video.rollout_from_standin(filmed, title=title), film_first_to, log=video_log)
+            except video.RenderUnavailable as err:
+                video_log(f"rendering unavailable ({err}); no video written")
+            filmed = None
         if (k + 1) % max(1, episodes // 10) == 0:
             log(f"{k + 1}/{episodes} episodes, success so far {np.mean([r['success'] for r in rows]):.3f}")
     return {"policy": str(policy_dir), "task": policy.spec["env"]["name"], "algo": policy.spec["training"]["algo"],
