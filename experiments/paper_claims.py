@@ -6,7 +6,10 @@ protocol record, by the criteria of docs/paper_comparison.md (`door_rl.training.
         [--figure17 PROTOCOL_JSON]
 
 Writes OUT/claims.json (every number) and OUT/claims.md (one line per claim and case with its
-verdict). A sweep directory not given, or a point not yet finished, is reported as "not run".
+verdict). Every row names its reading (`reading`: the quantity measured and how it is aggregated)
+and its `role`: "verdict", or "secondary" for claim 2's between-seed band, which is reported next
+to the within-run range that decides claim 2. A sweep directory not given, or a point not yet
+finished, is reported as "not run".
 A sweep directory whose points are packed in its `raw.tar.xz` (as docs/data/paper_comparison's
 are) is read from an unpacked copy in a temporary folder.
 """
@@ -28,6 +31,21 @@ from door_rl.validation import read_json
 
 EVAL_KEYS = ("eval/action_change_sq_mean", "eval/joint_accel_sq_mean", "eval/final_distance_mean_m")
 REGIME2_FRACTION = 0.4  # regime 2 reads claim 1 at 40 % of the run (800 of the paper's 2000 episodes)
+
+# What each claim's verdict reads: the quantity and its aggregate (claim 1's names its axis and mark).
+READINGS = {
+    1: "where improved PPO's IQM training return first reaches PPO's IQM return at the mark; "
+       "bootstrap over seeds; three-way against the mark",
+    2: "within-run range (max − min) of training return over the chunks in the last quarter of each seed's "
+       "episodes, per seed; IQM over seeds, improved − PPO",
+    3: "fraction of the way from the first 100 episodes' return to the last 10 %'s covered by episodes "
+       "1800–2000 (IQM over seeds of per-seed means); three-way against 0.95",
+    4: "evaluation metric per seed (eval.json); IQM over seeds, improved − PPO",
+    5: "mean final distance over all trials, improved − each other learner (trials resampled within targets); "
+       "10–90 % band of all trials",
+}
+BAND_READING = ("between-seed band: interquartile range over seeds of each seed's mean training return over the "
+                "last quarter of its episodes, improved − PPO (secondary reading, not the verdict)")
 
 
 def unpacked(sweep_dir: Path) -> Path:
@@ -63,50 +81,84 @@ def fmt_ci(r: dict, scale: float = 1.0, digits: int = 3) -> str:
     return f"[{f(lo)}, {f(hi)}]"
 
 
+def row(claim: int, case: str, result, verdict: str, line: str, reading: str | None = None,
+        role: str = "verdict") -> dict:
+    """One row of claims.json: `verdict_text` repeats the verdict with the claim's reading, so that
+    a verdict quoted alone still says what was measured."""
+    reading = reading or READINGS[claim]
+    return {"claim": claim, "case": case, "role": role, "reading": reading, "result": result, "verdict": verdict,
+            "verdict_text": f"claim {claim} ({reading}): {verdict}", "line": line}
+
+
 def claim1(ref: Path, cand: Path, label: str, at=None, at_fraction=None, axes=("episodes",)) -> list[dict]:
     out = []
     rc, cc = pc.learning_curves(ref), pc.learning_curves(cand)
     for axis in axes:
         r = pc.episodes_to_match(rc, cc, at=at, at_fraction=at_fraction, x_axis=axis)
-        lo, hi = r["ci"]
-        if at is not None:
-            verdict = "holds" if hi < at else "does not hold"
-            if verdict == "holds":
-                verdict += " (about 400)" if lo <= 400 <= hi else " (but not about 400)"
-        else:
-            verdict = "holds" if hi < r["at"] else "does not hold"
+        # The paper's "about 400" is in episodes; regime 2's marks are a fraction of its run.
+        verdict = pc.match_verdict(r, about=400 if at is not None else None)
+        mark = f"{axis} = {r['at']:,.0f}"
+        reading = (f"{axis} at which improved PPO's IQM training return first reaches PPO's IQM return at {mark}; "
+                   f"bootstrap over seeds; three-way against {mark}")
         reached = "never" if math.isinf(r["reached_at"]) else f"{r['reached_at']:,.0f}"
-        out.append({"claim": 1, "case": f"{label}, {axis}", "result": r, "verdict": verdict,
-                    "line": f"PPO's return at {axis} {r['at']:,.0f} = {r['reference_return']:.2f}; improved PPO reaches "
-                            f"it at {reached} {fmt_ci(r, digits=4)}"})
+        out.append(row(1, f"{label}, {axis}", r, verdict, reading=reading,
+                       line=f"PPO's return at {axis} {r['at']:,.0f} = {r['reference_return']:.2f}; improved PPO reaches "
+                            f"it at {reached} {fmt_ci(r, digits=4)}"))
     return out
 
 
-def claim2(ref: Path, cand: Path, label: str) -> dict:
-    r = pc.stable_band(pc.learning_curves(ref), pc.learning_curves(cand))
-    return {"claim": 2, "case": label, "result": r, "verdict": pc.verdict_lower(r),
-            "line": f"band (IQR over seeds of the last quarter's mean return): PPO {r['reference_band']:.3g}, "
-                    f"improved {r['candidate_band']:.3g}; difference {r['difference']:.3g} {fmt_ci(r)}"}
+def claim2_within(rc: list, cc: list, label: str) -> dict:
+    r = pc.stable_fluctuation(rc, cc)
+
+    # A range grows with the number of chunks it spans, so each learner's count is shown.
+    def chunks(who):
+        n = r["rows_per_seed"][who]
+        return f"{min(n)}" if min(n) == max(n) else f"{min(n)}–{max(n)}"
+
+    return row(2, label, r, pc.verdict_lower(r),
+               line=f"within-run range (max − min over the last quarter's chunks), IQM over seeds: "
+                    f"PPO {r['reference_iqm']:.3g} ({chunks('reference')} chunks per seed), improved "
+                    f"{r['candidate_iqm']:.3g} ({chunks('candidate')}); difference {r['difference']:.3g} {fmt_ci(r)}")
+
+
+def claim2_between(rc: list, cc: list, label: str) -> dict:
+    r = pc.stable_band(rc, cc)
+    return row(2, f"{label}, between-seed band", r, f"secondary reading: {pc.verdict_lower(r)}", reading=BAND_READING,
+               role="secondary",
+               line=f"band (IQR over seeds of the last quarter's mean return): PPO {r['reference_band']:.3g}, "
+                    f"improved {r['candidate_band']:.3g}; difference {r['difference']:.3g} {fmt_ci(r)}")
+
+
+def claim2(ref: Path, cand: Path, label: str) -> list[dict]:
+    """Claim 2's verdict row (within-run range) and its secondary row (between-seed band), each
+    guarded on its own so that one that cannot be measured does not hide the other."""
+    rc, cc = pc.learning_curves(ref), pc.learning_curves(cand)
+    return (guarded(claim2_within, 2, label, rc, cc, label)
+            + guarded(claim2_between, 2, f"{label}, between-seed band", rc, cc, label,
+                      reading=BAND_READING, role="secondary"))
 
 
 def claim3(long_run: Path, label: str) -> dict:
     r = pc.trpo_converged(pc.learning_curves(long_run))
-    lo, hi = r["ci"]
-    verdict = "holds (not converged)" if hi < r["threshold"] else (
-        "does not hold (converged)" if lo >= r["threshold"] else "not resolved (the interval spans 0.95)")
-    return {"claim": 3, "case": label, "result": r, "verdict": verdict,
-            "line": f"fraction of the way to the final return covered by episodes 1800–2000: {r['fraction']:.3f} "
+    # The claim is "not converged", i.e. the fraction lies below the threshold: the same rule as
+    # the other claims, with the threshold as its mark.
+    verdict = pc.verdict_lower(r, "fraction", mark=r["threshold"])
+    verdict = {"holds": "holds (not converged)",
+               "does not hold (the opposite holds)": "does not hold (converged)"}.get(verdict, verdict)
+    return row(3, label, r, verdict,
+               line=f"fraction of the way to the final return covered by episodes 1800–2000: {r['fraction']:.3f} "
                     f"{fmt_ci(r)} (start {r['start_return']:.2f}, window {r['window_return']:.2f}, "
-                    f"final {r['final_return']:.2f})"}
+                    f"final {r['final_return']:.2f})")
 
 
 def claim4(ref: Path, cand: Path, label: str) -> list[dict]:
     out = []
     for key in EVAL_KEYS:
         r = pc.eval_difference(ref, cand, key)
-        out.append({"claim": 4, "case": f"{label}, {key}", "result": r, "verdict": pc.verdict_lower(r),
-                    "line": f"IQM PPO {r['reference_iqm']:.4g}, improved {r['candidate_iqm']:.4g}; difference "
-                            f"{r['difference']:.3g} {fmt_ci(r)}"})
+        out.append(row(4, f"{label}, {key}", r, pc.verdict_lower(r),
+                       reading=f"{key} per seed (eval.json); IQM over seeds, improved − PPO",
+                       line=f"IQM PPO {r['reference_iqm']:.4g}, improved {r['candidate_iqm']:.4g}; difference "
+                            f"{r['difference']:.3g} {fmt_ci(r)}"))
     return out
 
 
@@ -122,17 +174,16 @@ def claim5(record: dict, names: dict) -> list[dict]:
     line = "; ".join(f"{d['reference']} {d['reference_mean_m'] * 100:.2f} cm vs improved {d['candidate_mean_m'] * 100:.2f} cm, "
                      f"difference {d['difference'] * 100:.2f} cm {fmt_ci(d, 100)}" for d in diffs)
     line += "; 10–90 % bands " + ", ".join(f"{n} {b * 100:.2f} cm" for n, b in bands.items())
-    out.append({"claim": 5, "case": "stand-in robot, 18 targets x 50 trials", "result": diffs, "verdict": verdict,
-                "line": line})
+    out.append(row(5, "stand-in robot, 18 targets x 50 trials", diffs, verdict, line))
     return out
 
 
-def guarded(fn, claim: int, case: str, *args, **kwargs) -> list[dict]:
+def guarded(fn, claim: int, case: str, *args, reading: str | None = None, role: str = "verdict", **kwargs) -> list[dict]:
     """The claim's rows, or one row saying why it could not be measured (say, curves too short)."""
     try:
         r = fn(*args, **kwargs)
     except ValueError as e:
-        return [{"claim": claim, "case": case, "result": None, "verdict": "not measurable", "line": str(e)}]
+        return [row(claim, case, None, "not measurable", str(e), reading=reading, role=role)]
     return r if isinstance(r, list) else [r]
 
 
@@ -204,8 +255,9 @@ def main(argv=None) -> int:
     records.write_json(out / "claims.json", {"date": date, "sources": sources, "claims": rows, "not_run": missing},
                        default=float)
     lines = [f"Claims judged on {date} from {', '.join(f'{k} = `{v}`' for k, v in sources.items())}", "",
-             records.markdown_table(["claim", "case", "verdict", "numbers (95 % bootstrap intervals over seeds)"],
-                                    [[r["claim"], r["case"], r["verdict"], r["line"]] for r in rows])]
+             records.markdown_table(["claim", "case", "reading (quantity; aggregate)", "verdict",
+                                     "numbers (95 % bootstrap intervals over seeds)"],
+                                    [[r["claim"], r["case"], r["reading"], r["verdict"], r["line"]] for r in rows])]
     if missing:
         lines += ["", "Not run yet: " + "; ".join(missing) + "."]
     (out / "claims.md").write_text("\n".join(lines) + "\n")

@@ -1,10 +1,12 @@
 """The paper's claims judged from sweep directories, by the criteria docs/paper_comparison.md
-fixed before the runs.
+fixed before the runs (with the two readings changed since, claim 1's three-way rule and claim
+2's within-run range, dated there).
 
     from door_rl.training import paper_claims as pc
     ppo, imp = pc.learning_curves(ppo_run_dir), pc.learning_curves(improved_run_dir)
-    pc.episodes_to_match(ppo, imp, at=800)          # claim 1
-    pc.stable_band(ppo, imp)                        # claim 2
+    pc.match_verdict(pc.episodes_to_match(ppo, imp, at=800), about=400)   # claim 1
+    pc.verdict_lower(pc.stable_fluctuation(ppo, imp))   # claim 2 (within-run range, the verdict)
+    pc.verdict_lower(pc.stable_band(ppo, imp))          # claim 2 (between-seed band, secondary)
     pc.trpo_converged(pc.learning_curves(trpo_long_run_dir))   # claim 3
     pc.eval_difference(ppo_run_dir, improved_run_dir, "eval/action_change_sq_mean")   # claim 4
 
@@ -15,7 +17,8 @@ with the interquartile mean, and given a 95 % interval from a bootstrap over see
 procedure (seeds resampled with replacement within each learner; `reps` resamples, numpy's
 generator seeded with `seed`). Between chunks a curve is interpolated linearly; before its first
 chunk and after its last it is held flat (np.interp), which the windows below name where it
-matters.
+matters. Every claim that says "lower" (claims 1 to 4) is judged three ways by one rule,
+`verdict_lower`: holds, the opposite holds, or not resolved.
 
 Layer: training (numpy only; reads run directories).
 """
@@ -106,15 +109,64 @@ def episodes_to_match(reference: list[dict], candidate: list[dict], at: float | 
             "ci": _percentile_ci(boot), "reps": reps, "range": (float(lo_x), float(hi_x))}
 
 
+def _stable_start(x: np.ndarray, last_share: float) -> float:
+    """Where "once stable" begins on a seed's x axis: the last `last_share` of the range from 0
+    to the seed's last chunk (claim 2's window, and claim 3's final return)."""
+    return float(x[-1] - last_share * (x[-1] - 0.0))
+
+
 def stable_means(curves: list[dict], last_share: float = 0.25, x_axis: str = "episodes", points: int = 200):
     """Per seed, the mean return over the last `last_share` of that seed's episodes (its curve
     read on `points` evenly spaced values of that window)."""
     out = []
     for c in curves:
         x = c[x_axis]
-        window = np.linspace(x[-1] - last_share * (x[-1] - 0.0), x[-1], points)
+        window = np.linspace(_stable_start(x, last_share), x[-1], points)
         out.append(float(np.mean(_interp(c, x_axis, window))))
     return np.array(out)
+
+
+def stable_rows(curves: list[dict], last_share: float = 0.25, x_axis: str = "episodes") -> list[np.ndarray]:
+    """Per seed, the training returns of the chunks logged in the last `last_share` of that
+    seed's episodes (the window `stable_means` averages over)."""
+    return [c["return"][c[x_axis] >= _stable_start(c[x_axis], last_share)] for c in curves]
+
+
+def stable_ranges(curves: list[dict], last_share: float = 0.25, x_axis: str = "episodes") -> np.ndarray:
+    """Per seed, the range (max - min) of its training return over the chunks of `stable_rows`.
+
+    The range because the paper speaks of the range of reward values; the logged chunks rather
+    than the interpolated curve because the interpolation adds no value of its own inside the
+    window except at its start, where it would mix in a chunk from before the window. A
+    ValueError when a seed has fewer than two chunks there (no fluctuation to measure)."""
+    out = []
+    for i, rows in enumerate(stable_rows(curves, last_share, x_axis)):
+        if rows.size < 2:
+            raise ValueError(f"seed {i} logged {rows.size} chunk(s) in the last {last_share:.0%} of its {x_axis}: "
+                             "too few for a within-run range")
+        out.append(float(np.ptp(rows)))
+    return np.array(out)
+
+
+def _iqm_difference(a: np.ndarray, b: np.ndarray, reps: int, seed: int) -> dict:
+    """IQM over seeds of per-seed values, b (candidate) minus a (reference), with the interval of
+    the difference from resampling each learner's seeds."""
+    rng = np.random.default_rng(seed)
+    boot = [iqm(b[_resample(rng, len(b))]) - iqm(a[_resample(rng, len(a))]) for _ in range(reps)]
+    return {"reference_iqm": iqm(a), "candidate_iqm": iqm(b), "difference": iqm(b) - iqm(a),
+            "ci": _percentile_ci(boot), "reps": reps}
+
+
+def stable_fluctuation(reference: list[dict], candidate: list[dict], last_share: float = 0.25,
+                       x_axis: str = "episodes", reps: int = 2000, seed: int = 0) -> dict:
+    """Claim 2, the verdict's reading: how much each run's return moves once stable. Per seed the
+    within-run range (`stable_ranges`: max - min over the chunks in the last `last_share` of its
+    episodes), then the IQM over seeds, candidate minus reference, with its interval."""
+    a, b = stable_ranges(reference, last_share, x_axis), stable_ranges(candidate, last_share, x_axis)
+    rows = {"reference": [int(r.size) for r in stable_rows(reference, last_share, x_axis)],
+            "candidate": [int(r.size) for r in stable_rows(candidate, last_share, x_axis)]}
+    return {**_iqm_difference(a, b, reps, seed), "quantity": "within-run range (max - min)", "last_share": last_share,
+            "x_axis": x_axis, "reference_ranges": a.tolist(), "candidate_ranges": b.tolist(), "rows_per_seed": rows}
 
 
 def _iqr(v: np.ndarray) -> float:
@@ -124,13 +176,15 @@ def _iqr(v: np.ndarray) -> float:
 
 def stable_band(reference: list[dict], candidate: list[dict], last_share: float = 0.25, reps: int = 2000,
                 seed: int = 0) -> dict:
-    """Claim 2: the interquartile range over seeds of the per-seed mean return in the last
-    `last_share` of each run's episodes, candidate minus reference, with its interval."""
+    """Claim 2, the secondary reading: how far the seeds end apart. The interquartile range over
+    seeds of the per-seed mean return in the last `last_share` of each run's episodes, candidate
+    minus reference, with its interval."""
     a, b = stable_means(reference, last_share), stable_means(candidate, last_share)
     rng = np.random.default_rng(seed)
     boot = [_iqr(b[_resample(rng, len(b))]) - _iqr(a[_resample(rng, len(a))]) for _ in range(reps)]
     return {"reference_band": _iqr(a), "candidate_band": _iqr(b), "difference": _iqr(b) - _iqr(a),
-            "ci": _percentile_ci(boot), "reps": reps, "reference_means": a.tolist(), "candidate_means": b.tolist()}
+            "ci": _percentile_ci(boot), "reps": reps, "reference_means": a.tolist(), "candidate_means": b.tolist(),
+            "quantity": "between-seed band (IQR of per-seed means)", "last_share": last_share}
 
 
 def trpo_converged(curves: list[dict], window: tuple[float, float] = (1800.0, 2000.0), start_episodes: float = 100.0,
@@ -172,25 +226,40 @@ def eval_difference(reference_dir, candidate_dir, key: str, reps: int = 2000, se
     """Claim 4: IQM over seeds of an evaluation metric, candidate minus reference, with the
     interval of the difference."""
     a, b = eval_values(reference_dir, key), eval_values(candidate_dir, key)
-    rng = np.random.default_rng(seed)
-    boot = [iqm(b[_resample(rng, len(b))]) - iqm(a[_resample(rng, len(a))]) for _ in range(reps)]
-    return {"key": key, "reference_iqm": iqm(a), "candidate_iqm": iqm(b), "difference": iqm(b) - iqm(a),
-            "ci": _percentile_ci(boot), "reps": reps}
+    return {"key": key, **_iqm_difference(a, b, reps, seed)}
 
 
-def verdict_lower(result: dict, value_key: str = "difference") -> str:
-    """"holds" when the value is below 0 and its interval lies below 0, "does not hold" when the
-    interval lies above 0, else "not resolved (interval spans 0)"."""
+def _mark_text(mark: float) -> str:
+    return f"{mark:,.0f}" if abs(mark) >= 1000 else f"{mark:.4g}"
+
+
+def verdict_lower(result: dict, value_key: str = "difference", mark: float = 0.0) -> str:
+    """The one rule for every claim that says "lower" (claims 1 to 4), three ways: "holds" when
+    the value is below `mark` and its whole interval lies below it, "does not hold (the opposite
+    holds)" when the whole interval lies above it, else "not resolved (the interval spans MARK)".
+    An interval end of inf ("never reached") counts as above any finite mark."""
     lo, hi = result["ci"]
-    if result[value_key] < 0 and hi < 0:
+    if result[value_key] < mark and hi < mark:
         return "holds"
-    if lo > 0:
+    if lo > mark:
         return "does not hold (the opposite holds)"
-    return "not resolved (the interval spans 0)"
+    return f"not resolved (the interval spans {_mark_text(mark)})"
 
 
-__all__ = ["learning_curves", "episodes_to_match", "stable_means", "stable_band", "trpo_converged", "eval_values",
-           "eval_difference", "verdict_lower"]
+def match_verdict(result: dict, about: float | None = None) -> str:
+    """Claim 1's verdict on an `episodes_to_match` result: `verdict_lower` of where the candidate
+    reaches the reference return, against the mark `at` itself (reaching it before the mark is
+    the claim, after it or never the opposite). A "holds" says whether its interval also holds
+    `about` (the paper's "about 400") when that is given."""
+    verdict = verdict_lower(result, "reached_at", mark=result["at"])
+    if verdict == "holds" and about is not None:
+        lo, hi = result["ci"]
+        verdict += f" (about {about:g})" if lo <= about <= hi else f" (but not about {about:g})"
+    return verdict
+
+
+__all__ = ["learning_curves", "episodes_to_match", "stable_means", "stable_rows", "stable_ranges", "stable_fluctuation",
+           "stable_band", "trpo_converged", "eval_values", "eval_difference", "verdict_lower", "match_verdict"]
 
 
 def protocol_difference(record: dict, candidate: str, reference: str, reps: int = 2000, seed: int = 0) -> dict:
