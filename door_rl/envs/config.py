@@ -25,6 +25,7 @@ from door_rl.validation import check_range
 
 IMPLS = ("jax", "warp")
 SUCCESS_RULES = ("strict", "door_angle")
+REACH_SUCCESS_RULES = ("grasp", "position")
 RESET_REFRESHES = ("iteration", "step")
 # MuJoCo Warp's CUDA graph capture of its calls (mujoco.mjx.warp.types.GraphMode), by name.
 WARP_GRAPH_MODES = ("auto", "none", "jax", "warp", "warp_staged")
@@ -50,7 +51,17 @@ class EnvConfig:
       sparse_reward: if True the reward is R_t (success bonus) minus R_c (collision penalty)
         only, the setting goal relabelling is meant for.
       success_distance_m: DoorReach succeeds when the grasp point is this close to the target
-        with the fingers closed on the handle.
+        (with the fingers closed on the handle under `reach_success` = "grasp").
+      reach_success: DoorReach's success test, which its task term R_t, its termination, the
+        evaluation's success rate and the goal interface's `success` and `reward` for a
+        relabelled goal all use. "grasp" (the default, the only rule before this field): the
+        grasp point within `success_distance_m` of the target AND the fingers closed on the
+        lever. "position": within `success_distance_m` alone, the fingers not asked for: the
+        paper's learners' task is reaching a target position, and a copy relabelled with a
+        point the gripper merely passed through (improved PPO) can then succeed, which under
+        "grasp" it almost never does (the fingers close on the lever only). DoorOpen has its own
+        test (`success_rule`) and refuses "position"; PointReach has no fingers and always
+        tests the distance alone, whatever this says.
       door_target_rad: DoorOpen succeeds when the door is open this far (and, under the "strict"
         rule, the episode was clean: see `success_rule`).
       success_rule: DoorOpen's success test. "strict" (the default of new configs): the door at
@@ -61,7 +72,7 @@ class EnvConfig:
         keeps the episode's flags). "door_angle": the door angle alone (the first definition;
         a saved run whose config has no `success_rule` is loaded with it, so old runs and kept
         policies keep their meaning). DoorReach ignores the rule and its two limits (its
-        success is the grasp test of `success_distance_m`).
+        success is `reach_success`'s test).
       collision_includes_base: the collision test (`info["collision"]`: the collision term R_c
         and the strict rule's contact) also counts the base's chassis overlapping the panel (an
         exact box-box test), not only the arm's probe points. A pull door swings towards the
@@ -167,6 +178,7 @@ class EnvConfig:
     episode_length: int = 200
     sparse_reward: bool = False
     success_distance_m: float = 0.02
+    reach_success: str = "grasp"
     door_target_rad: float = math.radians(60.0)
     success_rule: str = "strict"
     collision_includes_base: bool = True
@@ -211,6 +223,9 @@ class EnvConfig:
         check_range("EnvConfig.door_target_rad", self.door_target_rad, 0.05, math.radians(95.0))
         if self.success_rule not in SUCCESS_RULES:
             raise ValueError(f"EnvConfig.success_rule must be one of {SUCCESS_RULES}, got {self.success_rule!r}")
+        if self.reach_success not in REACH_SUCCESS_RULES:
+            raise ValueError(f"EnvConfig.reach_success must be one of {REACH_SUCCESS_RULES}, "
+                             f"got {self.reach_success!r}")
         if self.warp_graph_mode not in WARP_GRAPH_MODES:
             raise ValueError(f"EnvConfig.warp_graph_mode must be one of {WARP_GRAPH_MODES}, got {self.warp_graph_mode!r}")
         if not (isinstance(self.warp_fused_substeps, bool) or self.warp_fused_substeps == "auto"):

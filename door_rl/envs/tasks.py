@@ -8,6 +8,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from door_rl.envs import observation, rewards
+from door_rl.envs.config import SUCCESS_RULES, EnvConfig, Randomization, RewardScales
 from door_rl.envs.door_env import DoorEnv, site_linear_velocity
 from door_rl.robot.kinematics import normalize_joint_angles
 from door_rl.robot.scene_model import planar_from_world
@@ -18,9 +19,11 @@ class DoorReach(DoorEnv):
 
     The platform is parked (welded) at a randomized pose in front of a randomized door. Goal-
     conditioned: `info["desired_goal"]` is the handle's grasp point and `info["achieved_goal"]`
-    the gripper's, both in the world frame. Success: distance under `success_distance_m` with the
-    fingers closed on the lever. Action (7, in [-1, 1]): increments of the six joint targets
-    (scaled by `joint_step_rad`) and the gripper (-1 closed, +1 open).
+    the gripper's, both in the world frame. Success (`EnvConfig.reach_success`): "grasp" (the
+    default) the distance under `success_distance_m` with the fingers closed on the lever;
+    "position" the distance alone (the paper's reaching task, which a relabelled goal can meet).
+    Action (7, in [-1, 1]): increments of the six joint targets (scaled by `joint_step_rad`) and
+    the gripper (-1 closed, +1 open).
     """
 
     mobile_base = False
@@ -45,7 +48,10 @@ class DoorReach(DoorEnv):
     def goal_reward_terms(self, achieved_goal, desired_goal, info) -> dict:
         """The raw terms for any goal: pure, no simulator (the relabeller's entry point)."""
         distance = rewards.distance_term(achieved_goal, desired_goal)
-        success = (distance < self.config.success_distance_m) & info["fingers_closed"]
+        near = distance < self.config.success_distance_m
+        # One test for the task term, termination, evaluation and relabelled goals alike: under
+        # "position" a point the gripper passed through is a goal it met, fingers open or not.
+        success = near if self.config.reach_success == "position" else near & info["fingers_closed"]
         return {
             "distance": distance,
             "action": rewards.action_term(info["q_normalized"]),
@@ -58,7 +64,8 @@ class DoorReach(DoorEnv):
 
     def compute_reward(self, achieved_goal, desired_goal, info):
         """Reward for a (possibly substituted) goal. `info` needs the keys `goal_reward_terms` reads:
-        fingers_closed, collision, q_normalized, q_target, prev_q_target."""
+        fingers_closed (unused under `reach_success` = "position"), collision, q_normalized,
+        q_target, prev_q_target."""
         terms = self.goal_reward_terms(achieved_goal, desired_goal, info)
         return rewards.combine(terms, self.reward_scales, self.config.sparse_reward)
 
@@ -79,7 +86,8 @@ class DoorReach(DoorEnv):
         return obs.at[..., s["gripper_to_target"]].set(desired_goal - achieved_world)
 
     def goal_success(self, achieved_goal, desired_goal, info):
-        """Whether a step succeeds for `desired_goal` (the task term's test: near it, fingers closed)."""
+        """Whether a step succeeds for `desired_goal` (the task term's test: near it, and the fingers
+        closed under `reach_success` = "grasp")."""
         return self.goal_reward_terms(achieved_goal, desired_goal, info)["task"] > 0.5
 
     def goal_record(self, state, next_state) -> dict:
@@ -110,7 +118,8 @@ class DoorOpen(DoorEnv):
     fresh at every reset): "contact" (the collision test), "door_speed" (|door velocity| over
     `success_max_door_vel_rad_s`) and "grasp_speed" (grasp-point speed over
     `success_max_grasp_speed_m_s`); any of them set means no success. "door_angle": the door
-    angle alone.
+    angle alone. DoorReach's `EnvConfig.reach_success` does not apply: a config setting it to
+    anything but "grasp" is refused.
     """
 
     mobile_base = True
@@ -119,6 +128,16 @@ class DoorOpen(DoorEnv):
     # with zeros (no violation seen), see `training.loop.Trainer.restore`.
     added_info_keys = ("episode_violations", "door_speed", "grasp_speed")
     VIOLATIONS = ("contact", "door_speed", "grasp_speed")
+
+    def __init__(self, config: EnvConfig = EnvConfig(), randomization: Randomization | None = None,
+                 reward_scales: RewardScales | None = None):
+        # Checked before the model is built: a reach-only success would silently not apply here
+        # (DoorOpen's success is the door's, `success_rule`), so a config asking for it is refused.
+        if config.reach_success != "grasp":
+            raise ValueError(f"EnvConfig.reach_success applies to DoorReach only (DoorOpen's success test is "
+                             f"EnvConfig.success_rule, one of {SUCCESS_RULES}): it must be \"grasp\" for DoorOpen, "
+                             f"got {config.reach_success!r}")
+        super().__init__(config, randomization, reward_scales)
 
     def _door_speed(self, data):
         return jnp.abs(data.qvel[self.door_dof])
