@@ -354,3 +354,38 @@ def test_every_sweep_file_in_experiments_loads():
     assert len(files) >= 5
     for f in files:
         assert sweep.load_sweep(f).points, f
+
+
+def test_an_algorithms_own_grid_multiplies_only_its_points(tmp_path):
+    # One PPO control beside improved PPO's variants, not one control per variant.
+    text = """
+seeds = 2
+[base]
+env_name = "PointReach"
+num_envs = 8
+unroll_length = 4
+total_env_steps = 64
+[grid]
+algo = ["ppo", "improved_ppo"]
+[algo_fields.ppo]
+dual_clip = 3.0
+[algo_grid.improved_ppo]
+correction = ["none", "weighted"]
+relabel_strategy = ["future", "final"]
+"""
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    s = sweep.load_sweep(path)
+    assert [p.name for p in s.points] == [
+        "algo=ppo", "algo=improved_ppo,correction=none,relabel_strategy=future",
+        "algo=improved_ppo,correction=none,relabel_strategy=final",
+        "algo=improved_ppo,correction=weighted,relabel_strategy=future",
+        "algo=improved_ppo,correction=weighted,relabel_strategy=final"]
+    assert s.points[0].config.dual_clip == 3.0 and s.points[-1].config.correction == "weighted"
+    assert s.grid["correction"] == ["none", "weighted"]
+    for bad, message in [("[algo_grid.trpo]\nmax_kl = [0.01]\n", "not one of this sweep's algorithms"),
+                         ("[algo_grid.ppo]\nalgo = [\"ppo\"]\n", "also a \\[grid\\] key"),
+                         ("[algo_grid.ppo]\nlearning_rate = []\n", "non-empty list")]:
+        path.write_text(text.replace("[algo_fields.ppo]\ndual_clip = 3.0\n", bad))
+        with pytest.raises(ValueError, match=message):
+            sweep.load_sweep(path)

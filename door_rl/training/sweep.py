@@ -22,9 +22,12 @@ A sweep file (TOML, read with the standard library's tomllib, or JSON with the s
     learning_rate = [3e-4, 1e-3]
     [algo_fields.improved_ppo]      # optional: fields for the points of one algorithm only
     relabel_share = 0.5
+    [algo_grid.improved_ppo]        # optional: lists for one algorithm's points only, their
+    correction = ["none", "weighted"]  # product taken after [grid]'s (a control run once)
 
 A point's learner config is `base`, then `algo_fields.<its algo>`, then its grid values (a later
-one wins). `load_sweep` builds every point's config before anything runs, so a wrong key, an
+one wins). `algo_grid.<algo>` multiplies only that algorithm's points (an improved-PPO variant
+grid beside one PPO control, say); its keys follow [grid]'s in the points' names. `load_sweep` builds every point's config before anything runs, so a wrong key, an
 unknown algorithm or field, an empty grid or a value a config refuses is one ValueError naming
 it (a config's own message, prefixed with the grid point it came from).
 
@@ -64,7 +67,7 @@ from door_rl.algos.config import OnPolicyConfig
 from door_rl.training.config import RunConfig
 from door_rl.validation import check_int, read_json
 
-TOP_LEVEL_KEYS = ("name", "description", "seeds", "algo", "base", "run", "grid", "algo_fields")
+TOP_LEVEL_KEYS = ("name", "description", "seeds", "algo", "base", "run", "grid", "algo_fields", "algo_grid")
 POINTS_DIR = "points"
 POINTS_FILE = "points.json"
 SUMMARY_CSV = "summary.csv"
@@ -174,7 +177,7 @@ def load_sweep(path) -> Sweep:
         check_int("seeds", seeds, 1, 4096)
     except ValueError as err:
         raise ValueError(f"{where}: {err}") from None
-    base, run, algo_fields = (_table(data, k, where) for k in ("base", "run", "algo_fields"))
+    base, run, algo_fields, algo_grid = (_table(data, k, where) for k in ("base", "run", "algo_fields", "algo_grid"))
 
     # [run]: RunConfig's fields, the seeds taken from the top level
     if "seeds" in run:
@@ -214,8 +217,18 @@ def load_sweep(path) -> Sweep:
             raise ValueError(f"{where}: `algo_fields.{a}`: unknown algorithm {a!r}; known: {known_algos}")
         if not isinstance(fields, dict):
             raise ValueError(f"{where}: `algo_fields.{a}` must be a table of field = value, got {fields!r}")
+    for a, lists in algo_grid.items():
+        if a not in algos:
+            raise ValueError(f"{where}: `algo_grid.{a}`: {a!r} is not one of this sweep's algorithms {algos}")
+        if not isinstance(lists, dict) or not lists:
+            raise ValueError(f"{where}: `algo_grid.{a}` must be a table of field = [values, ...]")
+        for key, values in lists.items():
+            if not isinstance(values, list) or not values:
+                raise ValueError(f"{where}: `algo_grid.{a}.{key}` must be a non-empty list of values, got {values!r}")
+            if key in grid or key == "algo":
+                raise ValueError(f"{where}: `algo_grid.{a}.{key}` is also a [grid] key; keep one")
     for key in ("seeds", "seed"):
-        if key in grid:
+        if key in grid or any(key in lists for lists in algo_grid.values()):
             raise ValueError(f"{where}: `grid.{key}`: seeds are not a grid key (the top-level `seeds` are vmapped "
                              f"in every point; set `run.seed` for another base seed)")
 
@@ -225,8 +238,15 @@ def load_sweep(path) -> Sweep:
     run_fields = {f.name for f in dataclasses.fields(RunConfig)}
     points, names = [], {}
     keys = list(grid)
-    for combo in itertools.product(*(grid[k] for k in keys)):
-        values = dict(zip(keys, combo))
+
+    def combos():
+        for combo in itertools.product(*(grid[k] for k in keys)):
+            shared = dict(zip(keys, combo))
+            own = algo_grid.get(shared.get("algo", algos[0]), {})
+            for extra in itertools.product(*own.values()):
+                yield shared | dict(zip(own, extra))
+
+    for values in combos():
         algo = values.get("algo", algos[0])
         cls = registry.config_class(algo)
         known = _learner_fields(cls)
@@ -251,7 +271,11 @@ def load_sweep(path) -> Sweep:
                              "(a repeated grid value?)")
         names[pname] = values
         points.append(Point(pname, algo, values, config, run_config))
-    return Sweep(name=name, path=path, text=text, seeds=seeds, grid=grid, points=tuple(points))
+    grid_all = dict(grid)  # every key a point may have, each with the values any algorithm gives it
+    for lists in algo_grid.values():
+        for k, v in lists.items():
+            grid_all[k] = list(dict.fromkeys([*grid_all.get(k, []), *v]))
+    return Sweep(name=name, path=path, text=text, seeds=seeds, grid=grid_all, points=tuple(points))
 
 
 # ----------------------------------------------------------------------------- running
