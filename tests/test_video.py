@@ -335,8 +335,12 @@ def test_the_gif_fallback_is_said_once_per_process_and_once_per_line(tmp_path, m
 
     snap = video.Snapshot(np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]), DoorParams())
     rollout = video.Rollout([snap] * 4, mobile_base=False, frame_dt_s=0.5)
-    monkeypatch.setattr(video, "mp4_available", lambda: False)
-    monkeypatch.setattr(video, "_gif_fallback_said", False)
+    # render_rollout looks both up in its own module (door_rl.sim.video.writers), where the
+    # once-per-process flag lives; patching the package's re-exported names would not reach it.
+    from door_rl.sim.video import writers
+
+    monkeypatch.setattr(writers, "mp4_available", lambda: False)
+    monkeypatch.setattr(writers, "_gif_fallback_said", False)
     lines = []
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -345,7 +349,7 @@ def test_the_gif_fallback_is_said_once_per_process_and_once_per_line(tmp_path, m
     assert [Path(p).suffix for p in paths] == [".gif"] * 3 and all(Path(p).is_file() for p in paths)
     said = [line for line in lines if "imageio" in line]
     assert len(said) == 1 and not caught  # the log said it once; no warning beside it
-    monkeypatch.setattr(video, "_gif_fallback_said", False)
+    monkeypatch.setattr(writers, "_gif_fallback_said", False)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         for k in range(2):
