@@ -473,3 +473,28 @@ def test_replay_log_errors_name_the_line(tmp_path):
         ReplayDriver(bad)
     with pytest.raises(ReplayLogError, match="no such file"):
         ReplayDriver(tmp_path / "missing.jsonl")
+
+
+def test_the_reach_success_rule_is_the_envs_and_follows_the_policy(monkeypatch):
+    import types
+
+    from door_rl.envs.config import REACH_SUCCESS_RULES
+    from door_rl.sim import standin, standin_eval
+
+    assert standin.REACH_SUCCESS_RULES == REACH_SUCCESS_RULES
+    for rule, fingers_closed, expected in (("grasp", False, False), ("grasp", True, True),
+                                           ("position", False, True), ("position", True, True)):
+        drv = StandInDriver(StandInConfig.unperturbed(task="DoorReach", reach_success=rule), seed=0)
+        monkeypatch.setattr(drv, "_distance", lambda: 0.01)  # within success_distance_m (0.02)
+        monkeypatch.setattr(drv, "_fingers_closed", lambda closed=fingers_closed: closed)
+        assert drv.success_now() is expected, (rule, fingers_closed)
+        monkeypatch.setattr(drv, "_distance", lambda: 0.05)
+        assert not drv.success_now()
+    with pytest.raises(ValueError, match=r"StandInConfig.reach_success must be one of \('grasp', 'position'\)"):
+        StandInConfig(reach_success="touch")
+    # An exported DoorReach policy's rule reaches the stand-in; exports from before the field: "grasp".
+    def policy(fields):
+        return types.SimpleNamespace(spec={"env": {"name": "DoorReach", "all_fields": fields}}, control_period_s=0.02)
+
+    assert standin_eval.standin_config(policy({"reach_success": "position"}), False).reach_success == "position"
+    assert standin_eval.standin_config(policy({}), False).reach_success == "grasp"

@@ -42,6 +42,9 @@ from door_rl.robot.scene_model import (APPROACH_MAX_DISTANCE_M, PLACEMENT_LIMITS
 from door_rl.validation import check_int, check_range
 
 TASKS = ("DoorReach", "DoorOpen")
+# DoorReach's success rules, as `door_rl.envs.config.REACH_SUCCESS_RULES` (sim imports no jax, so
+# not from there; tests/test_standin.py holds the two equal).
+REACH_SUCCESS_RULES = ("grasp", "position")
 PHYSICS_DT_S = 0.004  # xml/scene.xml's timestep; the control period is a whole number of them
 
 # The perception module's measured error (docs/perception.md, "Results: the positioning
@@ -130,6 +133,9 @@ class StandInConfig:
         env's `Randomization` (its defaults); not perturbations. platform_distance_m may reach
         STANDIN_MAX_DISTANCE_M, beyond the tasks' 1 m: a start for the full opening's approach.
       success_distance_m: DoorReach succeeds within this distance with the fingers closed on the lever.
+      reach_success: DoorReach's rule, as the env's `EnvConfig.reach_success`: "grasp" (within
+        success_distance_m with the fingers closed on the lever) or "position" (within it, the
+        fingers not asked).
       door_target_rad: DoorOpen succeeds when the door is open this far.
     """
 
@@ -158,6 +164,7 @@ class StandInConfig:
     grasp_friction: tuple = GRASP_FRICTION
     arm_start_noise_rad: float = ARM_START_NOISE_RAD
     success_distance_m: float = 0.02
+    reach_success: str = "grasp"
     door_target_rad: float = math.radians(60.0)
 
     def __post_init__(self):
@@ -187,6 +194,8 @@ class StandInConfig:
         _pair("grasp_friction", self.grasp_friction, 0.1, 3.0)
         check_range("StandInConfig.right_hinge_probability", self.right_hinge_probability, 0.0, 1.0)
         check_range("StandInConfig.success_distance_m", self.success_distance_m, 1e-4, 0.2)
+        if self.reach_success not in REACH_SUCCESS_RULES:
+            raise ValueError(f"StandInConfig.reach_success must be one of {REACH_SUCCESS_RULES}, got {self.reach_success!r}")
         check_range("StandInConfig.door_target_rad", self.door_target_rad, 0.05, math.radians(95.0))
 
     @property
@@ -647,7 +656,8 @@ class StandInDriver:
         """The env's success test for this state (what `status()["success_now"]` reports, without
         the rest of the status: cheap enough to ask every control step)."""
         if self.config.task == "DoorReach":
-            return self._distance() < self.config.success_distance_m and self._fingers_closed()
+            near = self._distance() < self.config.success_distance_m
+            return near if self.config.reach_success == "position" else near and self._fingers_closed()
         return float(self.data.qpos[self.ids.door_qpos]) >= self.config.door_target_rad
 
     def _probes_touch_panel(self) -> bool:

@@ -32,6 +32,8 @@ ROUTINE = ("blend",)
 def standin_config(policy, perturbed: bool, **fields) -> StandInConfig:
     """The stand-in for `policy`'s task, with the default perturbations or none."""
     task = policy.spec["env"]["name"]
+    if task == "DoorReach":  # the policy's own success rule (exports before the field: "grasp")
+        fields = {"reach_success": policy.spec["env"].get("all_fields", {}).get("reach_success", "grasp")} | fields
     config = StandInConfig(task=task, control_dt_s=policy.control_period_s, **fields)
     return config if perturbed else config.perturbations_off()
 
