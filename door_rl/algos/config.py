@@ -254,12 +254,20 @@ class TRPOConfig(OnPolicyConfig):
 
 RELABEL_STRATEGIES = ("future", "final", "episode")
 CORRECTIONS = ("none", "per_decision", "weighted")
+POOLS = ("batch", "ring")
 
 
 @dataclasses.dataclass(frozen=True)
 class ImprovedPPOConfig(PPOConfig):
     """The paper's improved PPO: PPO whose experience pool is expanded with relabelled goals —
     positions the arm actually reached stand in for the target it missed (docs/improved_ppo.md).
+
+    The defaults are the setting measured to hold over a long run: a quarter of the worlds
+    relabelled, the per-decision correction and the dual clip held DoorReach's evaluation success
+    over 8 seeds for a long run, where the same without the correction ("none", the paper's
+    reading) peaked and then fell back (the figures: docs/paper_comparison.md). With relabel_share = 0 and dual_clip = 0
+    the learner is PPO exactly. (Said here, not after the attributes, where the command line's
+    help would take it for the last field's.)
 
     Attributes:
       relabel_share: share of the worlds whose trajectories are also added with substitute
@@ -273,12 +281,14 @@ class ImprovedPPOConfig(PPOConfig):
         per-decision importance weights) or "weighted" (the same, self-normalised per step).
       importance_clip: per-decision importance weights are truncated at this value.
       dual_clip: as PPO's, but on by default here: a relabelled sample's ratio can run away.
-
-    The defaults are the setting measured to hold over a long run: a quarter of the worlds
-    relabelled, the per-decision correction and the dual clip held DoorReach's evaluation success
-    over 8 seeds for a long run, where the same without the correction ("none", the paper's
-    reading) peaked and then fell back (the figures: docs/paper_comparison.md). With relabel_share = 0 and dual_clip = 0
-    the learner is PPO exactly.
+      pool: where substitute goals are drawn from: "batch" (the relabelled episode's own
+        achieved goals in the unroll window, as `relabel_strategy` says) or "ring" (a ring
+        buffer of achieved goals kept across iterations in the training state; each iteration
+        every world writes one of its achieved goals, then every copy draws one goal per
+        episode uniformly from the buffer's filled entries and is not cut; `relabel_strategy`
+        is then unused). docs/improved_ppo.md, "A goal pool across iterations".
+      pool_size: goals the "ring" pool keeps per seed (the same pool on every device); unused
+        with pool "batch".
     """
 
     relabel_share: float = 0.25
@@ -287,6 +297,9 @@ class ImprovedPPOConfig(PPOConfig):
     correction: str = "per_decision"
     importance_clip: float = 1.0
     dual_clip: float = 3.0
+    pool: str = "batch"
+    # 8 iterations of the default 2048 worlds (one goal per world and iteration), 192 KiB of goals.
+    pool_size: int = 16384
 
     ALGO = "improved_ppo"
 
@@ -301,6 +314,9 @@ class ImprovedPPOConfig(PPOConfig):
         if self.correction not in CORRECTIONS:
             raise ValueError(f"{n('correction')} must be one of {list(CORRECTIONS)}, got {self.correction!r}")
         check_range(n("importance_clip"), self.importance_clip, 1e-3, 1e3)
+        if self.pool not in POOLS:
+            raise ValueError(f"{n('pool')} must be one of {list(POOLS)}, got {self.pool!r}")
+        check_int(n("pool_size"), self.pool_size, 1, 1 << 20)
         total = self.num_envs * self.unroll_length + self.relabelled_worlds * self.relabel_k * self.unroll_length
         if total % self.num_minibatches:
             raise ValueError(f"{n('num_minibatches')} ({self.num_minibatches}) must divide the batch with its "

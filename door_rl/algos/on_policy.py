@@ -2,7 +2,8 @@
 refresh of its next starts, rollout, normalisation, GAE, the algorithm's update, the
 normaliser's update, metrics) and the deterministic policy. An algorithm (PPO, TRPO, improved
 PPO) supplies only an `Algorithm`: its optimiser state, its update of the parameters on a
-batch, and optionally a hook that extends the batch (the relabelled goals of improved PPO).
+batch, and optionally a hook that extends the batch (the relabelled goals of improved PPO)
+with a state it carries across iterations (improved PPO's goal pool).
 
     learner = make_learner(config, vec_env, algorithm)
     ts = learner.init(key)                          # TrainState
@@ -36,7 +37,9 @@ class TrainState:
     """All of a run's state: enough to continue it exactly (and what a checkpoint holds).
 
     The same shape for every learner: `opt_state` is the learner's own optimiser state (PPO's
-    Adam over both networks, TRPO's value-function optimiser).
+    Adam over both networks, TRPO's value-function optimiser). `algo_state` is anything else an
+    algorithm carries from one iteration to the next (`Algorithm.init_state`; improved PPO's
+    goal pool); None for the others, which adds no leaf to the state or its checkpoints.
     """
 
     params: dict
@@ -45,6 +48,7 @@ class TrainState:
     env_state: Any  # brax State of num_envs worlds
     rng: jax.Array
     iteration: jnp.ndarray  # [] int32, updates done
+    algo_state: Any = None  # replicated over devices, like everything but env_state
 
 
 class Sharding(NamedTuple):
@@ -88,10 +92,14 @@ class Algorithm(NamedTuple):
       batch holds [T, B, ...] arrays of this device's worlds: obs (normalised), action,
       log_prob, advantage, target, value, weight (1 for collected samples); with an
       extend_batch also collected (1 for the collected samples, 0 for the appended ones).
-    extend_batch(ctx, params, stats, tr, key) -> batch of the same keys to append along the
-      worlds axis (improved PPO's relabelled goals), or None.
+    extend_batch(ctx, params, stats, tr, key, algo_state) -> (batch of the same keys to append
+      along the worlds axis (improved PPO's relabelled goals), metrics, algo_state), or None.
     extra_fields: names the rollout must record besides the transition (see
       `rollout.collect`), asked of the env's goal interface.
+    init_state(env_state) -> the algorithm's own state across iterations (`TrainState.algo_state`,
+      from the fresh env state of all worlds), or None for none. It must stay the same on every
+      device (the state outside env_state is replicated): extend_batch updates it from data
+      gathered over the devices and from draws that do not depend on the device.
     """
 
     name: str
@@ -99,6 +107,7 @@ class Algorithm(NamedTuple):
     update: Callable
     extend_batch: Callable | None = None
     extra_fields: bool = False
+    init_state: Callable | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -155,9 +164,11 @@ def make_learner(config, vec_env: VecEnv, algorithm: Algorithm, axis_name: str |
     def init(key):
         k_net, k_env, k_run = jax.random.split(key, 3)
         params = net.init(k_net, vec_env.observation_size)
+        env_state = vec_env.reset(k_env)
+        algo_state = algorithm.init_state(env_state) if algorithm.init_state is not None else None
         return TrainState(params=params, opt_state=algorithm.init_opt(params),
-                          obs_stats=normalizer.init(vec_env.observation_size), env_state=vec_env.reset(k_env),
-                          rng=k_run, iteration=jnp.zeros((), jnp.int32))
+                          obs_stats=normalizer.init(vec_env.observation_size), env_state=env_state,
+                          rng=k_run, iteration=jnp.zeros((), jnp.int32), algo_state=algo_state)
 
     def one_iteration(ts: TrainState, _):
         rng, k_roll, k_update = jax.random.split(ts.rng, 3)
@@ -177,9 +188,11 @@ def make_learner(config, vec_env: VecEnv, algorithm: Algorithm, axis_name: str |
         env_state, tr = rollout.collect(vec_env.step, act, env_state, k_roll, config.unroll_length, goals=goals)
         batch = make_batch(ts.params, stats, tr)
         extra_metrics = {}
+        algo_state = ts.algo_state
         if algorithm.extend_batch is not None:
             # Its own key (folded from the update's), so the collected batch's draws do not move.
-            extra, extra_metrics = algorithm.extend_batch(ctx, ts.params, stats, tr, jax.random.fold_in(k_update, 7))
+            extra, extra_metrics, algo_state = algorithm.extend_batch(ctx, ts.params, stats, tr,
+                                                                      jax.random.fold_in(k_update, 7), algo_state)
             # Which samples were collected (the update's diagnostics keep them apart from the added ones).
             batch = {**batch, "collected": jnp.ones_like(batch["weight"])}
             extra = {**extra, "collected": jnp.zeros_like(extra["weight"])}
@@ -197,7 +210,7 @@ def make_learner(config, vec_env: VecEnv, algorithm: Algorithm, axis_name: str |
                    **extra_metrics, "train/reward_mean": reward_mean,
                    "train/action_std": jnp.mean(jnp.exp(ts.params["policy"]["log_std"]))}
         ts = TrainState(params=params, opt_state=opt_state, obs_stats=new_stats, env_state=env_state, rng=rng,
-                        iteration=ts.iteration + 1)
+                        iteration=ts.iteration + 1, algo_state=algo_state)
         return ts, metrics
 
     def iterate(ts: TrainState, num_iterations: int, active=None):

@@ -42,7 +42,8 @@ FORMAT_VERSION = 2
 # Fields added to a learner's config after runs were saved with it: left out of the config hash
 # while at their defaults, so those runs still resume (their checkpoints carry the old hash).
 FIELDS_ADDED_LATER = {"value_clip": 0.0, "target_kl": 0.0, "dual_clip": 0.0, "reward_overrides": {},
-                       "action_bound_coef": 0.0, "action_bound": 0.9, "randomization_overrides": {}}
+                       "action_bound_coef": 0.0, "action_bound": 0.9, "randomization_overrides": {},
+                       "pool": "batch", "pool_size": 16384}
 
 
 # ----------------------------------------------------------------------------- run files
