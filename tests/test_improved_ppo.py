@@ -143,3 +143,33 @@ def test_tiny_improved_ppo_run_learns_to_reach():
     # starts near zero: that is what makes the reward dense. Measured: 0.15 in the first
     # iterations, 0.24 over the run (a share of kept steps, about one per copy).
     assert float(np.asarray(metrics["relabel/success_rate"])[0]) > 0.1
+
+
+def test_the_one_step_clip_reading_keeps_the_collected_probability_as_the_ratios_denominator():
+    # "No correction" read two ways: the copies' old log-probabilities recomputed under g′ ("none"),
+    # or the collected π_old(a|s,g) kept, so PPO's clip bounds π_θ(a|s,g′) / π_old(a|s,g).
+    from door_rl.algos import improved_ppo, on_policy, ppo
+    from door_rl.algos.rollout import GoalInterface, Transition
+
+    T, B, g = 4, 2, 3
+    goals = GoalInterface(record=None, reward=lambda a, d, x: -jnp.linalg.norm(a - d),
+                          success=lambda a, d, x: jnp.linalg.norm(a - d) < 0.01,
+                          observation=lambda o, d: o.at[..., :g].set(d), terminates_on_success=True)
+    k = jax.random.split(jax.random.PRNGKey(0), 4)
+    tr = Transition(obs=jax.random.normal(k[0], (T, B, 5)), action=jax.random.normal(k[1], (T, B, 2)),
+                    log_prob=jnp.full((T, B), -7.0), reward=jnp.zeros((T, B)), termination=jnp.zeros((T, B)),
+                    truncation=jnp.zeros((T, B)), next_obs=jax.random.normal(k[2], (T, B, 5)), episode={},
+                    extras={"achieved_goal": jax.random.normal(k[3], (T, B, g))})
+    seen = {}
+    for correction in ("none", "one_step_clip"):
+        config = ImprovedPPOConfig(**TINY, total_env_steps=10_000, relabel_share=1.0, relabel_k=1,
+                                   correction=correction)
+        config = config.replace(num_envs=B)
+        net = ppo.make_network(config, 5, 2)
+        params = net.init(jax.random.PRNGKey(1), 5)
+        ctx = on_policy.Context(config=config, net=net, sharding=on_policy.Sharding(None, 1), norm=lambda s, o: o,
+                                make_batch=lambda p, s, t: {"log_prob": t.log_prob}, goals=goals)
+        batch, _, _ = improved_ppo.make_extend_batch(config)(ctx, params, None, tr, jax.random.PRNGKey(2), None)
+        seen[correction] = np.asarray(batch["log_prob"])
+    np.testing.assert_array_equal(seen["one_step_clip"], -7.0)  # the collected π_old(a|s,g)
+    assert np.all(seen["none"] != -7.0)  # recomputed under g′ with the old parameters

@@ -253,7 +253,7 @@ class TRPOConfig(OnPolicyConfig):
 
 
 RELABEL_STRATEGIES = ("future", "final", "episode")
-CORRECTIONS = ("none", "per_decision", "weighted")
+CORRECTIONS = ("none", "one_step_clip", "per_decision", "weighted")
 POOLS = ("batch", "ring")
 
 
@@ -277,7 +277,9 @@ class ImprovedPPOConfig(PPOConfig):
         same episode; the copy ends there), "final" (the episode's last achieved goal in the
         unroll window) or "episode" (any achieved goal of the episode in the window).
       correction: off-policy correction of the relabelled samples: "none" (treated as collected
-        under the substitute goal, the paper's apparent practice), "per_decision" (truncated
+        under the substitute goal, the paper's apparent practice), "one_step_clip" (the same, but
+        the ratio's denominator is the collected π_old(a|s,g), so PPO's clip bounds a one-step
+        importance ratio: the other reading of no correction), "per_decision" (truncated
         per-decision importance weights) or "weighted" (the same, self-normalised per step).
       importance_clip: per-decision importance weights are truncated at this value.
       dual_clip: as PPO's, but on by default here: a relabelled sample's ratio can run away.

@@ -18,7 +18,10 @@ batch, inside the jitted update, with fixed shapes:
   ends the copy's episode where the environment ends episodes on success.
 - Values, GAE advantages and the old log-probabilities are recomputed under g′ with the
   current (old) parameters; the PPO ratio is then π_θ(a|s,g′) / π_old(a|s,g′).
-- Correction (`correction`): "none" treats the copies as collected under g′; "per_decision"
+- Correction (`correction`): "none" treats the copies as collected under g′; "one_step_clip"
+  does too but keeps the collected π_old(a|s,g) as the ratio's denominator, so that PPO's clip
+  bounds the one-step ratio π_θ(a|s,g′) / π_old(a|s,g) (the other reading of "no correction");
+  "per_decision"
   weighs step t by min(c, Π_{j=s..t} π_old(a_j|s_j,g′) / π_old(a_j|s_j,g)) over its segment
   from its start s; "weighted" divides those weights by their mean over the copies at the
   same step (self-normalised, as in Hindsight Policy Gradients).
@@ -204,10 +207,13 @@ def make_extend_batch(config: ImprovedPPOConfig):
         # The old policy's log-probabilities under g′ (the ratio's denominator), and under g.
         mean, log_std = ctx.net.distribution(params, ctx.norm(stats, relabelled.obs))
         log_prob_new_goal = networks.gaussian_log_prob(mean, log_std, relabelled.action)
-        relabelled = relabelled.replace(log_prob=log_prob_new_goal)
+        if config.correction != "one_step_clip":
+            relabelled = relabelled.replace(log_prob=log_prob_new_goal)
+        # else the collected π_old(a|s,g) stays the ratio's denominator: PPO's clip then bounds
+        # π_θ(a|s,g′) / π_old(a|s,g), a one-step importance ratio, and acts as the correction.
         batch = ctx.make_batch(params, stats, relabelled)
         weight = keep
-        if config.correction != "none":
+        if config.correction in ("per_decision", "weighted"):
             done = jnp.maximum(sub.termination, sub.truncation)
             starts = jax.vmap(lambda d: segment_bounds(d)[0], in_axes=1, out_axes=1)(done)
             log_rho = log_prob_new_goal - sub.log_prob  # π_old(a|s,g′) / π_old(a|s,g), per step
