@@ -8,7 +8,7 @@ second reruns the same command on the cache the first filled (what every later r
 carried; the JSON records the cache's size (`jax_cache_bytes`), to tell whether it is worth
 carrying. MuJoCo Warp's kernel cache is whatever WARP_CACHE_PATH names (warm, or carried from
 `benchmarks/warp_cache_aot.py`); its prebuild time is reported. "Wall s to 95 %" is the run's own
-clock (`wall_s` in metrics.csv: from the start of `door_rl.training.run`, so env creation, kernel
+clock (`wall_s` in metrics.csv: from the start of `door_rl.training.train`, so env creation, kernel
 loading and compile included) at the end of that chunk; the process's imports come on top and
 are reported as the difference between the process's wall clock and the run's.
 

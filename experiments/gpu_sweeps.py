@@ -176,7 +176,7 @@ def run_point(pt, sdir) -> None:
     from door_rl.training import sweep as sweep_mod
 
     partial = sweep_mod._point_state(pt, sdir) == "partial"
-    loop.run(pt.config, pt.run_config, pt.run_dir(sdir), resume=partial, log=lambda m: print(m, flush=True))
+    loop.train(pt.config, pt.run_config, pt.run_dir(sdir), resume=partial, log=lambda m: print(m, flush=True))
 
 
 def one_point(sweep_file: str, name: str, sdir: str) -> int:

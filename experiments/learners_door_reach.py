@@ -5,7 +5,7 @@ training throughput, all on the same device.
     python experiments/learners_door_reach.py --out DIR [--configs ppo trpo improved_ppo ...] [--small]
 
 Each named config, experiments/door_reach_learners/NAME.json (its "algo" says the learner), runs
-through `door_rl.training.run` (what `door-rl train` runs) in DIR/runs/NAME;
+through `door_rl.training.train` (what `door-rl train` runs) in DIR/runs/NAME;
 DIR/learners_door_reach.json and .md hold the table, and DIR/runs.tar.gz every run's files but
 its checkpoints (with `--keep`, DIR/kept.tar.gz the kept policies). `--small` is a CPU smoke
 test of the same path (a few worlds and steps).
@@ -79,7 +79,7 @@ def run_one(name: str, out: Path, small: bool, log) -> dict:
     run_config = RunConfig.from_dict(run_fields)
     run_dir = out / "runs" / name
     t0 = time.perf_counter()
-    summary = training.run(config, run_config, run_dir, log=log)
+    summary = training.train(config, run_config, run_dir, log=log)
     wall = time.perf_counter() - t0
     rows = read_csv(run_dir / "metrics.csv")
     by_chunk = rows_by_chunk(rows)

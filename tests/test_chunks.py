@@ -17,7 +17,7 @@ CONFIG = PPOConfig(env_name="PointReach", num_envs=16, unroll_length=8, num_mini
 def _run(chunk: int, out):
     run_config = RunConfig(seeds=2, chunk_iterations=chunk, eval_episodes=8, tensorboard=False)
     trainer = loop.Trainer(CONFIG, run_config)
-    loop.run(CONFIG, run_config, out, trainer=trainer, log=lambda m: None)
+    loop.train(CONFIG, run_config, out, trainer=trainer, log=lambda m: None)
     state, meta, _ = checkpoint.restore_latest(out / "checkpoints")
     return trainer, state, meta
 

@@ -215,7 +215,7 @@ def test_train_announces_the_size_before_building_anything(tmp_path, capsys, mon
     def build(*args, **kwargs):  # where the env would be built and compiled
         raise Built
 
-    monkeypatch.setattr(loop, "run", build)
+    monkeypatch.setattr(loop, "train", build)
     with pytest.raises(Built):
         cli.main(["train", "--env", "PointReach", "--out", str(tmp_path / "big")])
     err = capsys.readouterr().err

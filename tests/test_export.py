@@ -67,7 +67,7 @@ def improved_run(tmp_path_factory):
                                relabel_share=0.5, relabel_k=2)
     run_config = RunConfig(seeds=2, chunk_iterations=1, checkpoint_every=1, eval_episodes=8, tensorboard=False)
     run_dir = tmp_path_factory.mktemp("improved_ppo") / "run"
-    training.run(config, run_config, run_dir, log=lambda msg: None)
+    training.train(config, run_config, run_dir, log=lambda msg: None)
     return run_dir
 
 

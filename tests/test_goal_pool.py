@@ -100,9 +100,9 @@ def _rows(path):
 def test_the_ring_keeps_goals_across_iterations_and_resumes_exactly(tmp_path):
     trainer = loop.Trainer(RING, RING_RUN)  # one compiled chunk for the three runs below
     quiet = dict(log=lambda m: None, trainer=trainer)
-    loop.run(RING, RING_RUN, tmp_path / "whole", **quiet)
-    loop.run(RING, RING_RUN, tmp_path / "split", stop_after_chunks=3, **quiet)
-    loop.run(RING, RING_RUN, tmp_path / "split", resume=True, **quiet)
+    loop.train(RING, RING_RUN, tmp_path / "whole", **quiet)
+    loop.train(RING, RING_RUN, tmp_path / "split", stop_after_chunks=3, **quiet)
+    loop.train(RING, RING_RUN, tmp_path / "split", resume=True, **quiet)
 
     # 16 worlds write one goal each per iteration into 40 slots: filled 16, 32, then 40; the
     # write index wraps at 40 (48 -> 8, ...).

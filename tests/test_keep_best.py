@@ -47,7 +47,7 @@ def test_a_run_keeps_each_seeds_best_policy_and_evaluates_it(tmp_path):
     out = tmp_path / "run"
     run_config = RunConfig(seeds=2, chunk_iterations=1, checkpoint_every=1, keep_checkpoints=10, eval_every=1,
                            eval_episodes=8, keep_best=True, tensorboard=False)
-    summary = loop.run(CONFIG, run_config, out, log=lambda m: None)
+    summary = loop.train(CONFIG, run_config, out, log=lambda m: None)
     with open(out / "metrics.csv") as f:
         rows = [r for r in csv.DictReader(f) if r.get(SCORE)]
     for s in range(2):

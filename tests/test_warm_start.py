@@ -21,7 +21,7 @@ KEPT_REACH = Path(__file__).resolve().parents[1] / "trained" / "door_reach_ppo"
 @pytest.fixture(scope="module")
 def source(tmp_path_factory):
     out = tmp_path_factory.mktemp("source") / "run"
-    loop.run(CONFIG, RunConfig(seeds=2, eval_episodes=8, tensorboard=False), out, log=lambda m: None)
+    loop.train(CONFIG, RunConfig(seeds=2, eval_episodes=8, tensorboard=False), out, log=lambda m: None)
     return out
 
 
@@ -34,16 +34,16 @@ def test_the_fine_tuned_run_starts_from_the_source_and_is_another_run(source, tm
         np.testing.assert_array_equal(np.asarray(a)[[0, 1, 0]], np.asarray(b))  # seed k <- source seed k mod 2
     assert run_dir.config_hash(CONFIG, run_config) != run_dir.config_hash(CONFIG, RunConfig(seeds=3))
     out = tmp_path / "tuned"
-    loop.run(CONFIG, run_config, out, trainer=trainer, log=lambda m: None)
+    loop.train(CONFIG, run_config, out, trainer=trainer, log=lambda m: None)
     assert json.loads((out / "config.json").read_text())["run"]["init_from"] == str(source)
 
 
 def test_a_source_that_does_not_fit_is_refused_before_anything_is_written(source, tmp_path):
     wider = dataclasses.replace(CONFIG, policy_hidden=(32, 32))
     with pytest.raises(ValueError, match=r"init_from .*networks differ.*\(16,\) there, \(32,\) here"):
-        loop.run(wider, RunConfig(init_from=str(source), tensorboard=False), tmp_path / "a", log=lambda m: None)
+        loop.train(wider, RunConfig(init_from=str(source), tensorboard=False), tmp_path / "a", log=lambda m: None)
     with pytest.raises(ValueError, match="init_from .*trained on DoorReach, this run is PointReach"):
-        loop.run(CONFIG, RunConfig(init_from=str(KEPT_REACH), tensorboard=False), tmp_path / "b",
+        loop.train(CONFIG, RunConfig(init_from=str(KEPT_REACH), tensorboard=False), tmp_path / "b",
                  log=lambda m: None)
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
     with pytest.raises(ValueError, match="RunConfig.init_from"):

@@ -76,7 +76,7 @@ def cpu_size_warning(env_name: str, env_steps_per_seed: int, seeds: int, num_env
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from door_rl import training as train
+    from door_rl import training
     from door_rl.algos import registry
     from door_rl.training import env_spec, parallel
     from door_rl.training.config import RunConfig
@@ -91,7 +91,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.resume:
         if args.out or args.config:
             raise ValueError("--resume continues a run with its own config.json: give no --out or --config with it")
-        summary = train.resume(args.resume, stop_after_chunks=args.stop_after_chunks, devices=args.devices)
+        summary = training.resume(args.resume, stop_after_chunks=args.stop_after_chunks, devices=args.devices)
         return 0 if summary is not None else 1
     if not args.out:
         raise ValueError("--out is required (the run directory), or --resume RUN_DIR")
@@ -117,7 +117,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         run_config = RunConfig.from_dict({**run_base, **picked(args, RunConfig)})
     except (TypeError, ValueError) as err:
         raise ValueError(f"{err}{where}") from None
-    # An --out that already holds a run is refused by train.run, before anything is built or written.
+    # An --out that already holds a run is refused by training.train, before anything is built or written.
     if Path(args.out).exists() and not Path(args.out).is_dir():
         raise ValueError(f"--out {args.out} exists and is not a directory")
     from door_rl.algos import on_policy
@@ -130,7 +130,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         import sys
 
         print(warning, file=sys.stderr, flush=True)
-    train.run(config, run_config, args.out, stop_after_chunks=args.stop_after_chunks, devices=args.devices)
+    training.train(config, run_config, args.out, stop_after_chunks=args.stop_after_chunks, devices=args.devices)
     return 0
 
 
@@ -160,17 +160,17 @@ def write_result(run_dir, out, what: str, record: dict) -> Path:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from door_rl import training as train
+    from door_rl import training
     from door_rl.validation import parse_assignments
 
     overrides = parse_assignments(args.env_set, "--env-set")
     ranges = parse_assignments(args.randomization_set, "--randomization-set")
-    config, run_config = train.load_configs(args.run)  # a missing or damaged config.json is named before anything runs
+    config, run_config = training.load_configs(args.run)  # a missing or damaged config.json is named before anything runs
     from door_rl.training import env_spec, evaluate
 
     env_spec.randomization(ranges)  # a bad range is named before anything is built
     with evaluate.reporting(evaluate.EvalProgress(run_config.seeds)):  # a minute on a CPU: show it moving
-        record = train.evaluate_run(args.run, episodes=args.episodes, seed=args.seed, env_overrides=overrides,
+        record = training.evaluate_run(args.run, episodes=args.episodes, seed=args.seed, env_overrides=overrides,
                                     randomization_overrides=ranges, which=args.checkpoint)
     tag = "_best" if args.checkpoint == "best" else ""
     tag += "".join(f"_{k}={json.dumps(v, separators=(',', ':'))}" for k, v in sorted({**overrides, **ranges}.items()))

@@ -4,7 +4,7 @@
 and plots (`run_log`, `plotting`) and kept policies (`kept`).
 
     from door_rl import training
-    summary = training.run(PPOConfig(env_name="DoorReach"), training.RunConfig(seeds=4), "runs/reach")
+    summary = training.train(PPOConfig(env_name="DoorReach"), training.RunConfig(seeds=4), "runs/reach")
 
 The names below load their modules on first use, so `door_rl.training.config` (what the
 command line needs for its options) imports no jax.
@@ -18,7 +18,7 @@ from __future__ import annotations
 import importlib
 
 _EXPORTS = {
-    "RunConfig": "config", "Trainer": "loop", "run": "loop", "resume": "loop", "evaluate_run": "loop",
+    "RunConfig": "config", "Trainer": "loop", "train": "loop", "run": "loop", "resume": "loop", "evaluate_run": "loop",
     "load_configs": "run_dir", "run_env_fields": "run_dir", "seed_keys": "run_dir", "CONFIG_FILE": "loop",
     "load_policy": "kept", "policy_functions": "kept", "keep_policy": "kept", "make_learner": "env_spec",
     "make_env": "env_spec", "make_train": "env_spec",

@@ -3,7 +3,7 @@ evaluation and checkpoints between chunks.
 
     from door_rl import training
     from door_rl.algos.config import PPOConfig
-    summary = training.run(PPOConfig(env_name="DoorReach"), training.RunConfig(seeds=4), "runs/reach")
+    summary = training.train(PPOConfig(env_name="DoorReach"), training.RunConfig(seeds=4), "runs/reach")
     summary = training.resume("runs/reach")            # continues from the last good checkpoint
 
 A run directory holds `config.json` (everything needed to rebuild the run; its format is
@@ -353,9 +353,9 @@ class _Interrupts:
         return False
 
 
-def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = False,
-        log: Callable[[str], None] = print, trainer: Trainer | None = None, stop_after_chunks: int | None = None,
-        devices="all") -> dict:
+def train(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = False,
+          log: Callable[[str], None] = print, trainer: Trainer | None = None, stop_after_chunks: int | None = None,
+          devices="all") -> dict:
     """Trains (or continues) a run in `out_dir` and returns its summary (also in summary.json).
 
     `stop_after_chunks`: stop (with a checkpoint) after this many chunks of this call, to continue
@@ -548,7 +548,15 @@ def run(config: OnPolicyConfig, run_config: RunConfig, out_dir, resume: bool = F
 def resume(out_dir, log: Callable[[str], None] = print, stop_after_chunks: int | None = None, devices="all") -> dict:
     """Continues the run in `out_dir` from its newest usable checkpoint (on any number of devices)."""
     config, run_config = load_configs(out_dir)
-    return run(config, run_config, out_dir, resume=True, log=log, stop_after_chunks=stop_after_chunks, devices=devices)
+    return train(config, run_config, out_dir, resume=True, log=log, stop_after_chunks=stop_after_chunks, devices=devices)
+
+
+def run(*args, **kwargs) -> dict:
+    """`train`'s name before it was the training layer's one verb; warns, then trains."""
+    import warnings
+
+    warnings.warn("door_rl.training.run is now door_rl.training.train", DeprecationWarning, stacklevel=2)
+    return train(*args, **kwargs)
 
 
 # What an evaluation's final distance measures in each task (the envs' `eval_signals`): the
@@ -613,5 +621,5 @@ def evaluate_run(out_dir, episodes: int = 1000, seed: int = 0, log: Callable[[st
     return record
 
 
-__all__ = ["RunConfig", "Trainer", "run", "resume", "evaluate_run", "CONFIG_FILE", "eval_line", "seed_eval_line",
+__all__ = ["RunConfig", "Trainer", "train", "run", "resume", "evaluate_run", "CONFIG_FILE", "eval_line", "seed_eval_line",
            "distance_name", "accel_name", "carried_wall_s", "finished_summary"]

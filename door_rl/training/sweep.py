@@ -341,7 +341,7 @@ class _Progress:
         return math.nan
 
     def point_log(self, msg: str) -> None:
-        """What a point's `training.run` logs: its progress lines become the sweep's line."""
+        """What a point's `training.train` logs: its progress lines become the sweep's line."""
         m = _PROGRESS.search(msg)
         if not m:
             self.log(f"  [{self.point.name}] {msg}")
@@ -359,7 +359,7 @@ def run_sweep(sweep, sweep_dir, log: Callable[[str], None] = print, devices=None
 
     Finished points (a summary.json of the same config) are skipped; begun ones are resumed
     from their newest checkpoint; a point directory holding another config is an error before
-    anything runs. `devices`: what `training.run` spreads each point's worlds over ("all", the
+    anything runs. `devices`: what `training.train` spreads each point's worlds over ("all", the
     default, or a number of devices). `backend`: "local" (points one after another in this
     process) or "ray" (one Ray task per point; `pip install "door_rl[ray]"`). `stop_after_points`:
     return after training this many points in this call (the rest run on the next call).
@@ -399,7 +399,7 @@ def run_sweep(sweep, sweep_dir, log: Callable[[str], None] = print, devices=None
             progress.start(point)
             log(f"sweep {progress.done}/{progress.total} points done | {'resuming' if states[point.name] == 'partial' else 'starting'} "
                 f"{point.name}")
-            loop.run(point.config, point.run_config, point.run_dir(out), resume=states[point.name] == "partial",
+            loop.train(point.config, point.run_config, point.run_dir(out), resume=states[point.name] == "partial",
                      log=progress.point_log, devices=devices)
             progress.finish()
             log(f"sweep {progress.done}/{progress.total} points done | finished {point.name} in "
@@ -417,7 +417,7 @@ def _ray_point(algo: str, learner: dict, run: dict, run_dir: str, resume: bool, 
 
     t0 = time.perf_counter()
     config = registry.config_class(algo).from_dict(learner)
-    loop.run(config, RunConfig.from_dict(run), run_dir, resume=resume, log=lambda m: print(f"[{name}] {m}", flush=True),
+    loop.train(config, RunConfig.from_dict(run), run_dir, resume=resume, log=lambda m: print(f"[{name}] {m}", flush=True),
              devices=devices)
     return time.perf_counter() - t0
 
