@@ -17,7 +17,9 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
 # kernels they start, which inherit it): most of this suite's time is compiling small programs
 # that then run briefly. Measured on this workplace's 2-core CPU, 2026-12-24: test_ppo.py 41 -> 33 s,
 # test_strict_success.py with test_chunks.py 100 -> 72 s. Every comparison the suite makes is
-# between programs compiled at the same level; the level changes rounding, not what is computed.
+# between programs compiled at the same level but one (test_envs.py's jax-against-warp reset runs
+# its jax program at level 1, where a call takes 0.1 s instead of 8 s: the difference is rounding,
+# far below that test's tolerances); the level changes rounding, not what is computed.
 if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 
@@ -37,15 +39,16 @@ def scene() -> DoorScene:
 # are handed out in). Handing out the longest files first keeps the two workers busy to the end
 # instead of leaving one to run a long file alone (longest-first scheduling). Seconds per file
 # (the sum of its tests' times in `--junitxml`), measured on this workplace's 2-core machine,
-# 2026-12-21 (test_mission.py 2026-12-22, from --durations); files not listed follow in collection order.
+# 2026-12-21 to 25 (docs/testing.md has the suite's table per file); files not listed follow in collection order.
 FILE_SECONDS = {
-    "test_notebooks.py": 219, "test_parallel.py": 129, "test_envs.py": 78, "test_checkpoint.py": 73,
+    "test_notebooks.py": 181, "test_parallel.py": 81, "test_envs.py": 55, "test_checkpoint.py": 73,
     "test_strict_success.py": 30, "test_adapters.py": 62, "test_ppo.py": 50, "test_door_open_curriculum.py": 43,
     "test_kinematics.py": 42, "test_export.py": 41, "test_independent_checks.py": 40,
     "test_obs_perturbation.py": 40, "test_reset_refresh.py": 39, "test_learners_cli.py": 38, "test_video.py": 36,
-    "test_trpo.py": 33, "test_mission.py": 32, "test_detector_training.py": 25, "test_chunks.py": 24, "test_warm_start.py": 23,
+    "test_trpo.py": 33, "test_mission.py": 32, "test_detector_training.py": 59, "test_chunks.py": 24, "test_warm_start.py": 23,
     "test_physics_fidelity.py": 60, "test_sweep.py": 55, "test_kept_models.py": 45, "test_brax_optional.py": 20,
-    "test_cross_checks.py": 18, "test_cli_user.py": 50, "test_cli_output.py": 35,
+    "test_cross_checks.py": 18, "test_cli_user.py": 50, "test_cli_output.py": 35, "test_goal_pool.py": 50,
+    "test_reach_success.py": 25,
 }
 
 

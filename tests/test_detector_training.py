@@ -17,13 +17,17 @@ from door_rl.io import checkpoint
 # camera stays within 15-50 cm of the handle so that handles span about 10-60 pixels at this size:
 # from the paper's 10-100 cm most boxes would be 3-15 pixels, too few cells for a short run.
 DATA = dataset.DatasetConfig(width=64, height=48, batch=64, distance_cm=(15.0, 50.0))
-TRAIN_IMAGES, TEST_IMAGES = 512, 256
+# 128 held-out images (the first 128 of the 256 this file held out before: seed 1 renders the same
+# images first): each evaluation below takes half as long, and the score moves little (0.38 on
+# these 128 against 0.40 on the 256). The training set and steps set what the detector learns and
+# the threshold below, so they stay.
+TRAIN_IMAGES, TEST_IMAGES = 512, 128
 TRAIN = td.DetectorTrainConfig(steps=200, batch_size=16, learning_rate=1e-2, width=8, seed=0, log_every=50,
                                checkpoint_every=200)
-# Measured on this CPU (mAP@0.5 on the 256 held-out images): 0.40 here, 0.39-0.46 over three
+# Measured on this CPU (mAP@0.5 on 256 held-out images): 0.40 here, 0.39-0.46 over three
 # training / held-out dataset pairs and two initialisations; 0.04-0.09 after the first 50 of
-# these steps and 0.21-0.32 after 100. The mean-box predictor below scores 0, and so does the
-# untrained detector.
+# these steps and 0.21-0.32 after 100. On the 128 held out now: 0.38 here. The mean-box
+# predictor below scores 0, and so does the untrained detector.
 MIN_MAP50 = 0.2
 
 

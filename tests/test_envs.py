@@ -270,9 +270,14 @@ def test_jax_and_warp_implementations_agree_on_reset(reach):
     # impl="jax" compiles a physics step slowly on the CPU (minutes for this scene), so only the
     # reset (one forward pass) is compared: both must build and place the same doors. The jax
     # reset is compiled for one world and called per key (a third less compile than vmapped).
+    # It is compiled at XLA's optimisation level 1, not the suite's 0 (tests/conftest.py): at 0
+    # this program took 7-9 s per call on this workplace's 2-core CPU, at 1 it takes 0.1 s and
+    # compiles in about the same 15-20 s. The level changes rounding only, far below the
+    # tolerances compared here.
     env_jax = envs.make("DoorReach", impl="jax", episode_length=3)
     keys = reach.keys[:2]
-    reset_jax = jax.jit(env_jax.reset)
+    reset_jax = jax.jit(env_jax.reset).lower(keys[0]).compile(
+        compiler_options={"xla_backend_optimization_level": 1})
     s_jax = [reset_jax(k) for k in keys]
     s_warp = reach.reset(reach.keys)  # the session's compiled reset; its first worlds have these keys
     for w, s in enumerate(s_jax):
