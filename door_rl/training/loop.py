@@ -42,7 +42,7 @@ from door_rl.io.checkpoint import CHECKPOINTS_DIR, CONFIG_FILE, EVAL_FILE, SUMMA
 from door_rl.training.config import RunConfig
 from door_rl.training.evaluate import make_evaluator, summarize
 from door_rl.training.run_dir import config_hash, config_record, load_configs, read_record, run_env_fields, seed_keys
-from door_rl.training.run_log import RunLog, read_csv
+from door_rl.training.run_log import RunLog, carried_wall_s, read_csv
 
 def init_source(source, config: OnPolicyConfig, env, template) -> tuple:
     """(params, obs_stats), seeds first, of the run or kept policy `source` (`RunConfig.init_from`)
@@ -272,22 +272,6 @@ def _chunk_rows(m: dict, config: OnPolicyConfig, chunk_index: int, iteration: in
                 row[k] = float(v[s].mean())
         rows.append(row)
     return rows
-
-
-def carried_wall_s(wall_values) -> float:
-    """Wall-clock seconds a run's earlier sessions took, from its metrics.csv `wall_s` column (in
-    file order): its last value, since each session continues the clock of the one before; runs
-    written before the clock was carried restart at 0 after each resume, and their sessions are
-    laid end to end. The time between a session's last checkpoint and its end is not counted
-    (its rows were never written)."""
-    offset, last = 0.0, 0.0
-    for wall in wall_values:
-        if not math.isfinite(wall):
-            continue
-        if wall < last:  # a session of an older run: its clock started again at 0
-            offset += last
-        last = wall
-    return offset + last
 
 
 def finished_summary(out_dir, config: OnPolicyConfig) -> dict | None:

@@ -97,3 +97,19 @@ def read_csv(path) -> list[dict]:
     for r in rows:
         out.append({k: (float(v) if v not in ("", None) else math.nan) for k, v in r.items()})
     return out
+
+
+def carried_wall_s(wall_values) -> float:
+    """Wall-clock seconds a run's earlier sessions took, from its metrics.csv `wall_s` column (in
+    file order): its last value, since each session continues the clock of the one before; runs
+    written before the clock was carried restart at 0 after each resume, and their sessions are
+    laid end to end. The time between a session's last checkpoint and its end is not counted
+    (its rows were never written)."""
+    offset, last = 0.0, 0.0
+    for wall in wall_values:
+        if not math.isfinite(wall):
+            continue
+        if wall < last:  # a session of an older run: its clock started again at 0
+            offset += last
+        last = wall
+    return offset + last

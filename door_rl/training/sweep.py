@@ -458,23 +458,10 @@ def _run_ray(ray, todo: list, states: dict, out: Path, progress: _Progress, devi
 
 
 # ----------------------------------------------------------------------------- summary
-def _wall_s(rows: list[dict]) -> float:
-    """A run's wall time from its metrics.csv: the last wall_s, which carries the clock across
-    resumes; in runs written before it did, wall_s restarts at 0 in every session, and the
-    sessions' last values are summed."""
-    total, last = 0.0, 0.0
-    seed0 = [r for r in rows if r.get("seed") == 0 and math.isfinite(r.get("wall_s", math.nan))]
-    for r in seed0:
-        if r["wall_s"] < last:
-            total += last
-        last = r["wall_s"]
-    return total + last
-
-
 def point_row(sweep_dir, name: str, algo: str, values: dict, seeds: int) -> dict:
     """The summary row of one point (from its run directory's files)."""
     from door_rl.io.checkpoint import EVAL_FILE, METRICS_FILE, SUMMARY_FILE
-    from door_rl.training.run_log import read_csv
+    from door_rl.training.run_log import carried_wall_s, read_csv
     from door_rl.training.stats import iqm_ci
 
     run_dir = Path(sweep_dir) / POINTS_DIR / name
@@ -487,7 +474,7 @@ def point_row(sweep_dir, name: str, algo: str, values: dict, seeds: int) -> dict
     if (run_dir / METRICS_FILE).is_file():
         rows = read_csv(run_dir / METRICS_FILE)
         row["status"] = "unfinished"
-        row["wall_s"] = round(_wall_s(rows), 2)
+        row["wall_s"] = round(carried_wall_s(r.get("wall_s", math.nan) for r in rows if r.get("seed") == 0), 2)
         row["env_steps_per_seed"] = int(max((r["env_steps"] for r in rows), default=0))
     elif run_dir.is_dir():
         row["status"] = "unfinished"
